@@ -1,0 +1,185 @@
+"""One call from a validated map to the whole geometry of the thesis, stage by stage, timed."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from precompute import geometry as geo
+from precompute import graphs, threats
+from precompute.geodesic import Geodesic
+from precompute.mapio import MapSpec
+
+STAGES = (
+    "reflex vertices",
+    "inflection rays",
+    "bitangents",
+    "partition",
+    "AG",
+    "MVG",
+    "RVG",
+    "geodesic",
+    "threats",
+)
+
+
+@dataclass
+class MapGeometry:
+    """Everything precompute/ derives from a map (DESIGN §2–§3, §5's threat table)."""
+
+    spec: MapSpec
+    edges: np.ndarray  # (E, 2, 2) boundary edges, W on the left
+    reflex: list[geo.ReflexVertex]
+    rays: list[geo.InflectionRay]  # 2 per reflex vertex: ρ_a then ρ_b
+    bitangents: list[geo.Bitangent]
+    regions: list[Polygon]  # convex, ccw, closed
+    ag: nx.Graph
+    mvg: nx.Graph  # with self-loops
+    rvg_full: nx.Graph  # every bitangent
+    rvg: nx.Graph  # after the map's forbidden_rvg_edges are deleted
+    legs: dict[tuple[int, int], tuple[str, str]]  # (u, w) → (leave dir at u, arrive dir at w), RVG edges
+    geodesic: Geodesic
+    mvg_mat: np.ndarray  # (num_regions, num_regions) bool
+    incidence: list[list[tuple[int, int]]]  # per reflex vertex: (region, sector) touching it
+    threats: np.ndarray  # (num_regions, num_reflex, 2) bool, [..., 0] ccw, [..., 1] cw
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def num_regions(self) -> int:
+        return len(self.regions)
+
+    @property
+    def num_reflex(self) -> int:
+        return len(self.reflex)
+
+    def ray(self, vertex: int, which: str) -> geo.InflectionRay:
+        """ρ_a (``which="a"``) or ρ_b of a reflex vertex."""
+        return self.rays[2 * vertex + (0 if which == "a" else 1)]
+
+    def prevention_ray(self, vertex: int, direction: int) -> geo.InflectionRay:
+        """The inflection ray guarding an escape rounding ``vertex`` in ``direction`` (0 ccw, 1 cw)."""
+        return self.rays[2 * vertex + threats.PREVENTION_RAY[direction]]
+
+    def regions_containing(self, pts) -> list[np.ndarray]:
+        """For each point (P, 2), the indices of the (closed) regions containing it."""
+        pts = np.atleast_2d(np.asarray(pts, dtype=np.float64))
+        arr = np.array(self.regions, dtype=object)
+        tree = shapely.STRtree(arr)
+        pi, ri = tree.query(shapely.points(pts), predicate="dwithin", distance=self.spec.tol.inside_growth)
+        out = [[] for _ in range(len(pts))]
+        for p, r in zip(pi, ri):
+            out[int(p)].append(int(r))
+        return [np.array(sorted(o), dtype=int) for o in out]
+
+    def surveillance_holds(self, e_xy, p_xy) -> bool:
+        """Ground truth (DESIGN §2): some region containing P is MVG-adjacent to some region containing E."""
+        re, rp = self.regions_containing(np.array([e_xy, p_xy]))
+        return bool(self.mvg_mat[np.ix_(rp, re)].any()) if len(re) and len(rp) else False
+
+    def summary(self) -> dict:
+        return {
+            "name": self.spec.name,
+            "area": self.spec.polygon.area,
+            "holes": len(self.spec.holes),
+            "reflex_vertices": self.num_reflex,
+            "inflection_rays": len(self.rays),
+            "bitangents": len(self.bitangents),
+            "bitangents_polygon_edges": sum(b.is_polygon_edge for b in self.bitangents),
+            "regions": self.num_regions,
+            "ag_edges": self.ag.number_of_edges(),
+            "mvg_edges": self.mvg.number_of_edges() - self.num_regions,
+            "rvg_edges": self.rvg.number_of_edges(),
+            "rvg_edges_before_forbidden": self.rvg_full.number_of_edges(),
+            "rvg_is_tree": bool(self.rvg.number_of_nodes() > 0 and nx.is_tree(self.rvg)),
+        }
+
+    def to_json(self) -> dict:
+        """The ``pe-jax info --json`` object."""
+        def pairs(g: nx.Graph) -> list[list[int]]:
+            return sorted([min(i, j), max(i, j)] for i, j in g.edges() if i != j)
+
+        return {
+            "name": self.spec.name,
+            "sha256": self.spec.sha256,
+            "summary": self.summary(),
+            "reflex_vertices": [v.xy.tolist() for v in self.reflex],
+            "frames": [
+                {"e_a": v.e_a.tolist(), "e_b": v.e_b.tolist(), "sweep": v.sweep} for v in self.reflex
+            ],
+            "inflection_rays": [[r.start.tolist(), r.end.tolist()] for r in self.rays],
+            "bitangents": sorted([b.i, b.j] for b in self.bitangents),
+            "regions": [np.asarray(r.exterior.coords)[:-1].tolist() for r in self.regions],
+            "ag_edges": pairs(self.ag),
+            "mvg_edges": pairs(self.mvg),
+            "rvg_edges": pairs(self.rvg),
+            "rvg_legs": [
+                {"from": u, "to": w, "leaves": d, "arrives": a} for (u, w), (d, a) in sorted(self.legs.items())
+            ],
+            "area": self.spec.polygon.area,
+            "warnings": list(self.spec.warnings),
+            "timings": self.timings,
+        }
+
+
+def build_geometry(spec: MapSpec, on_stage: Callable[[str], None] | None = None) -> MapGeometry:
+    """Run every geometry stage on ``spec``; ``on_stage(name)`` is called as each stage starts."""
+    timings: dict[str, float] = {}
+
+    @contextmanager
+    def stage(name: str):
+        if on_stage is not None:
+            on_stage(name)
+        t0 = time.perf_counter()
+        yield
+        timings[name] = time.perf_counter() - t0
+
+    grown = geo.grown_polygon(spec)
+    with stage("reflex vertices"):
+        edges = geo.boundary_edges(spec)
+        reflex = geo.reflex_vertices(spec)
+    with stage("inflection rays"):
+        rays = geo.inflection_rays(spec, reflex, edges)
+    with stage("bitangents"):
+        bitans = geo.bitangents(spec, reflex, edges, grown)
+    with stage("partition"):
+        regions = geo.convex_partition(spec, rays, bitans, reflex)
+    with stage("AG"):
+        ag = graphs.adjacency_graph(regions, spec)
+    with stage("MVG"):
+        mvg = graphs.mutual_visibility_graph(regions, spec, edges)
+    with stage("RVG"):
+        rvg_full = graphs.reduced_visibility_graph(reflex, bitans)
+        rvg = graphs.remove_forbidden_edges(rvg_full, reflex, spec)
+        legs = graphs.taut_leg_table(rvg_full, reflex)
+    with stage("geodesic"):
+        geod = Geodesic(spec, reflex, grown)
+    with stage("threats"):
+        mvg_mat = threats.mvg_matrix(mvg, len(regions))
+        incidence = threats.reflex_incidence(regions, reflex, spec.tol.length)
+        table = threats.threat_table(mvg_mat, incidence)
+    timings["total"] = sum(timings.values())
+    return MapGeometry(
+        spec=spec,
+        edges=edges,
+        reflex=reflex,
+        rays=rays,
+        bitangents=bitans,
+        regions=regions,
+        ag=ag,
+        mvg=mvg,
+        rvg_full=rvg_full,
+        rvg=rvg,
+        legs=legs,
+        geodesic=geod,
+        mvg_mat=mvg_mat,
+        incidence=incidence,
+        threats=table,
+        timings=timings,
+    )

@@ -1,0 +1,153 @@
+"""Exact geodesic (shortest-path-inside-W) distances: point↔point with the path, and point↔segment.
+
+Shortest paths in a polygon bend only at reflex vertices, so d(p, q) is |pq| when q is visible from p
+and otherwise min over reflex u visible from p and w visible from q of |pu| + D[u, w] + |wq|, where D
+holds the all-pairs shortest distances of the visibility graph among reflex vertices (Floyd–Warshall).
+The batched functions take point arrays and return distance arrays, so callers never loop in Python.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from precompute.geometry import ReflexVertex, grown_polygon, segments_inside
+from precompute.mapio import MapSpec
+
+
+class Geodesic:
+    """Geodesic distances in one map. Built once; every query is vectorised over its points."""
+
+    def __init__(self, spec: MapSpec, reflex: list[ReflexVertex], grown=None):
+        self.spec = spec
+        self.grown = grown if grown is not None else grown_polygon(spec)
+        self.xy = np.array([v.xy for v in reflex]).reshape(-1, 2)  # (R, 2)
+        n = len(self.xy)
+        ii, jj = np.triu_indices(n, k=1)
+        vis = np.zeros((n, n), dtype=bool)
+        if len(ii):
+            ok = segments_inside(spec, self.xy[ii], self.xy[jj], self.grown)
+            vis[ii, jj] = ok
+            vis[jj, ii] = ok
+        np.fill_diagonal(vis, True)
+        self.reflex_visible = vis  # (R, R)
+        d = np.linalg.norm(self.xy[:, None] - self.xy[None], axis=-1)
+        D = np.where(vis, d, np.inf)
+        nxt = np.where(vis, np.arange(n)[None, :], -1)  # next hop from i towards j
+        for k in range(n):
+            via = D[:, k : k + 1] + D[k : k + 1, :]
+            better = via < D
+            D = np.where(better, via, D)
+            nxt = np.where(better, nxt[:, k : k + 1], nxt)
+        self.D = D  # (R, R) shortest distances between reflex vertices
+        self._next = nxt
+
+    # ------------------------------------------------------------------------------------------
+    # building blocks
+
+    def visible(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Whether segments p[k]→q[k] lie in W. (K, 2), (K, 2) → (K,) bool."""
+        p, q = np.atleast_2d(p), np.atleast_2d(q)
+        return segments_inside(self.spec, p, q, self.grown)
+
+    def _to_reflex_direct(self, pts: np.ndarray) -> np.ndarray:
+        """|p − u| where u is visible from p, else inf. (P, 2) → (P, R)."""
+        P, R = len(pts), len(self.xy)
+        if R == 0:
+            return np.zeros((P, 0))
+        a = np.repeat(pts, R, axis=0)
+        b = np.tile(self.xy, (P, 1))
+        vis = self.visible(a, b).reshape(P, R)
+        d = np.linalg.norm(pts[:, None] - self.xy[None], axis=-1)
+        return np.where(vis, d, np.inf)
+
+    def to_reflex(self, pts) -> np.ndarray:
+        """d(p, w) for every reflex vertex w. (P, 2) → (P, R)."""
+        pts = np.atleast_2d(np.asarray(pts, dtype=np.float64))
+        direct = self._to_reflex_direct(pts)
+        if direct.shape[1] == 0:
+            return direct
+        return (direct[:, :, None] + self.D[None]).min(axis=1)
+
+    # ------------------------------------------------------------------------------------------
+    # point ↔ point
+
+    def distances(self, P, Q) -> np.ndarray:
+        """Geodesic distance matrix between point sets. (P, 2), (Q, 2) → (P, Q)."""
+        P = np.atleast_2d(np.asarray(P, dtype=np.float64))
+        Q = np.atleast_2d(np.asarray(Q, dtype=np.float64))
+        nP, nQ = len(P), len(Q)
+        vis = self.visible(np.repeat(P, nQ, axis=0), np.tile(Q, (nP, 1))).reshape(nP, nQ)
+        out = np.linalg.norm(P[:, None] - Q[None], axis=-1)
+        if (~vis).any() and len(self.xy):
+            dP = self.to_reflex(P)  # (nP, R)
+            dQ = self._to_reflex_direct(Q)  # (nQ, R)
+            via = (dP[:, None, :] + dQ[None, :, :]).min(axis=-1)
+            out = np.where(vis, out, via)
+        elif (~vis).any():
+            out = np.where(vis, out, np.inf)
+        return out
+
+    def distance(self, p, q) -> float:
+        return float(self.distances(np.asarray(p)[None], np.asarray(q)[None])[0, 0])
+
+    def path(self, p, q) -> tuple[float, np.ndarray]:
+        """The shortest path p → q inside W: (length, (L, 2) points from p to q)."""
+        p = np.asarray(p, dtype=np.float64)
+        q = np.asarray(q, dtype=np.float64)
+        if self.visible(p, q)[0]:
+            return float(np.linalg.norm(q - p)), np.array([p, q])
+        if len(self.xy) == 0:
+            return float("inf"), np.empty((0, 2))
+        dp = self._to_reflex_direct(p[None])[0]  # (R,)
+        dq = self._to_reflex_direct(q[None])[0]
+        total = dp[:, None] + self.D + dq[None, :]
+        u, w = np.unravel_index(int(np.argmin(total)), total.shape)
+        length = float(total[u, w])
+        if not np.isfinite(length):
+            return length, np.empty((0, 2))
+        hops = [u]
+        while hops[-1] != w:
+            hops.append(int(self._next[hops[-1], w]))
+        return length, np.vstack([p, self.xy[hops], q])
+
+    # ------------------------------------------------------------------------------------------
+    # point ↔ segment
+
+    def to_segments(self, pts, seg_a, seg_b) -> tuple[np.ndarray, np.ndarray]:
+        """d(p, segment) for every point and segment, with the nearest point of the segment.
+
+        The nearest point x* of a segment is an end point or the foot of the perpendicular from the
+        last bend w of the path (w ∈ {p} ∪ reflex vertices), so the distance is the minimum of
+        d(p, w) + |w − x| over those candidates x visible from w.
+        (P, 2), (S, 2), (S, 2) → distances (P, S), nearest points (P, S, 2).
+        """
+        pts = np.atleast_2d(np.asarray(pts, dtype=np.float64))
+        A = np.atleast_2d(np.asarray(seg_a, dtype=np.float64))
+        B = np.atleast_2d(np.asarray(seg_b, dtype=np.float64))
+        nP, nS, R = len(pts), len(A), len(self.xy)
+        # bends: the point itself (index 0) then the reflex vertices
+        bends = np.concatenate([pts[:, None, :], np.broadcast_to(self.xy, (nP, R, 2))], axis=1)  # (P, 1+R, 2)
+        d_bend = np.concatenate([np.zeros((nP, 1)), self.to_reflex(pts) if R else np.zeros((nP, 0))], axis=1)
+        ab = B - A  # (S, 2)
+        L2 = np.maximum((ab * ab).sum(-1), 1e-300)
+        t = (((bends[:, :, None, :] - A[None, None]) * ab[None, None]).sum(-1) / L2).clip(0, 1)  # (P, 1+R, S)
+        foot = A[None, None] + t[..., None] * ab[None, None]
+        cands = np.stack(
+            [np.broadcast_to(A, foot.shape), np.broadcast_to(B, foot.shape), foot], axis=3
+        )  # (P, 1+R, S, 3, 2)
+        src = np.broadcast_to(bends[:, :, None, None, :], cands.shape)
+        finite = np.isfinite(d_bend)[:, :, None, None] & np.ones(cands.shape[:-1], dtype=bool)
+        vis = np.zeros(cands.shape[:-1], dtype=bool)
+        if finite.any():
+            vis[finite] = self.visible(src[finite], cands[finite])
+        total = np.where(vis, d_bend[:, :, None, None] + np.linalg.norm(cands - src, axis=-1), np.inf)
+        flat = total.transpose(0, 2, 1, 3).reshape(nP, nS, -1)  # (P, S, (1+R)*3)
+        k = flat.argmin(axis=-1)
+        dist = np.take_along_axis(flat, k[..., None], axis=-1)[..., 0]
+        cflat = cands.transpose(0, 2, 1, 3, 4).reshape(nP, nS, -1, 2)
+        nearest = np.take_along_axis(cflat, k[..., None, None], axis=2)[:, :, 0]
+        return dist, nearest
+
+    def to_segment(self, p, a, b) -> tuple[float, np.ndarray]:
+        d, x = self.to_segments(np.asarray(p)[None], np.asarray(a)[None], np.asarray(b)[None])
+        return float(d[0, 0]), x[0, 0]

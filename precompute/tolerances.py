@@ -1,0 +1,49 @@
+"""Every geometric tolerance of pe-jax, named once.
+
+Tolerances are relative to the map's scale (the larger side of its bounding box), so a map drawn in
+millimetres behaves like the same map in metres. :class:`Tolerances` turns them into absolute values
+for one map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: Lengths below REL_LENGTH * scale are zero: coincident points, collinear vertices, ray hits.
+REL_LENGTH = 1e-9
+#: Grid of the snap-rounding noder that builds the arrangement (shapely ``grid_size``). Snap rounding
+#: is what makes the noding robust (shapely issue 1736: un-noded lines lose faces in polygonize).
+REL_SNAP_GRID = 1e-11
+#: Growth of W for "segment inside W" tests, so segments along the boundary count as inside (W is closed).
+REL_INSIDE_GROWTH = 1e-9
+#: Two regions are MVG-adjacent when conv(A ∪ B) \ W has area below this fraction of the hull's area.
+REL_MVG_AREA = 1e-9
+#: Angles (as sines / cross products of unit vectors) below this are zero: collinear, parallel, on a line.
+ANGLE = 1e-9
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Absolute tolerances for one map of the given scale."""
+
+    scale: float
+
+    @property
+    def length(self) -> float:
+        return REL_LENGTH * self.scale
+
+    @property
+    def snap_grid(self) -> float:
+        return REL_SNAP_GRID * self.scale
+
+    @property
+    def inside_growth(self) -> float:
+        return REL_INSIDE_GROWTH * self.scale
+
+    @property
+    def mvg_area(self) -> float:
+        return REL_MVG_AREA
+
+    @property
+    def angle(self) -> float:
+        return ANGLE
