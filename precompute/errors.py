@@ -7,3 +7,7 @@ class PeJaxError(Exception):
 
 class MapError(PeJaxError, ValueError):
     """The map file (or a scenario in it) is malformed; the message names the problem."""
+
+
+class GeometryError(PeJaxError):
+    """A geometric construction failed on a map that passed validation (a degenerate configuration)."""

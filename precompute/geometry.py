@@ -13,6 +13,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon
 
+from precompute.errors import GeometryError
 from precompute.mapio import MapSpec
 from precompute.tolerances import Tolerances
 
@@ -168,7 +169,7 @@ def first_boundary_hit(origin, direction, edges: np.ndarray, tol: Tolerances) ->
     k = int(np.argmin(t_all))
     t_hit = float(t_all[k])
     if not np.isfinite(t_hit):
-        raise RuntimeError(f"ray from {o} along {d} leaves the map without hitting its boundary")
+        raise GeometryError(f"the ray from ({o[0]:.9g}, {o[1]:.9g}) along ({d[0]:.6g}, {d[1]:.6g}) never meets the map boundary")
     return o + t_hit * d, t_hit
 
 

@@ -1,0 +1,192 @@
+"""The ``pe-jax`` command line: wires precompute/, the kernel and sims/ together.
+
+Errors a user can act on (:class:`~precompute.errors.PeJaxError`) are printed on one line and exit
+with status 2; nothing below this module imports it. JAX is imported only by commands that simulate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from precompute.errors import PeJaxError
+
+EXIT_USER_ERROR = 2
+
+
+def _console():
+    from rich.console import Console
+
+    return Console(stderr=True, highlight=False)
+
+
+def _load(map_arg: str, quiet: bool = False):
+    from sims.maps import resolve_map
+
+    spec = resolve_map(map_arg)
+    if not quiet:
+        for w in spec.warnings:
+            print(f"pe-jax: warning: {w}", file=sys.stderr)
+    return spec
+
+
+def _build(spec, quiet: bool = False):
+    """build_geometry with a per-stage progress display on stderr."""
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    from precompute.build import STAGES, build_geometry
+
+    if quiet:
+        return build_geometry(spec)
+    with Progress(
+        SpinnerColumn(),
+        TextColumn("[bold]{task.description}"),
+        TextColumn("{task.completed}/{task.total} stages"),
+        TimeElapsedColumn(),
+        console=_console(),
+        transient=True,
+    ) as progress:
+        task = progress.add_task(f"{spec.name}: geometry", total=len(STAGES))
+        seen: list[str] = []
+
+        def on_stage(name: str) -> None:
+            if seen:
+                progress.advance(task)
+            seen.append(name)
+            progress.update(task, description=f"{spec.name}: {name}")
+
+        geom = build_geometry(spec, on_stage=on_stage)
+        progress.update(task, completed=len(STAGES))
+    return geom
+
+
+def _point(x: str, y: str, what: str) -> tuple[float, float]:
+    try:
+        p = (float(x), float(y))
+    except ValueError:
+        raise PeJaxError(f"{what} must be two numbers, got {x!r} {y!r}") from None
+    return p
+
+
+# ----------------------------------------------------------------------------------------------
+# commands
+
+
+def cmd_info(args) -> int:
+    spec = _load(args.map, quiet=args.json)
+    geom = _build(spec, quiet=args.json)
+    if args.json:
+        json.dump(geom.to_json(), sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    out = Console(highlight=False)
+    s = geom.summary()
+    out.print(f"[bold]{spec.name}[/bold]  {spec.description}")
+    out.print(f"source {spec.source}  sha256 {spec.sha256[:16]}…")
+    t = Table("quantity", "value", box=None)
+    for k, v in s.items():
+        if k != "name":
+            t.add_row(k.replace("_", " "), f"{v:.9g}" if isinstance(v, float) else str(v))
+    out.print(t)
+    if spec.scenarios:
+        sc = Table("scenario", "evader", "pursuer", "ve", "vp", "Vp/Ve", box=None)
+        for c in spec.scenarios:
+            sc.add_row(c.name, f"({c.evader[0]:.4g}, {c.evader[1]:.4g})", f"({c.pursuer[0]:.4g}, {c.pursuer[1]:.4g})",
+                       f"{c.ve:.4g}", f"{c.vp:.4g}", f"{c.ratio:.4g}")
+        out.print(sc)
+    tt = Table("stage", "seconds", box=None)
+    for k, v in geom.timings.items():
+        tt.add_row(k, f"{v:.3f}")
+    out.print(tt)
+    return 0
+
+
+def cmd_geodesic(args) -> int:
+    spec = _load(args.map, quiet=args.json)
+    p = _point(args.x1, args.y1, "the first point")
+    q = _point(args.x2, args.y2, "the second point")
+    spec.require_inside(p, "the first point")
+    spec.require_inside(q, "the second point")
+    geom = _build(spec, quiet=True)
+    d, path = geom.geodesic.path(p, q)
+    if args.json:
+        json.dump({"distance": d, "path": path.tolist()}, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(f"distance {d:.9g}")
+        print("path " + " → ".join(f"({x:.6g}, {y:.6g})" for x, y in path))
+    return 0
+
+
+def cmd_draw(args) -> int:
+    from sims.draw import draw_map
+
+    spec = _load(args.map)
+    out = Path(args.output)
+    if out.exists() and not args.force:
+        raise PeJaxError(f"{out} exists; pass --force to overwrite it")
+    geom = _build(spec)
+    if args.mvg_of is not None and not (0 <= args.mvg_of < geom.num_regions):
+        raise PeJaxError(f"--mvg-of {args.mvg_of}: the map has regions 0..{geom.num_regions - 1}")
+    draw_map(geom, out, mvg_of=args.mvg_of, rvg=args.rvg, labels=args.labels)
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from pe_jax import __version__
+
+    ap = argparse.ArgumentParser(
+        prog="pe-jax",
+        description="Visibility-based pursuit-evasion in polygonal maps (convex partition, Ω-borders, S set).",
+    )
+    ap.add_argument("--version", action="version", version=f"pe-jax {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    map_help = "a .geojson/.wkt file, or the name of a bundled map (l_shape, spike, zigzag4, pillar5, office58, ...)"
+
+    p = sub.add_parser("info", help="summary of a map's geometry: reflex vertices, regions, graphs, timings")
+    p.add_argument("map", metavar="MAP", help=map_help)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("geodesic", help="shortest path inside the map between two points")
+    p.add_argument("map", metavar="MAP", help=map_help)
+    for name in ("x1", "y1", "x2", "y2"):
+        p.add_argument(name, metavar=name.upper())
+    p.add_argument("--json", action="store_true", help='print {"distance": d, "path": [[x, y], ...]}')
+    p.set_defaults(func=cmd_geodesic)
+
+    p = sub.add_parser("draw", help="draw the map with its regions, reflex vertices, rays and RVG")
+    p.add_argument("map", metavar="MAP", help=map_help)
+    p.add_argument("-o", "--output", required=True, metavar="FILE.png")
+    p.add_argument("--mvg-of", type=int, metavar="REGION", help="shade the regions strongly visible from REGION")
+    p.add_argument("--rvg", action="store_true", help="draw the reduced visibility graph")
+    p.add_argument("--labels", action="store_true", help="number the regions and reflex vertices")
+    p.add_argument("--force", action="store_true", help="overwrite FILE.png if it exists")
+    p.set_defaults(func=cmd_draw)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except PeJaxError as e:
+        print(f"pe-jax: error: {e}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("pe-jax: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
