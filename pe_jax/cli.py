@@ -138,6 +138,82 @@ def cmd_draw(args) -> int:
     return 0
 
 
+def _speeds(args) -> float:
+    for name in ("vp", "ve"):
+        v = getattr(args, name)
+        if not (v > 0 and v < float("inf")):
+            raise PeJaxError(f"--{name} must be a positive speed, got {v}")
+    return args.vp / args.ve
+
+
+def _omega(args, geom, ratio):
+    from precompute.omega import compute_omega
+
+    return compute_omega(geom, ratio, args.method, args.paths, spacing=args.spacing)
+
+
+def cmd_omega(args) -> int:
+    from precompute.omega import DIR_NAMES
+
+    ratio = _speeds(args)
+    spec = _load(args.map, quiet=args.json)
+    geom = _build(spec, quiet=args.json)
+    res = _omega(args, geom, ratio)
+    res.timings = {**{f"geometry: {k}": v for k, v in geom.timings.items()}, **res.timings}
+    if args.json:
+        json.dump(res.to_json(), sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    out = Console(highlight=False)
+    out.print(f"[bold]{spec.name}[/bold]  Vp/Ve = {ratio:.6g}  method {res.method}  spacing {res.legs.spacing:.4g}")
+    t = Table("vertex", "(x, y)", "dir", "prevention ray", "Ω-border", box=None)
+    for (v, d) in sorted(res.masks):
+        ray = geom.prevention_ray(v, d)
+        segs = res.segments((v, d))
+        border = "[red]empty[/red]" if not segs else "; ".join(
+            f"({a[0]:.4g}, {a[1]:.4g})–({b[0]:.4g}, {b[1]:.4g})" for a, b in segs)
+        t.add_row(str(v), f"({geom.reflex[v].xy[0]:.4g}, {geom.reflex[v].xy[1]:.4g})", DIR_NAMES[d],
+                  f"→ ({ray.end[0]:.4g}, {ray.end[1]:.4g})", border)
+    out.print(t)
+    out.print("paths: " + ", ".join(f"{k} {v}" for k, v in res.paths.items()))
+    out.print(f"iterations: {res.iterations}" + ("  [red](cap hit)[/red]" if res.cap_hit else ""))
+    empty = res.empty_states()
+    if empty:
+        out.print(f"[red]{len(empty)} empty Ω-border(s): the evader escapes from any start (thesis §5.3)[/red]")
+    out.print("time: " + ", ".join(f"{k} {v:.3f} s" for k, v in res.timings.items()))
+    return 0
+
+
+def cmd_critical_ratio(args) -> int:
+    from precompute.omega import DIR_NAMES, critical_ratio
+
+    spec = _load(args.map, quiet=args.json)
+    geom = _build(spec, quiet=args.json)
+    c = critical_ratio(geom, args.method, args.paths, spacing=args.spacing, resolution=args.resolution)
+    collapsing = [{"vertex": v, "vertex_xy": geom.reflex[v].xy.tolist(), "direction": DIR_NAMES[d]}
+                  for v, d in c.collapsing]
+    if args.json:
+        json.dump({"map": spec.name, "sha256": spec.sha256, "method": args.method,
+                   "paths": args.paths if args.method == "thesis" else None,
+                   "critical_ratio": c.ratio, "below": c.below, "resolution": c.resolution,
+                   "collapsing_below": collapsing, "evaluations": c.evaluations}, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    if c.ratio is None:
+        print(f"some Ω-border is empty even at Vp/Ve = {c.below:g}")
+    elif c.ratio == 0.0:
+        print("no Ω-border empties at any Vp/Ve: the environment alone never decides the game")
+    else:
+        print(f"critical Vp/Ve = {c.ratio:.6g} (±{c.resolution:g}, {c.evaluations} evaluations, method {args.method})")
+        names = ", ".join(f"{x['vertex']}({x['direction']}) at ({x['vertex_xy'][0]:.4g}, {x['vertex_xy'][1]:.4g})"
+                          for x in collapsing)
+        print(f"below it ({c.below:.6g}) these Ω-borders are empty: {names}")
+    return 0
+
+
 # ----------------------------------------------------------------------------------------------
 
 
@@ -172,6 +248,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--labels", action="store_true", help="number the regions and reflex vertices")
     p.add_argument("--force", action="store_true", help="overwrite FILE.png if it exists")
     p.set_defaults(func=cmd_draw)
+
+    def omega_options(p, speeds: bool):
+        p.add_argument("map", metavar="MAP", help=map_help)
+        if speeds:
+            p.add_argument("--vp", type=float, required=True, help="pursuer speed")
+            p.add_argument("--ve", type=float, required=True, help="evader speed")
+        p.add_argument("--method", choices=["thesis", "fixedpoint"], default="fixedpoint",
+                       help="thesis: per-path refinement (Algorithms 1-3); fixedpoint: greatest fixed point "
+                            "over (vertex, direction) states, any RVG (default)")
+        p.add_argument("--paths", default="tree", metavar="tree|simple:H",
+                       help="escape paths for --method thesis: tree (the thesis' enumeration, tree RVG) or "
+                            "simple:H (all taut simple paths of at most H vertices, cycles included)")
+        p.add_argument("--spacing", type=float, default=None, metavar="S",
+                       help="sample spacing along the rays in map units (default: map scale / 200)")
+        p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = sub.add_parser("omega", help="Ω-borders at a speed pair: per (vertex, direction) the part of its prevention ray")
+    omega_options(p, speeds=True)
+    p.set_defaults(func=cmd_omega)
+
+    p = sub.add_parser("critical-ratio", help="least Vp/Ve at which no Ω-border is empty (bisection)")
+    omega_options(p, speeds=False)
+    p.add_argument("--resolution", type=float, default=1e-3, help="bisection resolution on Vp/Ve (default 1e-3)")
+    p.set_defaults(func=cmd_critical_ratio)
     return ap
 
 
@@ -186,6 +286,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("pe-jax: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `pe-jax info MAP --json | head`
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -524,3 +524,26 @@ def iter_states(geom: MapGeometry) -> Iterator[State]:
     for v in geom.reflex:
         for d in (DIR_CCW, DIR_CW):
             yield (v.index, d)
+
+
+def compare_borders(inner: OmegaResult, outer: OmegaResult) -> list[dict]:
+    """Per state, how ``inner`` (e.g. the fixed point) differs from ``outer`` (e.g. the per-path
+    result) on the same samples: samples kept only by one of them and the length they span."""
+    rows = []
+    for s in sorted(inner.masks):
+        a, b = inner.masks[s], outer.masks[s]
+        xy = inner.samples(s)
+        only_outer = b & ~a
+        only_inner = a & ~b
+        step = float(np.linalg.norm(xy[1] - xy[0])) if len(xy) > 1 else 0.0
+        rows.append({
+            "vertex": s[0],
+            "direction": DIR_NAMES[s[1]],
+            "inner_samples": int(a.sum()),
+            "outer_samples": int(b.sum()),
+            "only_in_outer": int(only_outer.sum()),
+            "only_in_inner": int(only_inner.sum()),
+            "length_difference": step * int(only_outer.sum()),
+            "where": [xy[i].tolist() for i in np.flatnonzero(only_outer)[[0, -1]]] if only_outer.any() else [],
+        })
+    return rows
