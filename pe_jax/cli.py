@@ -147,9 +147,18 @@ def _speeds(args) -> float:
 
 
 def _omega(args, geom, ratio):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
     from precompute.omega import compute_omega
 
-    return compute_omega(geom, ratio, args.method, args.paths, spacing=args.spacing)
+    with Progress("[bold]Ω per path", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  console=_console(), transient=True, disable=args.json) as progress:
+        task = progress.add_task("paths", total=None)
+
+        def on_progress(done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total)
+
+        return compute_omega(geom, ratio, args.method, args.paths, spacing=args.spacing, on_progress=on_progress)
 
 
 def cmd_omega(args) -> int:

@@ -60,10 +60,12 @@ class Geodesic:
         d = np.linalg.norm(pts[:, None] - self.xy[None], axis=-1)
         return np.where(vis, d, np.inf)
 
-    def to_reflex(self, pts) -> np.ndarray:
-        """d(p, w) for every reflex vertex w. (P, 2) → (P, R)."""
+    def to_reflex(self, pts, direct: np.ndarray | None = None) -> np.ndarray:
+        """d(p, w) for every reflex vertex w. (P, 2) → (P, R); ``direct`` is ``_to_reflex_direct(pts)``
+        when the caller already has it."""
         pts = np.atleast_2d(np.asarray(pts, dtype=np.float64))
-        direct = self._to_reflex_direct(pts)
+        if direct is None:
+            direct = self._to_reflex_direct(pts)
         if direct.shape[1] == 0:
             return direct
         return (direct[:, :, None] + self.D[None]).min(axis=1)

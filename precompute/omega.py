@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import networkx as nx
@@ -242,8 +242,8 @@ def leg_distances(geom: MapGeometry, spacing: float | None = None, rvg: nx.Graph
     if wanted:
         flat = np.concatenate(samples)
         offs = np.concatenate([[0], np.cumsum([len(s) for s in samples])])
-        to_reflex = geod.to_reflex(flat)  # (S, R) geodesic sample → reflex vertex
         direct = geod._to_reflex_direct(flat)  # (S, R) straight-line where visible, else inf
+        to_reflex = geod.to_reflex(flat, direct)  # (S, R) geodesic sample → reflex vertex
         hulls = shapely.convex_hull(
             shapely.multipoints([np.vstack([samples[k][[0, -1]], samples[l][[0, -1]]]) for k, l in sorted(wanted)])
         )
@@ -387,14 +387,20 @@ class OmegaResult:
 
 
 def omega_per_path(geom: MapGeometry, legs: LegDistances, ratio: float, paths: list[EscapePath],
-                   cycle_cap: int = DEFAULT_CYCLE_CAP) -> OmegaResult:
-    """Ω(v, δ) = ∩ of Ω_1 over the enumerated paths starting with (v, δ)."""
+                   cycle_cap: int = DEFAULT_CYCLE_CAP,
+                   on_progress: Callable[[int, int], None] | None = None) -> OmegaResult:
+    """Ω(v, δ) = ∩ of Ω_1 over the enumerated paths starting with (v, δ).
+
+    ``on_progress(done, total)`` is called every few thousand paths (long enumerations take minutes).
+    """
     t0 = time.perf_counter()
     tol = REACH_TOL * geom.spec.tol.scale
     masks = {s: np.ones(len(legs.samples[state_ray_index(s)]), dtype=bool)
              for s in ((v.index, d) for v in geom.reflex for d in (DIR_CCW, DIR_CW))}
     max_it, cap_hit, cycle_its = 0, False, []
-    for p in paths:
+    for n_done, p in enumerate(paths):
+        if on_progress is not None and n_done % 2000 == 0:
+            on_progress(n_done, len(paths))
         if len(p.states) == 1:
             continue
         r = refine_path(p, legs, ratio, tol, cycle_cap)
@@ -455,7 +461,8 @@ def omega_fixed_point(geom: MapGeometry, legs: LegDistances, ratio: float, max_i
 
 def compute_omega(geom: MapGeometry, ratio: float, method: str = "fixedpoint", paths_mode: str = "tree",
                   spacing: float | None = None, legs: LegDistances | None = None,
-                  paths: list[EscapePath] | None = None, path_cap: int = DEFAULT_PATH_CAP) -> OmegaResult:
+                  paths: list[EscapePath] | None = None, path_cap: int = DEFAULT_PATH_CAP,
+                  on_progress: Callable[[int, int], None] | None = None) -> OmegaResult:
     """Ω-borders at Vp/Ve = ``ratio`` by ``method`` ("thesis" over ``paths_mode`` paths, or "fixedpoint")."""
     if not (ratio >= 0 and math.isfinite(ratio)):
         raise PeJaxError(f"the velocity ratio Vp/Ve must be a non-negative number, got {ratio}")
@@ -468,7 +475,7 @@ def compute_omega(geom: MapGeometry, ratio: float, method: str = "fixedpoint", p
             t0 = time.perf_counter()
             paths = enumerate_paths(geom, paths_mode, path_cap)
             timings["path enumeration"] = time.perf_counter() - t0
-        res = omega_per_path(geom, legs, ratio, paths)
+        res = omega_per_path(geom, legs, ratio, paths, on_progress=on_progress)
         res.paths = {"mode": paths_mode, **res.paths}
     elif method == "fixedpoint":
         res = omega_fixed_point(geom, legs, ratio)
