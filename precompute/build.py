@@ -122,6 +122,10 @@ class MapGeometry:
             "rvg_legs": [
                 {"from": u, "to": w, "leaves": d, "arrives": a} for (u, w), (d, a) in sorted(self.legs.items())
             ],
+            "threats": [
+                [[int(v), ("ccw", "cw")[d]] for v, d in zip(*np.nonzero(self.threats[j]))]
+                for j in range(self.num_regions)
+            ],
             "area": self.spec.polygon.area,
             "warnings": list(self.spec.warnings),
             "timings": self.timings,

@@ -115,40 +115,49 @@ class Geodesic:
     # ------------------------------------------------------------------------------------------
     # point ↔ segment
 
+    def _visible_to_segments(self, src: np.ndarray, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Straight-line distance from each source to the nearest point of each segment among the
+        candidates {end a, end b, foot of the perpendicular} that it sees (inf if none).
+        (P, 2), (S, 2), (S, 2) → distances (P, S), points (P, S, 2)."""
+        ab = B - A
+        L2 = np.maximum((ab * ab).sum(-1), 1e-300)
+        t = (((src[:, None, :] - A[None]) * ab[None]).sum(-1) / L2).clip(0, 1)  # (P, S)
+        foot = A[None] + t[..., None] * ab[None]
+        cands = np.stack([np.broadcast_to(A, foot.shape), np.broadcast_to(B, foot.shape), foot], axis=2)  # (P, S, 3, 2)
+        from_ = np.broadcast_to(src[:, None, None, :], cands.shape)
+        vis = self.visible(from_.reshape(-1, 2), cands.reshape(-1, 2)).reshape(cands.shape[:-1])
+        d = np.where(vis, np.linalg.norm(cands - from_, axis=-1), np.inf)
+        k = d.argmin(axis=-1)
+        return np.take_along_axis(d, k[..., None], axis=-1)[..., 0], np.take_along_axis(cands, k[..., None, None], axis=2)[:, :, 0]
+
     def to_segments(self, pts, seg_a, seg_b) -> tuple[np.ndarray, np.ndarray]:
         """d(p, segment) for every point and segment, with the nearest point of the segment.
 
         The nearest point x* of a segment is an end point or the foot of the perpendicular from the
         last bend w of the path (w ∈ {p} ∪ reflex vertices), so the distance is the minimum of
-        d(p, w) + |w − x| over those candidates x visible from w.
-        (P, 2), (S, 2), (S, 2) → distances (P, S), nearest points (P, S, 2).
+        d(p, w) + |w − x| over those candidates x visible from w. The reflex part is computed once
+        for all points. (P, 2), (S, 2), (S, 2) → distances (P, S), nearest points (P, S, 2).
         """
         pts = np.atleast_2d(np.asarray(pts, dtype=np.float64))
         A = np.atleast_2d(np.asarray(seg_a, dtype=np.float64))
         B = np.atleast_2d(np.asarray(seg_b, dtype=np.float64))
-        nP, nS, R = len(pts), len(A), len(self.xy)
-        # bends: the point itself (index 0) then the reflex vertices
-        bends = np.concatenate([pts[:, None, :], np.broadcast_to(self.xy, (nP, R, 2))], axis=1)  # (P, 1+R, 2)
-        d_bend = np.concatenate([np.zeros((nP, 1)), self.to_reflex(pts) if R else np.zeros((nP, 0))], axis=1)
-        ab = B - A  # (S, 2)
-        L2 = np.maximum((ab * ab).sum(-1), 1e-300)
-        t = (((bends[:, :, None, :] - A[None, None]) * ab[None, None]).sum(-1) / L2).clip(0, 1)  # (P, 1+R, S)
-        foot = A[None, None] + t[..., None] * ab[None, None]
-        cands = np.stack(
-            [np.broadcast_to(A, foot.shape), np.broadcast_to(B, foot.shape), foot], axis=3
-        )  # (P, 1+R, S, 3, 2)
-        src = np.broadcast_to(bends[:, :, None, None, :], cands.shape)
-        finite = np.isfinite(d_bend)[:, :, None, None] & np.ones(cands.shape[:-1], dtype=bool)
-        vis = np.zeros(cands.shape[:-1], dtype=bool)
-        if finite.any():
-            vis[finite] = self.visible(src[finite], cands[finite])
-        total = np.where(vis, d_bend[:, :, None, None] + np.linalg.norm(cands - src, axis=-1), np.inf)
-        flat = total.transpose(0, 2, 1, 3).reshape(nP, nS, -1)  # (P, S, (1+R)*3)
-        k = flat.argmin(axis=-1)
-        dist = np.take_along_axis(flat, k[..., None], axis=-1)[..., 0]
-        cflat = cands.transpose(0, 2, 1, 3, 4).reshape(nP, nS, -1, 2)
-        nearest = np.take_along_axis(cflat, k[..., None, None], axis=2)[:, :, 0]
-        return dist, nearest
+        dist, near = self._visible_to_segments(pts, A, B)
+        if len(self.xy):
+            d_w, x_w = self._visible_to_segments(self.xy, A, B)  # (R, S)
+            via = self.to_reflex(pts)[:, :, None] + d_w[None]  # (P, R, S)
+            k = via.argmin(axis=1)  # (P, S)
+            best = np.take_along_axis(via, k[:, None, :], axis=1)[:, 0]
+            better = best < dist
+            dist = np.where(better, best, dist)
+            near = np.where(better[..., None], x_w[k, np.arange(len(A))[None, :]], near)
+        return dist, near
+
+    def reflex_to_segments(self, seg_a, seg_b) -> np.ndarray:
+        """d(u, segment) for every reflex vertex u. (S, 2), (S, 2) → (R, S)."""
+        A = np.atleast_2d(np.asarray(seg_a, dtype=np.float64))
+        B = np.atleast_2d(np.asarray(seg_b, dtype=np.float64))
+        d_w, _ = self._visible_to_segments(self.xy, A, B)
+        return (self.D[:, :, None] + d_w[None]).min(axis=1)
 
     def to_segment(self, p, a, b) -> tuple[float, np.ndarray]:
         d, x = self.to_segments(np.asarray(p)[None], np.asarray(a)[None], np.asarray(b)[None])
