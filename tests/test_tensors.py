@@ -1,0 +1,58 @@
+"""MapTensors: contents agree with the geometry, files round-trip, stale and corrupt files are refused."""
+
+import numpy as np
+import pytest
+
+from helpers import geometry
+from precompute import omega as O
+from precompute import tensors as T
+
+
+@pytest.fixture(scope="module")
+def spike_tensors():
+    g = geometry("spike")
+    return g, T.build_tensors(g, O.compute_omega(g, 1.5))
+
+
+def test_half_planes_describe_the_regions(spike_tensors):
+    g, t = spike_tensors
+    hp = t.region_halfplanes
+    for j, r in enumerate(g.regions):
+        c = np.array(r.centroid.coords[0])
+        assert (hp[j, :, :2] @ c <= hp[j, :, 2]).all()
+        outside = c + 100.0
+        assert not (hp[j, :, :2] @ outside <= hp[j, :, 2]).all()
+
+
+def test_omega_from_reflex_matches_point_segment_geodesics(spike_tensors):
+    g, t = spike_tensors
+    res = O.compute_omega(g, 1.5)
+    for (v, d) in res.masks:
+        segs = res.segments((v, d))
+        a, b = np.array([s[0] for s in segs]), np.array([s[1] for s in segs])
+        for u in range(g.num_reflex):
+            dist, _ = g.geodesic.to_segments(g.reflex[u].xy[None], a, b)
+            assert t.omega_from_reflex[u, v, d] == pytest.approx(dist.min(), abs=1e-12)
+
+
+def test_round_trip_and_refusals(tmp_path, spike_tensors):
+    g, t = spike_tensors
+    p = tmp_path / "spike.npz"
+    T.save_tensors(p, t, {"map_sha256": g.spec.sha256, "vp": 1.5, "ve": 1.0})
+    back, meta = T.load_tensors(p, {"map_sha256": g.spec.sha256, "vp": 1.5, "ve": 1.0})
+    assert meta["format_version"] == T.FORMAT_VERSION
+    for f in ("mvg", "threats", "omega_mask", "omega_from_reflex"):
+        np.testing.assert_array_equal(getattr(back, f), getattr(t, f))
+    with pytest.raises(T.ArtifactError, match="stale.*vp"):
+        T.load_tensors(p, {"vp": 1.2})
+    with pytest.raises(T.ArtifactError, match="stale.*map_sha256"):
+        T.load_tensors(p, {"map_sha256": "0" * 64})
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(p.read_bytes()[:100])
+    with pytest.raises(T.ArtifactError, match="corrupt"):
+        T.load_tensors(bad)
+    with pytest.raises(T.ArtifactError, match="not found"):
+        T.load_tensors(tmp_path / "missing.npz")
+    np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
+    with pytest.raises(T.ArtifactError, match="metadata"):
+        T.load_tensors(tmp_path / "foreign.npz")
