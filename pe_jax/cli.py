@@ -38,14 +38,15 @@ def _build(spec, quiet: bool = False):
 
     from precompute.build import STAGES, build_geometry
 
-    if quiet:
+    console = _console()
+    if quiet or not console.is_terminal:  # no progress noise in pipes, logs and CI
         return build_geometry(spec)
     with Progress(
         SpinnerColumn(),
         TextColumn("[bold]{task.description}"),
         TextColumn("{task.completed}/{task.total} stages"),
         TimeElapsedColumn(),
-        console=_console(),
+        console=console,
         transient=True,
     ) as progress:
         task = progress.add_task(f"{spec.name}: geometry", total=len(STAGES))
@@ -124,16 +125,49 @@ def cmd_geodesic(args) -> int:
 
 
 def cmd_draw(args) -> int:
-    from sims.draw import draw_map
+    from sims.draw import draw_map, draw_omega, draw_steps, parse_path, parse_path_vertices
 
+    overlay = "--omega" if args.omega else "--steps" if args.steps is not None else None
+    if overlay is None:
+        extra = [f"--{n}" for n in ("vp", "ve", "method", "paths", "spacing") if getattr(args, n) is not None]
+        if extra:
+            raise PeJaxError(f"{', '.join(extra)} only apply with --omega or --steps PATH")
+    else:
+        missing = [f"--{n}" for n in ("vp", "ve") if getattr(args, n) is None]
+        if missing:
+            raise PeJaxError(f"{overlay} needs the speeds: add {' and '.join(missing)} (e.g. --vp 1.5 --ve 1)")
+        if args.mvg_of is not None:
+            raise PeJaxError(f"--mvg-of cannot be combined with {overlay} (both shade in green); "
+                             "draw them separately")
+        if args.steps is not None:
+            if args.method is not None or args.paths is not None:
+                raise PeJaxError("--method and --paths apply to --omega; --steps refines the one path it is "
+                                 "given (thesis Algorithms 1-3)")
+            parse_path_vertices(args.steps)  # syntax errors before the geometry is built
+        ratio = _speeds(args)
     spec = _load(args.map)
     out = Path(args.output)
     if out.exists() and not args.force:
         raise PeJaxError(f"{out} exists; pass --force to overwrite it")
     geom = _build(spec)
-    if args.mvg_of is not None and not (0 <= args.mvg_of < geom.num_regions):
-        raise PeJaxError(f"--mvg-of {args.mvg_of}: the map has regions 0..{geom.num_regions - 1}")
-    draw_map(geom, out, mvg_of=args.mvg_of, rvg=args.rvg, labels=args.labels)
+    if overlay is None:
+        if args.mvg_of is not None and not (0 <= args.mvg_of < geom.num_regions):
+            raise PeJaxError(f"--mvg-of {args.mvg_of}: the map has regions 0..{geom.num_regions - 1}")
+        draw_map(geom, out, mvg_of=args.mvg_of, rvg=args.rvg, labels=args.labels)
+    elif args.omega:
+        from precompute.omega import compute_omega
+
+        res = compute_omega(geom, ratio, args.method or "fixedpoint", args.paths or "tree", spacing=args.spacing)
+        draw_omega(res, out, rvg=args.rvg, labels=args.labels)
+        k = len(res.empty_states())
+        print(f"{spec.name}: Vp/Ve = {ratio:.6g}, method {res.method}: {k} of {len(res.masks)} Ω-borders empty",
+              file=sys.stderr)
+    else:
+        from precompute.omega import leg_distances
+
+        path = parse_path(geom, args.steps)
+        draw_steps(geom, path, leg_distances(geom, args.spacing), ratio, out, rvg=args.rvg, labels=args.labels)
+        print(f"{spec.name}: escape path {path} at Vp/Ve = {ratio:.6g}", file=sys.stderr)
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
@@ -151,8 +185,9 @@ def _omega(args, geom, ratio):
 
     from precompute.omega import compute_omega
 
+    console = _console()
     with Progress("[bold]Ω per path", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  console=_console(), transient=True, disable=args.json) as progress:
+                  console=console, transient=True, disable=args.json or not console.is_terminal) as progress:
         task = progress.add_task("paths", total=None)
 
         def on_progress(done: int, total: int) -> None:
@@ -249,13 +284,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help='print {"distance": d, "path": [[x, y], ...]}')
     p.set_defaults(func=cmd_geodesic)
 
-    p = sub.add_parser("draw", help="draw the map with its regions, reflex vertices, rays and RVG")
+    p = sub.add_parser("draw", help="draw the map with its regions, reflex vertices, rays and RVG; its "
+                                   "Ω-borders (--omega) or one path's refinement (--steps)")
     p.add_argument("map", metavar="MAP", help=map_help)
     p.add_argument("-o", "--output", required=True, metavar="FILE.png")
     p.add_argument("--mvg-of", type=int, metavar="REGION", help="shade the regions strongly visible from REGION")
     p.add_argument("--rvg", action="store_true", help="draw the reduced visibility graph")
     p.add_argument("--labels", action="store_true", help="number the regions and reflex vertices")
     p.add_argument("--force", action="store_true", help="overwrite FILE.png if it exists")
+    overlay = p.add_mutually_exclusive_group()
+    overlay.add_argument("--omega", action="store_true",
+                         help="overlay the Ω-borders at --vp/--ve in green (thesis Fig. 5.4); empty ones as a red x")
+    overlay.add_argument("--steps", metavar="PATH",
+                         help="draw the forward/backward refinement of one escape path at --vp/--ve (thesis "
+                              "Fig. 5.5): comma-separated reflex vertices, e.g. 1,0; repeat the first at the "
+                              "end for a cycle, e.g. 0,1,2,3,4,0")
+    p.add_argument("--vp", type=float, default=None, help="pursuer speed (with --omega or --steps)")
+    p.add_argument("--ve", type=float, default=None, help="evader speed (with --omega or --steps)")
+    p.add_argument("--method", choices=["thesis", "fixedpoint"], default=None,
+                   help="with --omega: thesis (per-path refinement, Algorithms 1-3) or fixedpoint (default)")
+    p.add_argument("--paths", default=None, metavar="tree|simple:H",
+                   help="with --omega --method thesis: escape paths, tree (default) or simple:H")
+    p.add_argument("--spacing", type=float, default=None, metavar="S",
+                   help="with --omega or --steps: sample spacing along the rays in map units "
+                        "(default: map scale / 200)")
     p.set_defaults(func=cmd_draw)
 
     def omega_options(p, speeds: bool):

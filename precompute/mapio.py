@@ -23,6 +23,8 @@ from precompute.errors import MapError
 from precompute.tolerances import Tolerances
 
 XY = tuple[float, float]
+#: Coordinates beyond this magnitude would overflow squared lengths and areas in float64.
+MAX_COORDINATE = 1e100
 
 
 @dataclass(frozen=True)
@@ -109,14 +111,18 @@ def load_map(path: str | Path) -> MapSpec:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise MapError(f"map file {p} is not UTF-8 text") from None
-    fmt = "wkt" if p.suffix.lower() == ".wkt" else None
+    suffix = p.suffix.lower()
+    fmt = "wkt" if suffix == ".wkt" else "geojson" if suffix in (".geojson", ".json") else None
     return parse_map(text, fmt=fmt, name=p.stem, source=str(p))
 
 
 def parse_map(text: str, fmt: str | None = None, name: str = "map", source: str = "<string>") -> MapSpec:
     """Parse map text; ``fmt`` is ``"geojson"``, ``"wkt"`` or None to detect it."""
     sha = hashlib.sha256(text.encode("utf-8")).hexdigest()
+    text = text.removeprefix("\ufeff")  # a UTF-8 byte-order mark is harmless
     stripped = text.lstrip()
+    if not stripped:
+        raise MapError("the map file is empty")
     if fmt is None:
         fmt = "geojson" if stripped.startswith("{") else "wkt"
     if fmt == "geojson":
@@ -142,8 +148,8 @@ def parse_map(text: str, fmt: str | None = None, name: str = "map", source: str 
         source=source,
         warnings=tuple(warnings),
     )
-    scenarios = tuple(_parse_scenario(s, i, spec) for i, s in enumerate(props.get("scenarios") or []))
-    forbidden = tuple(_parse_forbidden(e, i) for i, e in enumerate(props.get("forbidden_rvg_edges") or []))
+    scenarios = tuple(_parse_scenario(s, i, spec) for i, s in enumerate(_list_property(props, "scenarios")))
+    forbidden = tuple(_parse_forbidden(e, i) for i, e in enumerate(_list_property(props, "forbidden_rvg_edges")))
     names = [s.name for s in scenarios]
     if len(set(names)) != len(names):
         raise MapError(f"map '{name}': scenario names are not unique: {names}")
@@ -174,6 +180,8 @@ def _geojson_rings(text: str) -> tuple[list, dict]:
     kind = obj.get("type")
     if kind == "FeatureCollection":
         feats = obj.get("features") or []
+        if not isinstance(feats, list):
+            raise MapError("the FeatureCollection's 'features' must be a list")
         if len(feats) != 1:
             raise MapError(f"the FeatureCollection must hold exactly one Feature, it holds {len(feats)}")
         obj = feats[0]
@@ -194,6 +202,13 @@ def _geojson_rings(text: str) -> tuple[list, dict]:
     if not isinstance(coords, list) or not coords:
         raise MapError("the Polygon has no coordinates")
     return coords, props
+
+
+def _list_property(props: dict, key: str) -> list:
+    value = props.get(key) or []
+    if not isinstance(value, list):
+        raise MapError(f"the property '{key}' must be a list, got {type(value).__name__}")
+    return value
 
 
 def _wkt_rings(text: str) -> list:
@@ -221,20 +236,29 @@ def _as_ring_array(ring, label: str) -> np.ndarray:
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise MapError(f"{label}: vertex {i} has a non-finite coordinate ({arr[i, 0]}, {arr[i, 1]})")
+    huge = (np.abs(arr) > MAX_COORDINATE).any(axis=1)
+    if huge.any():
+        i = int(np.flatnonzero(huge)[0])
+        raise MapError(f"{label}: vertex {i} has a coordinate beyond ±{MAX_COORDINATE:g} "
+                       f"({arr[i, 0]:g}, {arr[i, 1]:g}); rescale the map")
     return arr
 
 
 def _parse_point(value, what: str) -> XY:
+    if not isinstance(value, (list, tuple)) or len(value) != 2 or any(isinstance(v, (str, bool)) for v in value):
+        raise MapError(f"{what} must be an [x, y] pair of numbers, got {value!r}")
     try:
         x, y = (float(v) for v in value)
     except (TypeError, ValueError):
-        raise MapError(f"{what} must be an [x, y] pair, got {value!r}") from None
+        raise MapError(f"{what} must be an [x, y] pair of numbers, got {value!r}") from None
     if not (math.isfinite(x) and math.isfinite(y)):
         raise MapError(f"{what} has a non-finite coordinate ({x}, {y})")
     return (x, y)
 
 
 def _parse_speed(value, what: str) -> float:
+    if isinstance(value, (str, bool)):
+        raise MapError(f"{what} must be a number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -300,6 +324,13 @@ def _clean_ring(ring: np.ndarray, label: str, tol: Tolerances, warnings: list[st
         keep.pop()
     if len(keep) < 3:
         raise MapError(f"{label} has fewer than 3 distinct vertices ({len(keep)})")
+    arr = np.asarray(keep)
+    if _line_dist(arr[0], arr[np.argmax(np.linalg.norm(arr - arr[0], axis=1))], arr.T).max() <= tol.length:
+        raise MapError(f"{label} has zero area: all its vertices lie on one line")
+    if not LinearRing(arr).is_simple:
+        where = shapely.get_coordinates(_self_nodes(LinearRing(arr)))
+        at = f" at ({_fmt(where[0])})" if len(where) else ""
+        raise MapError(f"{label} self-intersects or touches itself{at}")
     pts = list(keep)
     # collinear vertices: merge those lying on the segment between their neighbours
     changed = True
@@ -325,12 +356,14 @@ def _clean_ring(ring: np.ndarray, label: str, tol: Tolerances, warnings: list[st
     return out
 
 
-def _line_dist(a, c, b) -> float:
+def _line_dist(a, c, b):
+    """Distance of point(s) b — (2,) or (2, n) — from the line through a and c."""
     ac = c - a
     n = np.linalg.norm(ac)
+    bx, by = b[0] - a[0], b[1] - a[1]
     if n == 0:
-        return float(np.linalg.norm(b - a))
-    return float(abs(ac[0] * (b - a)[1] - ac[1] * (b - a)[0]) / n)
+        return np.hypot(bx, by)
+    return np.abs(ac[0] * by - ac[1] * bx) / n
 
 
 def _signed_area(ring: np.ndarray) -> float:
