@@ -1,5 +1,7 @@
 """Pictures of a map's geometry: free space W, reflex vertices, inflection rays, bitangents, the convex
-partition, the RVG and the MVG neighbourhood of a region (DESIGN §2, the thesis' Figs. 3.1–3.2).
+partition, the RVG and the MVG neighbourhood of a region (DESIGN §2, the thesis' Figs. 3.1–3.2); the
+Ω-borders at a speed ratio (:func:`draw_omega`, Fig. 5.4) and the forward/backward refinement of one
+escape path with its reach areas (:func:`draw_steps`, Fig. 5.5; DESIGN §4).
 
 Nothing here touches matplotlib's global state: figures are built with :class:`matplotlib.figure.Figure`
 and rendered by :class:`~matplotlib.backends.backend_agg.FigureCanvasAgg`, so importing this module
@@ -11,6 +13,7 @@ figure, sizes it to the map and writes the PNG.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -114,6 +117,7 @@ def plot_map(
     scenarios: bool = True,
     legend: bool = True,
     title: bool | str = True,
+    handles: list | None = None,
 ) -> Axes:
     """Draw the geometry of W onto ``ax`` and return it.
 
@@ -130,6 +134,11 @@ def plot_map(
 
     The Axes limits, equal aspect and title are set here; call this on a fresh Axes and overlay
     more artists afterwards (zorder ≥ 10 stays above everything drawn here).
+
+    Legend: with ``legend=True`` the map's entries go into a legend below the Axes at once. To add
+    an overlay's entries, pass a list as ``handles`` (the map's entries are appended to it) and
+    ``legend=False``, extend the list with the overlay's handles (e.g. :func:`plot_omega` returns
+    them) and call :func:`add_legend`. With both, the entries already in ``handles`` come first.
     """
     spec = geom.spec
     W = spec.polygon
@@ -149,7 +158,7 @@ def plot_map(
 
     ax.add_patch(PathPatch(_polygon_path(W), facecolor=STYLE["free"], edgecolor="none", zorder=0))
 
-    handles: list = []
+    handles = [] if handles is None else handles
     if mvg_of is not None:
         k = int(mvg_of)
         adj = [j for j in np.flatnonzero(geom.mvg_mat[k]) if j != k]
@@ -235,10 +244,18 @@ def plot_map(
         ax.set_title(text, fontsize=_chrome_fontsize(ax))
 
     if legend:
-        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.06 if _is_wide(ax) else -0.04),
-                  ncol=min(len(handles), 5 if _is_wide(ax) else 3), fontsize=_chrome_fontsize(ax) - 2,
-                  frameon=False, handlelength=2.6, columnspacing=1.5)
+        add_legend(ax, handles)
     return ax
+
+
+def add_legend(ax: Axes, handles: list, ncol: int | None = None):
+    """The legend of :func:`plot_map` (below the Axes, no frame) with the given entries."""
+    wide = _is_wide(ax)
+    if ncol is None:
+        ncol = 5 if wide else 3
+    return ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.06 if wide else -0.04),
+                     ncol=max(1, min(len(handles), ncol)), fontsize=_chrome_fontsize(ax) - 2,
+                     frameon=False, handlelength=2.6, columnspacing=1.5)
 
 
 def _chrome_fontsize(ax: Axes) -> float:
@@ -342,3 +359,529 @@ def draw_map(
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=DPI, bbox_inches="tight", pad_inches=0.08, format="png")
     return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Ω-borders (DESIGN §4; the thesis' Fig. 5.4) and the refinement of one escape path (Fig. 5.5)
+
+#: Ω pictures: kept parts of the prevention rays thick green, cut parts thin dashed green, empty
+#: borders a red × beside their reflex vertex, reach areas in light shades (one hue per source).
+OMEGA_STYLE = {
+    "kept": "#1a9641",
+    "cut": "#1a9641",
+    "cycle_back": "#00441b",  # Ω_{n+1} of a cycle, drawn over Ω_1 on the same ray
+    "empty": "#d7191c",
+    "path": STYLE["rvg"],
+    "reach": ("#6baed6", "#fd8d3c", "#9e9ac8", "#f768a1", "#74c476", "#bcbd22"),
+}
+#: Reach areas are evaluated on a grid of about this many points along the map's longer side.
+REACH_GRID = 160
+
+
+def _mask_runs(mask: np.ndarray, xy: np.ndarray) -> list[np.ndarray]:
+    """Maximal runs of kept samples as (2, 2) [first, last] arrays (a lone sample: zero length)."""
+    idx = np.flatnonzero(mask)
+    if len(idx) == 0:
+        return []
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+    ends = np.concatenate([idx[breaks], [idx[-1]]])
+    return [np.array([xy[a], xy[b]]) for a, b in zip(starts, ends)]
+
+
+def _offset(ax: Axes, dx_pt: float, dy_pt: float):
+    """ax.transData shifted by (dx, dy) typographic points: offsets that survive layout changes."""
+    from matplotlib.transforms import offset_copy
+
+    return offset_copy(ax.transData, fig=ax.figure, x=dx_pt, y=dy_pt, units="points")
+
+
+def _draw_border(ax: Axes, runs: list[np.ndarray], colour: str, lw: float, ms: float, zorder: float) -> None:
+    """Kept runs as thick lines, lone samples as dots (below the reflex-vertex dots, zorder 7, so a
+    border that shrank to its reflex vertex reads as a green disc around the red dot)."""
+    lines = [r for r in runs if np.linalg.norm(r[1] - r[0]) > 0]
+    dots = np.array([r[0] for r in runs if np.linalg.norm(r[1] - r[0]) == 0]).reshape(-1, 2)
+    if lines:
+        ax.add_collection(LineCollection(lines, colors=colour, linewidths=lw, capstyle="round", zorder=zorder))
+    if len(dots):
+        ax.plot(dots[:, 0], dots[:, 1], "o", color=colour, ms=ms, mec="white", mew=0.6, ls="", zorder=zorder + 0.1)
+
+
+def _mark_empty(ax: Axes, ray, colour: str = OMEGA_STYLE["empty"]) -> None:
+    """A red × on the prevention ray 9 pt from its reflex vertex (so the two directions of one vertex
+    get two distinct marks)."""
+    d = ray.direction
+    ax.plot([ray.start[0]], [ray.start[1]], "x", color=colour, ms=9, mew=2.4, ls="", zorder=11,
+            transform=_offset(ax, 9 * d[0], 9 * d[1]))
+
+
+class _RayLabels:
+    """Labels beside rays, placed greedily so they do not overlap: each goes to the first of a few
+    spots along its ray (either side, its box just clear of the ray) whose box misses the boxes
+    placed so far and the reflex vertices with their numbers."""
+
+    SPOTS = (0.6, 0.42, 0.78, 0.28, 0.9, 0.5, 0.7, 0.35)
+
+    def __init__(self, ax: Axes, geom: MapGeometry | None = None):
+        self.ax = ax
+        self.ppu = _points_per_unit(ax)
+        self.boxes: list[tuple[float, float, float, float]] = []  # centre x, y, half width, half height (pt)
+        if geom is not None:  # keep clear of the reflex vertices and their numbers (:func:`_label_reflex`)
+            off = 6 if geom.num_regions > 60 else 8
+            for v in geom.reflex:
+                c = v.xy * self.ppu
+                self.boxes.append((c[0], c[1], 4.0, 4.0))
+                d = v.e_a + v.e_b
+                nrm = np.linalg.norm(d)
+                d = d / nrm if nrm > 1e-12 else np.array([-v.e_a[1], v.e_a[0]])
+                self.boxes.append((c[0] + off * d[0], c[1] + off * d[1], 5.0, 5.0))
+
+    def add(self, ray, text: str, colour: str, fontsize: float, chars: int | None = None) -> None:
+        n = np.array([-ray.direction[1], ray.direction[0]])
+        hw = 0.31 * fontsize * (len(text) if chars is None else chars) + 2
+        hh = 0.65 * fontsize + 1
+        gap = 3.0 + abs(n[0]) * hw + abs(n[1]) * hh  # the box just clears a thick line on the ray
+        best = None
+        for t in self.SPOTS:
+            for side in (1.0, -1.0):
+                p = ray.start + t * (ray.end - ray.start)
+                c = p * self.ppu + side * gap * n
+                if all(abs(c[0] - x) >= hw + w or abs(c[1] - y) >= hh + h for x, y, w, h in self.boxes):
+                    best = (p, side)
+                    break
+            if best is not None:
+                break
+        if best is None:
+            best = (ray.start + self.SPOTS[0] * (ray.end - ray.start), 1.0)
+        p, side = best
+        c = p * self.ppu + side * gap * n
+        self.boxes.append((c[0], c[1], hw, hh))
+        self.ax.annotate(text, xy=p, xytext=(side * gap * n[0], side * gap * n[1]), textcoords="offset points",
+                         fontsize=fontsize, color=colour, ha="center", va="center", zorder=12,
+                         bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.75))
+
+
+def _plot_cut_rays(ax: Axes, rays) -> None:
+    ax.add_collection(LineCollection([np.stack([r.start, r.end]) for r in rays], colors=OMEGA_STYLE["cut"],
+                                     linewidths=1.0, linestyles=(0, (3, 2)), alpha=0.75, zorder=6.4))
+
+
+def _omega_handles(lw: float, empty: int, single: bool, kept: str = "Ω-border (kept part of the prevention ray)",
+                   cut: str = "prevention ray, cut part") -> list:
+    h = [
+        Line2D([], [], color=OMEGA_STYLE["kept"], lw=lw, solid_capstyle="round", label=kept),
+        Line2D([], [], color=OMEGA_STYLE["cut"], lw=1.0, ls=(0, (3, 2)), alpha=0.75, label=cut),
+    ]
+    if single:
+        h.append(Line2D([], [], marker="o", ls="", color=OMEGA_STYLE["kept"], ms=7, mec="white",
+                        label="Ω-border of one point"))
+    if empty:
+        h.append(Line2D([], [], marker="x", ls="", color=OMEGA_STYLE["empty"], ms=8, mew=2.2,
+                        label=f"empty Ω-border ({empty}): evader wins from any start"))
+    return h
+
+
+def plot_omega(ax: Axes, result, *, state_labels: bool = True) -> list:
+    """Overlay the Ω-borders of ``result`` (:class:`precompute.omega.OmegaResult`) on a map drawn by
+    :func:`plot_map` on ``ax``; return the legend handles (pass them to :func:`add_legend`).
+
+    Every prevention ray is drawn thin, dashed and faint; the kept runs of samples over it thick
+    green (a run of one sample as a green dot); an empty border as a red × on its ray just beside
+    its reflex vertex. ``state_labels`` writes "v ccw" / "v cw" beside each ray.
+    """
+    from precompute.omega import DIR_NAMES, state_ray_index
+
+    geom = result.geom
+    dense = geom.num_regions > 60
+    lw = 2.0 if dense else 3.4
+    ms = 6 if dense else 9
+    fs = 5 if dense else 7
+    states = sorted(result.masks)
+    rays = [geom.rays[state_ray_index(s)] for s in states]
+    _plot_cut_rays(ax, rays)
+    placer = _RayLabels(ax, geom)
+    single = False
+    for s, ray in zip(states, rays):
+        runs = result.segments(s)
+        single |= any(np.linalg.norm(r[1] - r[0]) == 0 for r in runs)
+        _draw_border(ax, runs, OMEGA_STYLE["kept"], lw, ms, 6.5)
+        if not runs:
+            _mark_empty(ax, ray)
+        if state_labels:
+            placer.add(ray, f"{s[0]} {DIR_NAMES[s[1]]}", "#00441b", fs)
+    return _omega_handles(lw, len(result.empty_states()), single)
+
+
+def omega_title(result) -> str:
+    geom = result.geom
+    n = len(result.masks)
+    k = len(result.empty_states())
+    how = f"method {result.method}"
+    if result.method == "thesis" and "mode" in result.paths:
+        how += f" (paths {result.paths['mode']}, {_n(result.paths.get('total', 0), 'path')})"
+    text = (f"{geom.spec.name}: Ω-borders at Vp/Ve = {result.ratio:.4g}, {how}, spacing {result.legs.spacing:.3g}\n"
+            f"{k} of {n} Ω-borders empty")
+    if k:
+        text += ": the evader escapes from any start (thesis §5.3)"
+    if result.cap_hit:
+        text += " — iteration cap hit"
+    return text
+
+
+def _new_figure(geom: MapGeometry, ax: Axes | None) -> tuple[Figure, Axes]:
+    if ax is not None:
+        return ax.figure, ax
+    fig = Figure(figsize=figure_size(geom), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig, fig.add_axes((0.0, 0.0, 1.0, 1.0))
+
+
+def _save(fig: Figure, out_path: str | Path) -> Path:
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=DPI, bbox_inches="tight", pad_inches=0.08, format="png")
+    return out
+
+
+def draw_omega(result, out_path: str | Path, *, rvg: bool = False, labels: bool = False,
+               ax: Axes | None = None) -> Path:
+    """The map of ``result.geom`` (no inflection rays, no scenario markers; reflex vertices
+    numbered) with :func:`plot_omega` on top, titled with Vp/Ve, the method and how many borders are
+    empty; written as a PNG like :func:`draw_map`."""
+    geom = result.geom
+    fig, ax = _new_figure(geom, ax)
+    handles: list = []
+    plot_map(ax, geom, rvg=rvg, labels=labels, rays=False, bitangent_extensions=False, scenarios=False,
+             legend=False, title=omega_title(result), handles=handles)
+    if not labels:
+        _label_reflex(ax, geom, geom.num_regions > 60)
+    handles += plot_omega(ax, result)
+    add_legend(ax, handles)
+    return _save(fig, out_path)
+
+
+# -- one path, step by step --------------------------------------------------------------------
+
+
+def parse_path_vertices(text: str) -> list[int]:
+    """``"1,0"`` → [1, 0]; a clear error for anything else."""
+    parts = [t.strip() for t in str(text).split(",")]
+    try:
+        verts = [int(t) for t in parts]
+    except ValueError:
+        raise PeJaxError(f"--steps {text!r}: give reflex vertex indices separated by commas, e.g. 1,0 "
+                         "(end with the first vertex again for a cycle, e.g. 0,1,2,0)") from None
+    if len(verts) < 2:
+        raise PeJaxError(f"--steps {text}: give at least two reflex vertices; a one-vertex path has "
+                         "nothing to refine")
+    return verts
+
+
+def parse_path(geom: MapGeometry, text: str):
+    """The escape path named by comma-separated reflex vertex indices (DESIGN §3).
+
+    Directions follow from the taut legs: the first vertex is rounded in the first leg's departure
+    direction, every later one in its arrival direction. A trailing repeat of the first vertex
+    (``0,1,2,3,4,0``) makes a cycle. Raises :class:`PeJaxError` for an unknown vertex, consecutive
+    vertices not joined by an RVG edge (after the map's ``forbidden_rvg_edges``), or a vertex the
+    path does not round in one direction (arrival ≠ departure).
+    """
+    from precompute.omega import DIR_INDEX, EscapePath
+
+    verts = parse_path_vertices(text)
+    spec = f"--steps {','.join(map(str, verts))}"
+    n = geom.num_reflex
+    for v in verts:
+        if not (0 <= v < n):
+            have = f"0..{n - 1}" if n else "none"
+            raise PeJaxError(f"{spec}: {v} is not a reflex vertex of '{geom.spec.name}' (it has {have}; "
+                             "pe-jax draw MAP --labels numbers them)")
+    cycle = len(verts) > 2 and verts[-1] == verts[0]
+    legs = []
+    for u, w in zip(verts, verts[1:]):
+        if u == w:
+            raise PeJaxError(f"{spec}: vertex {u} follows itself; consecutive vertices must be joined by an RVG edge")
+        if not geom.rvg.has_edge(u, w):
+            nb = sorted(geom.rvg.neighbors(u))
+            raise PeJaxError(f"{spec}: reflex vertices {u} and {w} are not joined by an RVG edge "
+                             f"(RVG neighbours of {u}: {', '.join(map(str, nb)) or 'none'})")
+        dep, arr = geom.legs[(u, w)]
+        if dep is None or arr is None:
+            raise PeJaxError(f"{spec}: the RVG edge {u}→{w} is not taut at {u if dep is None else w}")
+        legs.append((u, w, dep, arr))
+    for (u, w, _, arr), (_, x, dep, _) in zip(legs, legs[1:]):
+        if arr != dep:
+            raise PeJaxError(f"{spec}: the path does not round vertex {w} in one direction: the leg {u}→{w} "
+                             f"arrives {arr} but {w}→{x} leaves {dep} (an escape path must be taut, DESIGN §3)")
+    if cycle:
+        u, w, _, arr = legs[-1]
+        dep0 = legs[0][2]
+        if arr != dep0:
+            raise PeJaxError(f"{spec}: the cycle does not close tautly at vertex {w}: the leg {u}→{w} arrives "
+                             f"{arr} but the path leaves {w} {dep0}")
+    states = [(verts[0], DIR_INDEX[legs[0][2]])] + [(w, DIR_INDEX[arr]) for _, w, _, arr in legs]
+    if cycle:
+        states = states[:-1]
+    return EscapePath(tuple(states), cycle=cycle)
+
+
+def _sub(k: int) -> str:
+    return rf"$\Omega_{{{k}}}$"
+
+
+@dataclass
+class RefinementPanel:
+    """One picture of the refinement: the masks (one per path position) and the reach areas drawn,
+    each (source position, source mask, radius, label)."""
+
+    title: str
+    masks: list
+    reach: list
+
+
+def refinement_panels(path, legs, ratio: float, tol: float,
+                      per_step: bool | None = None) -> tuple[list[RefinementPanel], object]:
+    """The panels of :func:`draw_steps` and the :class:`~precompute.omega.PathRefinement`.
+
+    Positions 0..m−1 are the path's states (a cycle repeats its first at the end). With
+    ``per_step`` (default: an open path of at most 3 vertices) one panel per forward and per
+    backward step, from :func:`~precompute.omega.refine_path`'s forward and final masks (a forward
+    step i changes only Ω_{i+1}, to its forward value; a backward step only Ω_{i−1}, to its final
+    value). Otherwise two panels: after the forward pass, with the reach areas that cut it, and
+    after the backward pass, with the reach areas of the backward steps.
+    """
+    from precompute.omega import refine_path
+
+    ref = refine_path(path, legs, ratio, tol)
+    states = list(path.states) + ([path.states[0]] if path.cycle else [])
+    m = len(states)
+    d = [legs.vertex_distance[(states[i][0], states[i + 1][0])] for i in range(m - 1)]
+    r = [x * ratio for x in d]
+    fwd, fin = ref.forward, ref.final
+    full = [np.ones(len(x), dtype=bool) for x in fwd]
+
+    if per_step is None:
+        per_step = not path.cycle and m <= 3
+
+    def rlabel(src: int, i: int) -> str:
+        if not per_step:  # several areas per panel: short labels (the suptitle gives r_i's formula)
+            return f"Reach({_sub(src + 1)}, $r_{{{i + 1}}}$ = {r[i]:.3g})"
+        return (f"Reach({_sub(src + 1)}, $r_{{{i + 1}}}$ = d({states[i][0]}, {states[i + 1][0]})·Vp/Ve"
+                f" = {d[i]:.3g}·{ratio:.3g} = {r[i]:.3g})")
+
+    panels = []
+    if per_step and not path.cycle:
+        for i in range(m - 1):
+            masks = fwd[: i + 2] + full[i + 2 :]
+            panels.append(RefinementPanel(
+                f"forward step {i + 1}: {_sub(i + 2)} ← {_sub(i + 2)} ∩ Reach({_sub(i + 1)}, $r_{{{i + 1}}}$)",
+                masks, [(i, fwd[i], r[i], rlabel(i, i))]))
+        for i in range(m - 1, 0, -1):
+            masks = fwd[: i - 1] + fin[i - 1 :]
+            panels.append(RefinementPanel(
+                f"backward step {m - i}: {_sub(i)} ← {_sub(i)} ∩ Reach({_sub(i + 1)}, $r_{{{i}}}$)",
+                masks, [(i, fin[i], r[i - 1], rlabel(i, i - 1))]))
+    else:
+        panels.append(RefinementPanel(
+            "after the forward pass" + (" (first round)" if path.cycle else "")
+            + f": {_sub('i+1')} ← {_sub('i+1')} ∩ Reach({_sub('i')}, $r_i$)",
+            fwd, [(i, fwd[i], r[i], rlabel(i, i)) for i in range(m - 1)]))
+        rounds = f" (round {ref.iterations}{', cap hit' if ref.cap_hit else ''})" if path.cycle else ""
+        panels.append(RefinementPanel(
+            f"after the backward pass{rounds}: {_sub('i-1')} ← {_sub('i-1')} ∩ Reach({_sub('i')}, $r_{{i-1}}$)",
+            fin, [(i + 1, fin[i + 1], r[i], rlabel(i + 1, i)) for i in range(m - 1)]))
+    return panels, ref
+
+
+def _reach_grid(geom: MapGeometry, n: int = REACH_GRID) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A square grid over the map's bounding box, about ``n`` points along its longer side, and
+    which points lie in W. → X (ny, nx), Y (ny, nx), inside (ny, nx) bool."""
+    x0, y0, x1, y1 = geom.spec.polygon.bounds
+    h = max(x1 - x0, y1 - y0) / (n - 1)
+    xs = np.arange(x0, x1 + 0.5 * h, h)
+    ys = np.arange(y0, y1 + 0.5 * h, h)
+    X, Y = np.meshgrid(xs, ys)
+    inside = shapely.contains_xy(geom.spec.polygon, X, Y) | shapely.intersects_xy(geom.spec.polygon.boundary, X, Y)
+    return X, Y, inside
+
+
+def _euclid_to_segments(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Straight-line distance from each point to the nearest of the segments A[k]B[k]. → (P,)."""
+    ab = B - A
+    L2 = np.maximum((ab * ab).sum(-1), 1e-300)
+    t = (((P[:, None] - A[None]) * ab[None]).sum(-1) / L2).clip(0, 1)
+    return np.linalg.norm(P[:, None] - (A[None] + t[..., None] * ab[None]), axis=-1).min(axis=1)
+
+
+def reach_field(geom: MapGeometry, runs: list[np.ndarray], radius: float, X: np.ndarray, Y: np.ndarray,
+                inside: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """Geodesic distance from each grid point in W to the nearest kept run (as a segment), where
+    it can be ≤ ``radius``; elsewhere the straight-line distance (a lower bound, already > radius).
+
+    Points outside W get the value of an inside neighbour, so a contour at ``radius`` clipped to
+    W reaches the walls. The runs are treated as segments (:meth:`Geodesic.to_segments`), which
+    is at most half a sample spacing more generous than the samples the masks are computed on.
+    """
+    F = np.full(X.shape, np.inf)
+    if runs:
+        A = np.array([s[0] for s in runs])
+        B = np.array([s[1] for s in runs])
+        pts = np.column_stack([X[inside], Y[inside]])
+        eu = _euclid_to_segments(pts, A, B)
+        val = eu.copy()
+        cand = np.flatnonzero(eu <= radius * (1 + 1e-9) + 1e-12)
+        for k in range(0, len(cand), chunk):
+            idx = cand[k : k + chunk]
+            val[idx] = geom.geodesic.to_segments(pts[idx], A, B)[0].min(axis=1)
+        F[inside] = val
+    # extend to the grid points just outside W (two rings are enough for the clipped contour)
+    known = inside.copy()
+    big = 2.0 * radius + geom.spec.tol.scale
+    F = np.where(np.isfinite(F), F, big)
+    for _ in range(2):
+        acc = np.zeros_like(F)
+        cnt = np.zeros_like(F)
+        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            src_known = np.roll(known, (dy, dx), axis=(0, 1))
+            src_val = np.roll(F, (dy, dx), axis=(0, 1))
+            acc += np.where(src_known, src_val, 0.0)
+            cnt += src_known
+        fill = ~known & (cnt > 0)
+        F[fill] = acc[fill] / cnt[fill]
+        known |= fill
+    return F
+
+
+def _plot_reach(ax: Axes, X, Y, F, radius: float, colour: str, clip: MplPath) -> None:
+    clip_patch = PathPatch(clip, transform=ax.transData, facecolor="none", edgecolor="none")
+    if not (F <= radius).any():
+        return
+    cs = ax.contourf(X, Y, F, levels=[-1.0, radius], colors=[colour], alpha=0.35, zorder=1.5)
+    cl = ax.contour(X, Y, F, levels=[radius], colors=[colour], linewidths=1.0, zorder=1.6)
+    cs.set_clip_path(clip_patch)
+    cl.set_clip_path(clip_patch)
+
+
+def _plot_path(ax: Axes, geom: MapGeometry, verts: list[int]) -> None:
+    from matplotlib.patches import FancyArrowPatch
+
+    for u, w in zip(verts, verts[1:]):
+        ax.add_patch(FancyArrowPatch(geom.reflex[u].xy, geom.reflex[w].xy, arrowstyle="-|>", mutation_scale=14,
+                                     lw=2.2, color=OMEGA_STYLE["path"], alpha=0.65, shrinkA=5, shrinkB=5, zorder=4))
+
+
+def plot_refinement_panel(ax: Axes, geom: MapGeometry, path, legs, panel: RefinementPanel, X, Y, inside,
+                          *, rvg: bool = False, labels: bool = False) -> list:
+    """One panel of :func:`draw_steps` on ``ax``; returns its legend handles."""
+    from precompute.omega import DIR_NAMES, state_ray_index
+
+    plot_map(ax, geom, rvg=rvg, labels=labels, rays=False, bitangent_extensions=False, scenarios=False,
+             legend=False, title=panel.title)
+    handles: list = []
+    if not labels:
+        _label_reflex(ax, geom, geom.num_regions > 60)
+    states = list(path.states) + ([path.states[0]] if path.cycle else [])
+    m = len(states)
+    verts = [v for v, _ in states]
+    clip = _polygon_path(geom.spec.polygon)
+    reach_h = []
+    for src, mask, radius, label in panel.reach:
+        # one hue per source Ω_i; a cycle's Ω_{n+1} takes Ω_1's (same state, same ray)
+        k = src % (m - 1) if path.cycle else src
+        colour = OMEGA_STYLE["reach"][k % len(OMEGA_STYLE["reach"])]
+        runs = _mask_runs(mask, legs.samples[state_ray_index(states[src])])
+        F = reach_field(geom, runs, radius, X, Y, inside)
+        _plot_reach(ax, X, Y, F, radius, colour, clip)
+        reach_h.append(Patch(facecolor=colour, alpha=0.45, edgecolor=colour,
+                             label=label if runs else label + f": {_sub(src + 1)} is empty"))
+    _plot_path(ax, geom, verts)
+    rays = [geom.rays[state_ray_index(s)] for s in states]
+    _plot_cut_rays(ax, rays)
+    placer = _RayLabels(ax, geom)
+    single = False
+    for i, (s, ray) in enumerate(zip(states, rays)):
+        back = path.cycle and i == m - 1
+        runs = _mask_runs(panel.masks[i], legs.samples[state_ray_index(s)])
+        single |= any(np.linalg.norm(r[1] - r[0]) == 0 for r in runs)
+        if back:
+            _draw_border(ax, runs, OMEGA_STYLE["cycle_back"], 1.4, 5, 6.55)
+        else:
+            _draw_border(ax, runs, OMEGA_STYLE["kept"], 3.4, 9, 6.5)
+            text = f"{_sub(i + 1)}{' = ' + _sub(m) if path.cycle and i == 0 else ''}  {s[0]} {DIR_NAMES[s[1]]}"
+            placer.add(ray, text, "#00441b", 8, chars=(11 if path.cycle and i == 0 else 7) + len(str(s[0])))
+        if not runs and not back:
+            _mark_empty(ax, ray)
+    handles.append(Line2D([], [], color=OMEGA_STYLE["path"], lw=2.2, alpha=0.65, marker=">", ms=5,
+                          label="escape path (RVG legs)"))
+    handles += _omega_handles(3.4, 0, single, kept=f"{_sub('i')}: current mask (kept samples)",
+                              cut="prevention ray of the path, cut part")
+    if path.cycle:
+        handles.append(Line2D([], [], color=OMEGA_STYLE["cycle_back"], lw=1.4,
+                              label=f"{_sub(m)} (back at {states[0][0]}, on the ray of {_sub(1)})"))
+    if any(not panel.masks[i].any() for i in range(m - 1 if path.cycle else m)):
+        handles.append(Line2D([], [], marker="x", ls="", color=OMEGA_STYLE["empty"], ms=8, mew=2.2,
+                              label="empty mask"))
+    return handles + reach_h
+
+
+def _legend_ncol(labels: list[str], fontsize: float, width_pt: float, most: int = 3) -> int:
+    """The most columns (≤ ``most``) whose column-major legend fits in ``width_pt``."""
+    import re
+
+    def length(t: str) -> float:  # rough rendered width in points
+        t = re.sub(r"\\Omega_\{([^}]*)\}", r"O\1", t)
+        t = re.sub(r"[${}\\]|_", "", t)
+        return 0.58 * fontsize * len(t) + (2.4 + 0.8 + 1.2) * fontsize
+
+    for ncol in range(most, 1, -1):
+        rows, large = divmod(len(labels), ncol)  # matplotlib's split: the first `large` columns get one more
+        cols, k = [], 0
+        for c in range(ncol):
+            n = rows + (c < large)
+            cols.append(labels[k : k + n])
+            k += n
+        if sum(max((length(t) for t in c), default=0.0) for c in cols) <= width_pt:
+            return ncol
+    return 1
+
+
+def draw_steps(geom: MapGeometry, path, legs, ratio: float, out_path: str | Path, *,
+               rvg: bool = False, labels: bool = False, per_step: bool | None = None) -> Path:
+    """The forward/backward refinement of one escape path (thesis Algorithms 1–3, Fig. 5.5): a
+    figure of :func:`refinement_panels`, each showing the path's prevention rays, the current masks
+    in green and the reach areas Reach(Ω_i, r_i) shaded; written as a PNG."""
+    from precompute.omega import REACH_TOL
+
+    tol = REACH_TOL * geom.spec.tol.scale
+    panels, ref = refinement_panels(path, legs, ratio, tol, per_step=per_step)
+    X, Y, inside = _reach_grid(geom)
+    w, h = figure_size(geom)
+    k = len(panels)
+    wide = w > 1.6 * h
+    cols = 1 if wide else min(k, 2)
+    rows = math.ceil(k / cols)
+    scale = 0.62
+    entries = 5 + len(panels[0].reach) + path.cycle
+    legend_in = 0.3 + 0.17 * math.ceil(entries / max(1, min(3, int(w * scale / 2.2))))
+    fig = Figure(figsize=(cols * w * scale, rows * (0.95 * h * scale + legend_in + 0.3) + 0.3), dpi=DPI,
+                 layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    for ax, panel in zip(axes, panels):
+        hs = plot_refinement_panel(ax, geom, path, legs, panel, X, Y, inside, rvg=rvg, labels=labels)
+        ncol = _legend_ncol([h.get_label() for h in hs], 7, w * scale * 72)
+        ax.legend(handles=hs, loc="upper center", bbox_to_anchor=(0.5, -0.05), ncol=ncol, fontsize=7,
+                  frameon=False, handlelength=2.4, columnspacing=1.2)
+    for ax in axes[len(panels):]:
+        ax.set_visible(False)
+    fin = ref.final
+    states = list(path.states)
+    empty = [i for i in range(len(states)) if not fin[i].any()]
+    v0, d0 = states[0][0], ("ccw", "cw")[states[0][1]]
+    verdict = (f"{_sub(1)} keeps {int(fin[0].sum())} of the {len(fin[0])} samples of the prevention ray of ({v0}, {d0})"
+               if fin[0].any() else f"{_sub(1)} is empty: this path alone empties Ω({v0}, {d0})")
+    fig.suptitle(f"{geom.spec.name}: refinement of the escape path {path} at Vp/Ve = {ratio:.4g} "
+                 f"(spacing {legs.spacing:.3g}), $r_i$ = d($v_i$, $v_{{i+1}}$)·Vp/Ve\n{verdict}"
+                 + (f"; {len(empty)} empty mask(s)" if len(empty) > (0 if fin[0].any() else 1) else ""),
+                 fontsize=10)
+    return _save(fig, out_path)
