@@ -204,8 +204,19 @@ def cmd_omega(args) -> int:
     geom = _build(spec, quiet=args.json)
     res = _omega(args, geom, ratio)
     res.timings = {**{f"geometry: {k}": v for k, v in geom.timings.items()}, **res.timings}
+    comparison = None
+    if args.compare:
+        from precompute.omega import compare_borders, compute_omega
+
+        other = "thesis" if res.method == "fixedpoint" else "fixedpoint"
+        alt = compute_omega(geom, ratio, other, args.paths, legs=res.legs)
+        fp, th = (res, alt) if res.method == "fixedpoint" else (alt, res)
+        comparison = compare_borders(fp, th)
     if args.json:
-        json.dump(res.to_json(), sys.stdout)
+        out = res.to_json()
+        if comparison is not None:
+            out["comparison"] = {"inner": "fixedpoint", "outer": "thesis", "paths": args.paths, "states": comparison}
+        json.dump(out, sys.stdout)
         sys.stdout.write("\n")
         return 0
     from rich.console import Console
@@ -228,6 +239,14 @@ def cmd_omega(args) -> int:
     if empty:
         out.print(f"[red]{len(empty)} empty Ω-border(s): the evader escapes from any start (thesis §5.3)[/red]")
     out.print("time: " + ", ".join(f"{k} {v:.3f} s" for k, v in res.timings.items()))
+    if comparison is not None:
+        differ = [r for r in comparison if r["only_in_outer"] or r["only_in_inner"]]
+        out.print(f"fixed point vs thesis ({args.paths}): {len(differ)} of {len(comparison)} borders differ")
+        for r in differ:
+            where = " at " + "–".join(f"({x:.4g}, {y:.4g})" for x, y in r["where"]) if r["where"] else ""
+            out.print(f"  {r['vertex']}({r['direction']}): thesis keeps {r['only_in_outer']} more samples "
+                      f"({r['length_difference']:.4g} map units){where}"
+                      + (f", fixed point keeps {r['only_in_inner']} the thesis drops" if r["only_in_inner"] else ""))
     return 0
 
 
@@ -327,6 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("omega", help="Ω-borders at a speed pair: per (vertex, direction) the part of its prevention ray")
     omega_options(p, speeds=True)
+    p.add_argument("--compare", action="store_true",
+                   help="also run the other method and report per (v, δ) where the fixed point and the thesis differ")
     p.set_defaults(func=cmd_omega)
 
     p = sub.add_parser("critical-ratio", help="least Vp/Ve at which no Ω-border is empty (bisection)")

@@ -140,3 +140,23 @@ def test_bad_modes_are_refused():
         O.compute_omega(g, 1.0, "magic")
     with pytest.raises(PeJaxError):
         O.leg_distances(g, spacing=0)
+
+
+def test_omega_cli_json_and_compare(capsys):
+    import json
+
+    from pe_jax.cli import main
+
+    assert main(["omega", "spike", "--vp", "1.5", "--ve", "1", "--json", "--compare", "--spacing", "0.01"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {"borders", "paths", "iterations", "timings", "comparison"} <= set(out)
+    by_state = {(b["vertex"], b["direction"]): b for b in out["borders"]}
+    a = next(b for b in out["borders"] if b["vertex_xy"] == [-1.0, 4.0] and b["direction"] == "ccw")
+    assert a["segments"] == [[[-1.0, 4.0], [-2.0, 4.0]]] and not a["empty"]
+    assert len(by_state) == 4
+    assert all(r["only_in_inner"] == 0 for r in out["comparison"]["states"])
+    assert main(["critical-ratio", "pillar5", "--json", "--resolution", "0.01"]) == 0
+    c = json.loads(capsys.readouterr().out)
+    assert abs(c["critical_ratio"] - 1.0) <= 0.01 and c["collapsing_below"]
+    assert main(["omega", "office58", "--vp", "1", "--ve", "1", "--method", "thesis"]) == 2
+    assert "tree RVG" in capsys.readouterr().err
