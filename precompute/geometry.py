@@ -233,9 +233,8 @@ def bitangents(spec: MapSpec, reflex: list[ReflexVertex], edges: np.ndarray, gro
         i, j = int(ii[k]), int(jj[k])
         vi, vj = reflex[i], reflex[j]
         dij = d[k]
-        is_edge = vi.ring == vj.ring and (
-            np.allclose(vi.next_xy, vj.xy) or np.allclose(vi.prev_xy, vj.xy)
-        )
+        ring_len = len(spec.rings[vi.ring])
+        is_edge = vi.ring == vj.ring and (vi.ring_index - vj.ring_index) % ring_len in (1, ring_len - 1)
         exts = []
         for v, dirn in ((vi, -dij), (vj, dij)):
             if _along_boundary(v, dirn, tol):
@@ -254,6 +253,22 @@ def bitangents(spec: MapSpec, reflex: list[ReflexVertex], edges: np.ndarray, gro
             )
         )
     return out
+
+
+def _restore_exact_points(faces: np.ndarray, spec: MapSpec, rays, bitans, grid: float) -> np.ndarray:
+    """Put the polygon's vertices and the rays' boundary end points back where they were before snap
+    rounding moved them (by up to half a grid cell), so the regions tile W itself, not a snapped copy."""
+    exact = [*spec.rings, np.array([r.end for r in rays]).reshape(-1, 2)]
+    exact += [e[1][None] for b in bitans for e in (b.ext_i, b.ext_j) if e is not None]
+    exact = np.concatenate(exact)
+    table = {tuple(k): p for k, p in zip(np.round(exact / grid).astype(np.int64), exact)}
+    coords = shapely.get_coordinates(faces)
+    keys = np.round(coords / grid).astype(np.int64)
+    for i, k in enumerate(map(tuple, keys)):
+        p = table.get(k)
+        if p is not None:
+            coords[i] = p
+    return shapely.set_coordinates(faces.copy(), coords)
 
 
 def convex_partition(
@@ -282,7 +297,8 @@ def convex_partition(
     perims = shapely.length(faces)
     # sliver rule: faces thinner than the snap grid are noding debris, not regions
     keep = inside & (2 * areas / np.maximum(perims, tol.length) >= tol.snap_grid)
-    regions = [shapely.geometry.polygon.orient(f, 1.0) for f in faces[keep]]
+    faces = _restore_exact_points(faces[keep], spec, rays, bitans, tol.snap_grid)
+    regions = [shapely.geometry.polygon.orient(f, 1.0) for f in faces]
     # a stable order: by centroid x, then y
     order = sorted(range(len(regions)), key=lambda k: (round(regions[k].centroid.x, 9), round(regions[k].centroid.y, 9)))
     return [regions[k] for k in order]

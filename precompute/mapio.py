@@ -72,7 +72,7 @@ class MapSpec:
 
     @cached_property
     def tol(self) -> Tolerances:
-        return Tolerances(scale=_scale(self.exterior))
+        return Tolerances(scale=_scale(self.exterior), magnitude=float(np.abs(self.exterior).max()))
 
     def scenario(self, name: str | None = None) -> Scenario:
         """The scenario called ``name`` (the first one when ``name`` is None)."""

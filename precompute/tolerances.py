@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 #: Lengths below REL_LENGTH * scale are zero: coincident points, collinear vertices, ray hits.
 REL_LENGTH = 1e-9
 #: Grid of the snap-rounding noder that builds the arrangement (shapely ``grid_size``). Snap rounding
@@ -22,11 +24,18 @@ REL_MVG_AREA = 1e-9
 ANGLE = 1e-9
 
 
+#: The snap grid never goes below this many float64 ulps of the map's largest coordinate, so that
+#: snap rounding stays meaningful for maps far from the origin.
+SNAP_GRID_MIN_ULPS = 64
+
+
 @dataclass(frozen=True)
 class Tolerances:
-    """Absolute tolerances for one map of the given scale."""
+    """Absolute tolerances for one map of the given scale (larger bounding-box side) and magnitude
+    (largest absolute coordinate)."""
 
     scale: float
+    magnitude: float = 0.0
 
     @property
     def length(self) -> float:
@@ -34,7 +43,7 @@ class Tolerances:
 
     @property
     def snap_grid(self) -> float:
-        return REL_SNAP_GRID * self.scale
+        return max(REL_SNAP_GRID * self.scale, SNAP_GRID_MIN_ULPS * float(np.spacing(self.magnitude)))
 
     @property
     def inside_growth(self) -> float:
