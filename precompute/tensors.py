@@ -22,7 +22,7 @@ from precompute.build import MapGeometry
 from precompute.errors import PeJaxError
 from precompute.omega import OmegaResult, state_ray_index
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 class ArtifactError(PeJaxError):
@@ -50,6 +50,13 @@ class MapTensors:
     omega_segments: np.ndarray  # (R, 2, S, 2, 2) maximal runs of kept samples as segments
     omega_segment_valid: np.ndarray  # (R, 2, S) bool
     omega_from_reflex: np.ndarray  # (R_u, R, 2) d(u, Ω(v, δ)) for every reflex vertex u (inf if empty)
+    reflex_pred: np.ndarray  # (R, R) int32: the vertex before v on the shortest path u → v (v itself if u = v)
+    edge_wedge: np.ndarray  # (E, 2, 2) at each edge's start vertex w: unit directions to the next and the
+    #                         previous vertex; free space near w is the ccw sweep from the first to the second
+    region_grid: np.ndarray  # (GX, GY, C) int32 regions overlapping each grid cell, −1 padded
+    region_grid_frame: np.ndarray  # (4,) x0, y0, cell width, cell height
+    occluders_reflex: np.ndarray  # (N, R, L) int32 edges meeting conv(R_j ∪ {u}), −1 padded
+    occluders_omega: np.ndarray  # (N, R, 2, L2) int32 edges meeting conv(R_j ∪ Ω(v, δ)), −1 padded
 
     @property
     def num_reflex(self) -> int:
@@ -68,7 +75,9 @@ class MapTensors:
             "reflex_e_b": (R, 2), "reflex_sweep": (R,), "reflex_dist": (R, R),
             "prevention_ray": (R, 2, 2, 2), "omega_samples": (R, 2, None, 2), "omega_mask": (R, 2, None),
             "omega_segments": (R, 2, None, 2, 2), "omega_segment_valid": (R, 2, None),
-            "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2),
+            "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R),
+            "edge_wedge": (None, 2, 2), "region_grid": (None, None, None), "region_grid_frame": (4,),
+            "occluders_reflex": (N, R, None), "occluders_omega": (N, R, 2, None),
         }
         for name, shape in expect.items():
             arr = getattr(self, name)
@@ -126,6 +135,14 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult) -> MapTensors:
         dist = geom.geodesic.reflex_to_segments(flat[:, 0], flat[:, 1])  # (R, Z)
         for z, (v, d, _) in enumerate(owner):
             from_reflex[:, v, d] = np.minimum(from_reflex[:, v, d], dist[:, z])
+    pred = geom.geodesic._next.T.copy() if R else np.zeros((0, 0), dtype=np.int32)
+    if R:
+        np.fill_diagonal(pred, np.arange(R))
+    grid, frame = region_grid(geom)
+    occ_reflex = occluder_lists(geom, [np.asarray(v.xy)[None] for v in geom.reflex])
+    omega_pts = [segs[v, d][seg_valid[v, d]].reshape(-1, 2) for v in range(R) for d in (0, 1)]
+    occ_omega = occluder_lists(geom, omega_pts)
+    occ_omega = occ_omega.reshape(N, R, 2, occ_omega.shape[-1])
     t = MapTensors(
         edges=geom.edges.copy(),
         region_halfplanes=hp,
@@ -144,9 +161,90 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult) -> MapTensors:
         omega_segments=segs,
         omega_segment_valid=seg_valid,
         omega_from_reflex=from_reflex,
+        reflex_pred=pred.astype(np.int32),
+        edge_wedge=edge_wedges(geom.edges),
+        region_grid=grid,
+        region_grid_frame=frame,
+        occluders_reflex=occ_reflex,
+        occluders_omega=occ_omega,
     )
     t.validate()
     return t
+
+
+def edge_wedges(edges: np.ndarray) -> np.ndarray:
+    """(E, 2, 2): at the start vertex w of each edge, unit directions to the next vertex and to the
+    previous one (the start of the edge that ends at w). W on the left: free space near w is the
+    counter-clockwise sweep from the first direction to the second."""
+    start, end = edges[:, 0], edges[:, 1]
+    # the edge ending at w precedes it in ring order; rings are stored consecutively
+    prev_start = np.empty_like(start)
+    for k in range(len(edges)):
+        prev_start[k] = edges[np.flatnonzero(np.all(edges[:, 1] == start[k], axis=1))[0], 0]
+    to_next = end - start
+    to_prev = prev_start - start
+    to_next /= np.linalg.norm(to_next, axis=1, keepdims=True)
+    to_prev /= np.linalg.norm(to_prev, axis=1, keepdims=True)
+    return np.stack([to_next, to_prev], axis=1)
+
+
+def region_grid(geom: MapGeometry, target_cells: int = 65536) -> tuple[np.ndarray, np.ndarray]:
+    """A uniform grid over W's bounding box listing, per cell, the regions that overlap it (closed),
+    so the kernel tests a handful of regions per point instead of all of them."""
+    import shapely
+
+    xmin, ymin, xmax, ymax = geom.spec.polygon.bounds
+    w, h = max(xmax - xmin, 1e-12), max(ymax - ymin, 1e-12)
+    cell = float(np.sqrt(w * h / target_cells))
+    gx, gy = max(1, int(np.ceil(w / cell))), max(1, int(np.ceil(h / cell)))
+    cw, ch = w / gx, h / gy
+    pad = geom.spec.tol.inside_growth
+    ix, iy = np.meshgrid(np.arange(gx), np.arange(gy), indexing="ij")
+    boxes = shapely.box(xmin + ix.ravel() * cw - pad, ymin + iy.ravel() * ch - pad,
+                        xmin + (ix.ravel() + 1) * cw + pad, ymin + (iy.ravel() + 1) * ch + pad)
+    tree = shapely.STRtree(np.array(geom.regions, dtype=object))
+    cell_idx, reg_idx = tree.query(boxes, predicate="intersects")
+    counts = np.bincount(cell_idx, minlength=len(boxes))
+    C = max(1, int(counts.max()))
+    grid = np.full((len(boxes), C), -1, dtype=np.int32)
+    order = np.argsort(cell_idx, kind="stable")
+    cell_idx, reg_idx = cell_idx[order], reg_idx[order]
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    grid[cell_idx, np.arange(len(cell_idx)) - starts[cell_idx]] = reg_idx
+    return grid.reshape(gx, gy, C), np.array([xmin, ymin, cw, ch])
+
+
+def occluder_lists(geom: MapGeometry, targets: list[np.ndarray]) -> np.ndarray:
+    """For every region j and target point set T_k (e.g. a reflex vertex, or the end points of an
+    Ω-border), the boundary edges meeting conv(R_j ∪ T_k): the only edges that can block a segment
+    from a point of R_j to a point of conv(T_k). (N, K, L) int32, −1 padded; an empty T_k has none."""
+    import shapely
+
+    N, K = geom.num_regions, len(targets)
+    if K == 0:
+        return np.full((N, 0, 1), -1, dtype=np.int32)
+    ring_pts = [np.asarray(r.exterior.coords)[:-1] for r in geom.regions]
+    hulls, owner = [], []
+    for j in range(N):
+        for k, t in enumerate(targets):
+            if len(t):
+                hulls.append(shapely.convex_hull(shapely.multipoints(np.vstack([ring_pts[j], t]))))
+                owner.append((j, k))
+    out_counts = np.zeros((N, K), dtype=np.int64)
+    if not hulls:
+        return np.full((N, K, 1), -1, dtype=np.int32)
+    tree = shapely.STRtree(shapely.linestrings(geom.edges))
+    h_idx, e_idx = tree.query(np.array(hulls, dtype=object), predicate="intersects")
+    owner = np.array(owner)
+    jj, kk = owner[h_idx, 0], owner[h_idx, 1]
+    np.add.at(out_counts, (jj, kk), 1)
+    L = max(1, int(out_counts.max()))
+    out = np.full((N, K, L), -1, dtype=np.int32)
+    fill = np.zeros((N, K), dtype=np.int64)
+    for j, k, e in zip(jj, kk, e_idx):
+        out[j, k, fill[j, k]] = e
+        fill[j, k] += 1
+    return out
 
 
 def save_tensors(path: str | Path, tensors: MapTensors, metadata: dict) -> None:

@@ -1,0 +1,150 @@
+"""Geometry primitives of the kernel, in JAX: closed-W segment tests, free lengths, region lookup,
+geodesic distances to reflex vertices and to Ω-borders. Pure functions on one point; callers vmap.
+
+All are exact up to the tolerance ``tol`` (a length): they implement DESIGN §2 with the data that
+precompute/ put into MapTensors, without shapely. Shapes: R reflex vertices, E boundary edges,
+N regions, C regions per grid cell, S segments per Ω-border.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from precompute.tensors import MapTensors
+
+
+def cross(a, b):
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _angle_ccw(frm, to):
+    """ccw angle in [0, 2π) from direction ``frm`` to ``to``."""
+    ang = jnp.arctan2(cross(frm, to), (frm * to).sum(-1))
+    return jnp.where(ang < 0, ang + 2 * jnp.pi, ang)
+
+
+def _in_wedge(u, wedge, ang_tol):
+    """Whether direction u (2,) lies in the closed ccw sweep wedge[0] → wedge[1] (…, 2, 2)."""
+    sweep = _angle_ccw(wedge[..., 0, :], wedge[..., 1, :])
+    a = _angle_ccw(wedge[..., 0, :], u)
+    return (a <= sweep + ang_tol) | (a >= 2 * jnp.pi - ang_tol)
+
+
+def segment_clear(p, q, t: MapTensors, tol):
+    """Whether the segment p → q (both (2,), both in W) lies in the closed map W. → bool.
+
+    It leaves W only by crossing an edge properly (both pairs of end points strictly apart) or by
+    passing through a boundary vertex in a direction that leaves that vertex's free-space wedge.
+    """
+    a, b = t.edges[:, 0], t.edges[:, 1]
+    d = q - p
+    e = b - a
+    ld = jnp.sqrt((d * d).sum()) + 1e-300
+    le = jnp.sqrt((e * e).sum(-1))
+    s1, s2 = cross(d, a - p) / ld, cross(d, b - p) / ld  # signed distances of the edge ends from line pq
+    s3, s4 = cross(e, p - a) / le, cross(e, q - a) / le  # of p and q from the edge's line
+    apart = lambda x, y: ((x > tol) & (y < -tol)) | ((x < -tol) & (y > tol))  # noqa: E731
+    proper = apart(s1, s2) & apart(s3, s4)
+    # vertices (edge starts) lying strictly inside the segment
+    along = ((a - p) * d).sum(-1) / (ld * ld)
+    on_seg = (jnp.abs(s1) <= tol) & (along * ld > tol) & ((1 - along) * ld > tol)
+    u = d / ld
+    ang_tol = tol / jnp.maximum(le, tol)
+    passes = _in_wedge(u, t.edge_wedge, ang_tol) & _in_wedge(-u, t.edge_wedge, ang_tol)
+    return ~(proper.any() | (on_seg & ~passes).any())
+
+
+def free_length(p, u, max_len, t: MapTensors, tol):
+    """How far one can move from p along unit direction u inside W, up to ``max_len``. → scalar.
+
+    The first edge crossed from inside counts; an edge through p blocks only if u points to its
+    outside (W is on the left of every edge)."""
+    a, b = t.edges[:, 0], t.edges[:, 1]
+    e = b - a
+    denom = cross(u, e)
+    ap = a - p
+    safe = jnp.where(jnp.abs(denom) > 1e-300, denom, 1.0)
+    s = cross(ap, u) / safe  # position along the edge
+    h = cross(ap, e) / safe  # distance along u
+    le = jnp.sqrt((e * e).sum(-1))
+    hits = (jnp.abs(denom) > 1e-12 * le) & (s >= -tol / le) & (s <= 1 + tol / le)
+    outward = cross(e, u) < 0  # u points to the right of the edge: out of W
+    blocks = hits & ((h > tol) | ((h >= -tol) & outward))
+    return jnp.minimum(max_len, jnp.min(jnp.where(blocks, jnp.maximum(h, 0.0), jnp.inf)))
+
+
+def regions_of(p, t: MapTensors, tol):
+    """Regions containing p (closed): (C,) int32 region ids and (C,) bool validity."""
+    x0, y0, cw, ch = t.region_grid_frame
+    gx, gy = t.region_grid.shape[0], t.region_grid.shape[1]
+    ix = jnp.clip(jnp.floor((p[0] - x0) / cw).astype(jnp.int32), 0, gx - 1)
+    iy = jnp.clip(jnp.floor((p[1] - y0) / ch).astype(jnp.int32), 0, gy - 1)
+    ids = t.region_grid[ix, iy]  # (C,)
+    hp = t.region_halfplanes[jnp.maximum(ids, 0)]  # (C, M, 3)
+    inside = (hp[..., 0] * p[0] + hp[..., 1] * p[1] <= hp[..., 2] + tol).all(-1)
+    return ids, inside & (ids >= 0)
+
+
+def mvg_adjacent(ids_a, ok_a, ids_b, ok_b, t: MapTensors):
+    """Whether some region of list a is MVG-adjacent to some region of list b. → bool."""
+    m = t.mvg[jnp.maximum(ids_a, 0)[:, None], jnp.maximum(ids_b, 0)[None, :]]
+    return (m & ok_a[:, None] & ok_b[None, :]).any()
+
+
+def reflex_direct(p, t: MapTensors, tol):
+    """|p − u| for reflex vertices u visible from p, inf otherwise. → (R,)"""
+    from jax import vmap
+
+    vis = vmap(lambda u: segment_clear(p, u, t, tol))(t.reflex_xy)
+    dist = jnp.sqrt(((t.reflex_xy - p) ** 2).sum(-1))
+    return jnp.where(vis | (dist <= tol), dist, jnp.inf)
+
+
+def geodesic_to_reflex(p, direct, t: MapTensors, tol):
+    """Geodesic d(p, v) for every reflex v and the point q before v on that path (q = p when v is
+    visible). ``direct`` = reflex_direct(p). → distances (R,), q (R, 2)."""
+    via = direct[:, None] + t.reflex_dist  # (R_u, R_v)
+    best_u = jnp.argmin(via, axis=0)
+    dist = jnp.min(via, axis=0)
+    R = t.reflex_xy.shape[0]
+    prev = t.reflex_pred[best_u, jnp.arange(R)]
+    q = jnp.where((direct <= dist + tol)[:, None], p[None, :], t.reflex_xy[prev])
+    return jnp.minimum(dist, direct), q
+
+
+def rounding_directions(v_idx, q, t: MapTensors, ang_tol=1e-9):
+    """Admissible rounding directions (DESIGN §5) at reflex vertices v_idx (T,) for an evader whose
+    geodesic arrives from q (T, 2): φ = v → q in sector A → ccw only, B → cw only, M → both.
+    → (T, 2) bool [ccw, cw]."""
+    v = t.reflex_xy[v_idx]
+    phi = q - v
+    th = _angle_ccw(t.reflex_e_a[v_idx], phi)
+    sweep = t.reflex_sweep[v_idx]
+    th = jnp.where(th > 2 * jnp.pi - ang_tol, 0.0, th)
+    in_a = th <= sweep - jnp.pi + ang_tol
+    in_b = (th > jnp.pi + ang_tol) & (th <= sweep + ang_tol)
+    ccw = ~in_b
+    cw = ~in_a
+    return jnp.stack([ccw, cw], axis=-1)
+
+
+def distance_to_omega(p, direct, v_idx, d_idx, t: MapTensors, tol):
+    """Geodesic d(p, Ω(v, δ)) for the states (v_idx, d_idx) (T,): the nearest point of a border
+    segment is an end or the foot of the perpendicular from the last bend (p or a reflex vertex).
+    ``direct`` = reflex_direct(p). Empty borders give inf. → (T,)"""
+    from jax import vmap
+
+    via = jnp.min(direct[:, None] + t.omega_from_reflex[:, v_idx, d_idx], axis=0)  # (T,)
+    segs = t.omega_segments[v_idx, d_idx]  # (T, S, 2, 2)
+    ok = t.omega_segment_valid[v_idx, d_idx]  # (T, S)
+    a, b = segs[..., 0, :], segs[..., 1, :]
+    ab = b - a
+    L2 = jnp.maximum((ab * ab).sum(-1), 1e-300)
+    s = jnp.clip(((p - a) * ab).sum(-1) / L2, 0.0, 1.0)
+    foot = a + s[..., None] * ab
+    cands = jnp.stack([a, b, foot], axis=-2)  # (T, S, 3, 2)
+    flat = cands.reshape(-1, 2)
+    vis = vmap(lambda c: segment_clear(p, c, t, tol))(flat).reshape(cands.shape[:-1])
+    dist = jnp.sqrt(((cands - p) ** 2).sum(-1))
+    direct_seg = jnp.where(vis & ok[..., None], dist, jnp.inf).min(axis=(-1, -2))
+    return jnp.minimum(via, direct_seg)

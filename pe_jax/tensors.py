@@ -1,0 +1,32 @@
+"""MapTensors as a JAX pytree, and the hand-over from NumPy (precompute/) to the device."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from precompute.tensors import MapTensors
+
+jax.tree_util.register_dataclass(
+    MapTensors, data_fields=[f.name for f in dataclasses.fields(MapTensors)], meta_fields=[]
+)
+
+
+def to_device(t: MapTensors, dtype=None) -> MapTensors:
+    """Validate and move every array to the default device; floats become ``dtype`` (default: JAX's
+    default float, float32 unless x64 is enabled), booleans and integers keep their kind."""
+    t.validate()
+    fdt = jnp.zeros(()).dtype if dtype is None else dtype
+
+    def conv(x):
+        x = np.asarray(x)
+        if x.dtype.kind == "f":
+            return jnp.asarray(x, dtype=fdt)
+        if x.dtype.kind in "iu":
+            return jnp.asarray(x, dtype=jnp.int32)
+        return jnp.asarray(x)
+
+    return jax.tree_util.tree_map(conv, t)
