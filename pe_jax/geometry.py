@@ -112,7 +112,7 @@ def geodesic_to_reflex(p, direct, t: MapTensors, tol):
     return jnp.minimum(dist, direct), q
 
 
-def rounding_directions(v_idx, q, t: MapTensors, ang_tol=1e-9):
+def rounding_directions(v_idx, q, t: MapTensors, tol, ang_tol=1e-9):
     """Admissible rounding directions (DESIGN §5) at reflex vertices v_idx (T,) for an evader whose
     geodesic arrives from q (T, 2): φ = v → q in sector A → ccw only, B → cw only, M → both.
     → (T, 2) bool [ccw, cw]."""
@@ -123,28 +123,40 @@ def rounding_directions(v_idx, q, t: MapTensors, ang_tol=1e-9):
     th = jnp.where(th > 2 * jnp.pi - ang_tol, 0.0, th)
     in_a = th <= sweep - jnp.pi + ang_tol
     in_b = (th > jnp.pi + ang_tol) & (th <= sweep + ang_tol)
-    ccw = ~in_b
-    cw = ~in_a
+    at_v = (phi * phi).sum(-1) <= tol * tol  # the evader stands on v: φ is undefined, both count
+    ccw = ~in_b | at_v
+    cw = ~in_a | at_v
     return jnp.stack([ccw, cw], axis=-1)
 
 
-def distance_to_omega(p, direct, v_idx, d_idx, t: MapTensors, tol):
-    """Geodesic d(p, Ω(v, δ)) for the states (v_idx, d_idx) (T,): the nearest point of a border
+def distance_to_segments(p, direct, segs, ok, from_reflex, t: MapTensors, tol):
+    """Geodesic distance from p to each of T sets of segments: segs (T, S, 2, 2) with validity ok
+    (T, S) and from_reflex (R, T) the exact d(u, set) of every reflex vertex u. The nearest point of a
     segment is an end or the foot of the perpendicular from the last bend (p or a reflex vertex).
-    ``direct`` = reflex_direct(p). Empty borders give inf. → (T,)"""
+    ``direct`` = reflex_direct(p). Sets with no valid segment give inf. → (T,)"""
     from jax import vmap
 
-    via = jnp.min(direct[:, None] + t.omega_from_reflex[:, v_idx, d_idx], axis=0)  # (T,)
-    segs = t.omega_segments[v_idx, d_idx]  # (T, S, 2, 2)
-    ok = t.omega_segment_valid[v_idx, d_idx]  # (T, S)
+    via = jnp.min(direct[:, None] + from_reflex, axis=0)  # (T,)
     a, b = segs[..., 0, :], segs[..., 1, :]
     ab = b - a
     L2 = jnp.maximum((ab * ab).sum(-1), 1e-300)
     s = jnp.clip(((p - a) * ab).sum(-1) / L2, 0.0, 1.0)
     foot = a + s[..., None] * ab
     cands = jnp.stack([a, b, foot], axis=-2)  # (T, S, 3, 2)
-    flat = cands.reshape(-1, 2)
-    vis = vmap(lambda c: segment_clear(p, c, t, tol))(flat).reshape(cands.shape[:-1])
+    vis = vmap(lambda c: segment_clear(p, c, t, tol))(cands.reshape(-1, 2)).reshape(cands.shape[:-1])
     dist = jnp.sqrt(((cands - p) ** 2).sum(-1))
     direct_seg = jnp.where(vis & ok[..., None], dist, jnp.inf).min(axis=(-1, -2))
     return jnp.minimum(via, direct_seg)
+
+
+def distance_to_omega(p, direct, v_idx, d_idx, t: MapTensors, tol):
+    """Geodesic d(p, Ω(v, δ)) for the states (v_idx, d_idx) (T,); empty borders give inf. → (T,)"""
+    return distance_to_segments(p, direct, t.omega_segments[v_idx, d_idx], t.omega_segment_valid[v_idx, d_idx],
+                                t.omega_from_reflex[:, v_idx, d_idx], t, tol)
+
+
+def distance_to_prevention_ray(p, direct, v_idx, d_idx, t: MapTensors, tol):
+    """Geodesic d(p, ρ(v, δ)) to the whole prevention rays of the states (T,). → (T,)"""
+    segs = t.prevention_ray[v_idx, d_idx][:, None]  # (T, 1, 2, 2)
+    ok = jnp.ones(segs.shape[:2], dtype=bool)
+    return distance_to_segments(p, direct, segs, ok, t.ray_from_reflex[:, v_idx, d_idx], t, tol)

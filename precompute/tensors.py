@@ -22,7 +22,7 @@ from precompute.build import MapGeometry
 from precompute.errors import PeJaxError
 from precompute.omega import OmegaResult, state_ray_index
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 
 
 class ArtifactError(PeJaxError):
@@ -50,6 +50,8 @@ class MapTensors:
     omega_segments: np.ndarray  # (R, 2, S, 2, 2) maximal runs of kept samples as segments
     omega_segment_valid: np.ndarray  # (R, 2, S) bool
     omega_from_reflex: np.ndarray  # (R_u, R, 2) d(u, Ω(v, δ)) for every reflex vertex u (inf if empty)
+    ray_from_reflex: np.ndarray  # (R_u, R, 2) d(u, ρ(v, δ)) to the whole prevention ray
+    max_threats: np.ndarray  # () int32: most threats any point's regions can have (a static size)
     reflex_pred: np.ndarray  # (R, R) int32: the vertex before v on the shortest path u → v (v itself if u = v)
     edge_wedge: np.ndarray  # (E, 2, 2) at each edge's start vertex w: unit directions to the next and the
     #                         previous vertex; free space near w is the ccw sweep from the first to the second
@@ -75,7 +77,7 @@ class MapTensors:
             "reflex_e_b": (R, 2), "reflex_sweep": (R,), "reflex_dist": (R, R),
             "prevention_ray": (R, 2, 2, 2), "omega_samples": (R, 2, None, 2), "omega_mask": (R, 2, None),
             "omega_segments": (R, 2, None, 2, 2), "omega_segment_valid": (R, 2, None),
-            "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R),
+            "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R), "ray_from_reflex": (R, R, 2), "max_threats": (),
             "edge_wedge": (None, 2, 2), "region_grid": (None, None, None), "region_grid_frame": (4,),
             "occluders_reflex": (N, R, None), "occluders_omega": (N, R, 2, None),
         }
@@ -135,10 +137,16 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult) -> MapTensors:
         dist = geom.geodesic.reflex_to_segments(flat[:, 0], flat[:, 1])  # (R, Z)
         for z, (v, d, _) in enumerate(owner):
             from_reflex[:, v, d] = np.minimum(from_reflex[:, v, d], dist[:, z])
+    ray_from_reflex = np.full((R, R, 2), np.inf)
+    if R:
+        ray_from_reflex = geom.geodesic.reflex_to_segments(ray[:, :, 0].reshape(-1, 2), ray[:, :, 1].reshape(-1, 2)).reshape(R, R, 2)
     pred = geom.geodesic._next.T.copy() if R else np.zeros((0, 0), dtype=np.int32)
     if R:
         np.fill_diagonal(pred, np.arange(R))
     grid, frame = region_grid(geom)
+    # threats a point can see: the union over the regions of any grid cell bounds the union over a point's regions
+    cell_threats = (geom.threats[np.maximum(grid, 0)] & (grid >= 0)[..., None, None]).any(axis=2)
+    max_threats = int(cell_threats.reshape(*cell_threats.shape[:2], -1).sum(-1).max()) if R else 0
     occ_reflex = occluder_lists(geom, [np.asarray(v.xy)[None] for v in geom.reflex])
     omega_pts = [segs[v, d][seg_valid[v, d]].reshape(-1, 2) for v in range(R) for d in (0, 1)]
     occ_omega = occluder_lists(geom, omega_pts)
@@ -161,6 +169,8 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult) -> MapTensors:
         omega_segments=segs,
         omega_segment_valid=seg_valid,
         omega_from_reflex=from_reflex,
+        ray_from_reflex=ray_from_reflex,
+        max_threats=np.array(max(max_threats, 1), dtype=np.int32),
         reflex_pred=pred.astype(np.int32),
         edge_wedge=edge_wedges(geom.edges),
         region_grid=grid,
