@@ -1,0 +1,150 @@
+"""The JAX kernel against precompute's exact geometry and the plain reference (docs/step.md)."""
+
+import numpy as np
+import pytest
+
+import jax
+import jax.numpy as jnp
+from kernel_helpers import RATIO, random_points, run_kernel, setup, surveilled_starts
+
+import pe_jax.geometry as G
+import pe_jax.kernel as K
+from sims.reference import Reference, ReferenceConfig
+
+FIXTURES = ["l_shape", "spike", "zigzag4", "pillar5", "office58"]
+
+
+@pytest.mark.parametrize("name", FIXTURES)
+def test_geodesics_match_precompute(name):
+    g, res, t = setup(name)
+    rng = np.random.default_rng(1)
+    n = 10_000
+    pts = random_points(g, n, rng)
+    tol = 1e-9 * g.spec.tol.scale
+    direct = jax.jit(jax.vmap(lambda p: G.reflex_direct(p, t, tol)))(pts)
+    d_k, _ = jax.jit(jax.vmap(lambda p, dr: G.geodesic_to_reflex(p, dr, t, tol)))(pts, direct)
+    diam = float(np.hypot(*np.ptp(np.asarray(g.spec.exterior), axis=0)))
+    if g.num_reflex:
+        np.testing.assert_allclose(np.asarray(d_k), g.geodesic.to_reflex(pts), atol=1e-6 * diam, rtol=0)
+    states = sorted(res.masks)
+    if not states:
+        return
+    vi = jnp.array([s[0] for s in states])
+    di = jnp.array([s[1] for s in states])
+    m = min(n, 1000)
+    d_om = np.asarray(jax.jit(jax.vmap(lambda p, dr: G.distance_to_omega(p, dr, vi, di, t, tol)))(pts[:m], direct[:m]))
+    segs = [(k, seg) for k, s in enumerate(states) for seg in res.segments(s)]
+    ref = np.full((m, len(states)), np.inf)
+    if segs:
+        owner = np.array([k for k, _ in segs])
+        dist, _ = g.geodesic.to_segments(pts[:m], np.array([x[0] for _, x in segs]), np.array([x[1] for _, x in segs]))
+        for z, k in enumerate(owner):
+            ref[:, k] = np.minimum(ref[:, k], dist[:, z])
+    assert (np.isinf(d_om) == np.isinf(ref)).all()
+    fin = np.isfinite(ref)
+    np.testing.assert_allclose(d_om[fin], ref[fin], atol=1e-6 * diam, rtol=0)
+
+
+def _reference_runs(name, pursuer, E0, P0, z, dt):
+    g, res, _ = setup(name)
+    cfg = ReferenceConfig(vp=RATIO.get(name, 1.0), ve=1.0, dt=dt, steps=z.shape[1], pursuer=pursuer)
+    ref = Reference(g, res, cfg)
+    return [ref.run(E0[i], P0[i], 0.0, z[i]) for i in range(len(E0))]
+
+
+AGREEMENT = [  # (map, pursuer, trajectories, steps): small enough for CI; the full grid is @slow
+    ("l_shape", "s_set", 16, 150),
+    ("spike", "s_set", 16, 150),
+    ("spike", "classic", 8, 150),
+    ("spike", "follow", 8, 150),
+    ("zigzag4", "s_set", 16, 150),
+    ("pillar5", "s_set", 8, 150),
+    ("office58", "s_set", 4, 40),
+]
+
+
+def _agreement(name, pursuer, n, steps, dt=0.05):
+    g, _, _ = setup(name)
+    E0, P0 = surveilled_starts(g, n, seed=3)
+    z = np.random.default_rng(4).standard_normal((n, steps))
+    final = run_kernel(name, pursuer, E0, P0, z, dt)
+    refs = _reference_runs(name, pursuer, E0, P0, z, dt)
+    k_steps = np.asarray(final.escape_step)
+    r_steps = np.array([r["escape_step"] for r in refs])
+    same = k_steps == r_steps
+    for i in np.flatnonzero(~same):
+        print(f"{name}/{pursuer} trajectory {i}: kernel escape step {k_steps[i]}, reference {r_steps[i]}, "
+              f"start E={E0[i]}, P={P0[i]}")
+    return same.mean()
+
+
+@pytest.mark.parametrize("name,pursuer,n,steps", AGREEMENT)
+def test_kernel_agrees_with_reference(name, pursuer, n, steps):
+    assert _agreement(name, pursuer, n, steps) >= 0.99 if n >= 100 else _agreement(name, pursuer, n, steps) >= 1 - 1 / n
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", FIXTURES)
+@pytest.mark.parametrize("pursuer", K.PURSUERS)
+def test_kernel_agrees_with_reference_full(name, pursuer):
+    assert _agreement(name, pursuer, 64, 300) >= 0.99
+
+
+def test_vmapped_equals_looped():
+    g, res, t = setup("spike")
+    E0, P0 = surveilled_starts(g, 8, seed=5)
+    z = np.random.default_rng(6).standard_normal((8, 60))
+    batched = run_kernel("spike", "s_set", E0, P0, z, 0.05)
+    cfg = K.config_for(t, steps=60)
+    prm = K.make_params(RATIO["spike"], 1.0, 0.05, 0.3, g.spec.tol.scale, dtype=np.float64)
+    one = jax.jit(lambda s, zz: K.rollout_with_noise(cfg, prm, t, s, zz)[0])
+    for i in range(8):
+        single = one(K.initial_state(E0[i], P0[i], 0.0), z[i])
+        for f in ("E", "P", "escape_step", "s_empty_steps"):
+            np.testing.assert_array_equal(np.asarray(getattr(single, f)), np.asarray(getattr(batched, f))[i])
+
+
+def test_rollout_invariants_and_seeds():
+    g, res, t = setup("zigzag4")
+    E0, P0 = surveilled_starts(g, 16, seed=7)
+    cfg = K.config_for(t, steps=120, trace_stride=1)
+    prm = K.make_params(1.0, 1.0, 0.05, 0.3, g.spec.tol.scale, dtype=np.float64)
+    s0 = K.initial_state(E0, P0, np.zeros(16))
+    keys = jax.random.split(jax.random.key(0), 16)
+    final, (E_tr, P_tr) = K.simulate_batch(cfg, prm, t, s0, keys)
+    E_tr, P_tr = np.asarray(E_tr), np.asarray(P_tr)
+    E_all = np.concatenate([E0[:, None], E_tr], axis=1)
+    P_all = np.concatenate([P0[:, None], P_tr], axis=1)
+    assert all(g.spec.contains(p) for p in E_all.reshape(-1, 2)) and all(g.spec.contains(p) for p in P_all.reshape(-1, 2))
+    assert (np.linalg.norm(np.diff(E_all, axis=1), axis=-1) <= 1.0 * 0.05 + 1e-9).all()
+    assert (np.linalg.norm(np.diff(P_all, axis=1), axis=-1) <= 1.0 * 0.05 + 1e-9).all()
+    esc = np.asarray(final.escape_step)
+    for i in np.flatnonzero(esc > 0):  # absorbing: nothing moves after the escape
+        assert (E_all[i, esc[i]:] == E_all[i, esc[i]]).all()
+    assert np.isfinite(E_all).all() and np.isfinite(P_all).all()
+    again, _ = K.simulate_batch(cfg, prm, t, s0, keys)
+    np.testing.assert_array_equal(np.asarray(again.E), np.asarray(final.E))
+    other, _ = K.simulate_batch(cfg, prm, t, s0, jax.random.split(jax.random.key(1), 16))
+    assert not np.array_equal(np.asarray(other.E), np.asarray(final.E))
+
+
+def test_traces_once_per_config():
+    g, res, t = setup("spike")
+    cfg = K.config_for(t, steps=10)
+    prm = K.make_params(RATIO["spike"], 1.0, 0.05, 0.3, g.spec.tol.scale, dtype=np.float64)
+    E0, P0 = surveilled_starts(g, 4, seed=8)
+    keys = jax.random.split(jax.random.key(0), 4)
+    K.simulate_batch(cfg, prm, t, K.initial_state(E0, P0, np.zeros(4)), keys)
+    before = K.simulate_batch._cache_size()
+    prm2 = K.make_params(2.0, 1.0, 0.05, 0.3, g.spec.tol.scale, dtype=np.float64)  # new numbers, same config
+    K.simulate_batch(cfg, prm2, t, K.initial_state(E0 + 0.01, P0, np.zeros(4)), keys)
+    assert K.simulate_batch._cache_size() == before
+
+
+def test_l_shape_static_pursuer_at_the_reflex_vertex_never_loses_the_evader():
+    g, _, t = setup("l_shape")
+    E0, _ = surveilled_starts(g, 32, seed=9)
+    P0 = np.tile([1.0, 1.0], (32, 1))
+    z = np.random.default_rng(10).standard_normal((32, 300))
+    final = run_kernel("l_shape", "static", E0, P0, z, 0.05)
+    assert not np.asarray(final.escaped).any()
