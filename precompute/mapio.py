@@ -225,6 +225,10 @@ def _wkt_rings(text: str) -> list:
 
 
 def _as_ring_array(ring, label: str) -> np.ndarray:
+    if isinstance(ring, list) and any(
+        isinstance(c, (str, bool)) for p in ring if isinstance(p, (list, tuple)) for c in p
+    ):
+        raise MapError(f"{label}: coordinates must be [x, y] number pairs")
     try:
         arr = np.asarray(ring, dtype=np.float64)
     except (TypeError, ValueError):
@@ -408,4 +412,15 @@ def _self_nodes(lr: LinearRing):
     coords = shapely.get_coordinates(noded)
     orig = {tuple(np.round(c, 12)) for c in np.asarray(lr.coords)}
     extra = [c for c in coords if tuple(np.round(c, 12)) not in orig]
-    return shapely.multipoints(np.asarray(extra)) if extra else shapely.multipoints(np.empty((0, 2)))
+    if extra:
+        return shapely.multipoints(np.asarray(extra))
+    # no new node: the ring touches itself at one of its own vertices; report the vertex nearest to
+    # an edge not incident to it
+    pts = np.asarray(lr.coords)[:-1]
+    n = len(pts)
+    if n < 4:
+        return shapely.multipoints(np.empty((0, 2)))
+    edges = shapely.linestrings(np.stack([pts, np.roll(pts, -1, axis=0)], axis=1))
+    gaps = [shapely.distance(shapely.points(p), edges[[k for k in range(n) if k not in (i, (i - 1) % n)]]).min()
+            for i, p in enumerate(pts)]
+    return shapely.multipoints(pts[[int(np.argmin(gaps))]])

@@ -18,8 +18,6 @@ REL_LENGTH = 1e-9
 REL_SNAP_GRID = 1e-11
 #: Growth of W for "segment inside W" tests, so segments along the boundary count as inside (W is closed).
 REL_INSIDE_GROWTH = 1e-9
-#: Two regions are MVG-adjacent when conv(A ∪ B) \ W has area below this fraction of the hull's area.
-REL_MVG_AREA = 1e-9
 #: Angles (as sines / cross products of unit vectors) below this are zero: collinear, parallel, on a line.
 ANGLE = 1e-9
 
@@ -48,10 +46,6 @@ class Tolerances:
     @property
     def inside_growth(self) -> float:
         return REL_INSIDE_GROWTH * self.scale
-
-    @property
-    def mvg_area(self) -> float:
-        return REL_MVG_AREA
 
     @property
     def angle(self) -> float:
