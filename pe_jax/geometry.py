@@ -24,10 +24,15 @@ def _angle_ccw(frm, to):
 
 
 def _in_wedge(u, wedge, ang_tol):
-    """Whether direction u (2,) lies in the closed ccw sweep wedge[0] → wedge[1] (…, 2, 2)."""
-    sweep = _angle_ccw(wedge[..., 0, :], wedge[..., 1, :])
-    a = _angle_ccw(wedge[..., 0, :], u)
-    return (a <= sweep + ang_tol) | (a >= 2 * jnp.pi - ang_tol)
+    """Whether direction u (2,) lies in the closed ccw sweep wedge[..., 0] → wedge[..., 1] (…, 2, 2).
+
+    Cross products only (no arctan2: this runs for every edge of every segment test): a convex
+    wedge needs u left of its first side and right of its second; a reflex one needs u outside the
+    convex complementary wedge."""
+    w0, w1 = wedge[..., 0, :], wedge[..., 1, :]
+    c0, c1 = cross(w0, u), cross(u, w1)
+    reflex = cross(w0, w1) < 0
+    return jnp.where(reflex, ~((c0 < -ang_tol) & (c1 < -ang_tol)), (c0 >= -ang_tol) & (c1 >= -ang_tol))
 
 
 def segment_clear(p, q, t: MapTensors, tol):
