@@ -277,6 +277,176 @@ def cmd_critical_ratio(args) -> int:
     return 0
 
 
+def _refuse_overwrite(path: Path, force: bool) -> None:
+    if path.exists() and not force:
+        raise PeJaxError(f"{path} exists; pass --force to overwrite it")
+
+
+def cmd_precompute(args) -> int:
+    from pe_jax.simulate import map_tensors
+    from precompute.tensors import save_tensors
+
+    _speeds(args)
+    out = Path(args.output)
+    _refuse_overwrite(out, args.force)
+    spec = _load(args.map)
+    geom = _build(spec)
+    console = _console()
+    with console.status("Ω-borders and tensors", spinner="dots") if console.is_terminal else _nullcontext():
+        tensors, meta = map_tensors(geom, args.vp, args.ve, args.method, args.paths, args.spacing)
+    save_tensors(out, tensors, meta)
+    print(f"wrote {out} ({spec.name}, Vp/Ve = {args.vp / args.ve:.6g}, {tensors.num_regions} regions, "
+          f"{tensors.num_reflex} reflex vertices)", file=sys.stderr)
+    return 0
+
+
+def _nullcontext():
+    from contextlib import nullcontext
+
+    return nullcontext()
+
+
+def _run_spec(args, spec):
+    from pe_jax.simulate import RunSpec
+
+    vp, ve = args.vp, args.ve
+    if args.scenario is not None or (vp is None and ve is None and spec.scenarios):
+        sc = spec.scenario(args.scenario)
+        vp = sc.vp if vp is None else vp
+        ve = sc.ve if ve is None else ve
+    if vp is None or ve is None:
+        raise PeJaxError("give --vp and --ve (or a --scenario that has speeds)")
+    return RunSpec(vp=vp, ve=ve, dt=args.dt, steps=args.steps, n=args.n, seed=args.seed, evader=args.evader,
+                   pursuer=args.pursuer, n_headings=args.headings, turn_sigma=args.turn_sigma,
+                   scenario=args.scenario)
+
+
+def _tensors_for(args, geom, run):
+    from pe_jax.simulate import map_tensors
+    from precompute.tensors import load_tensors
+
+    if getattr(args, "tensors", None):
+        t, meta = load_tensors(args.tensors, {"map_sha256": geom.spec.sha256, "vp": run.vp, "ve": run.ve})
+        return t, meta
+    return map_tensors(geom, run.vp, run.ve, args.method, args.paths, args.spacing)
+
+
+def cmd_simulate(args) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    import pe_jax
+    from pe_jax.simulate import run, summarise
+
+    spec = _load(args.map)
+    run_spec = _run_spec(args, spec)
+    run_spec.validate()
+    out = Path(args.output)
+    table = out / ("trajectories.csv" if args.csv else "trajectories.parquet")
+    _refuse_overwrite(table, args.force)
+    _refuse_overwrite(out / "summary.json", args.force)
+    geom = _build(spec)
+    tensors, meta = _tensors_for(args, geom, run_spec)
+    console = _console()
+    with Progress("[bold]simulate", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console,
+                  transient=True, disable=not console.is_terminal) as progress:
+        task = progress.add_task("trajectories", total=run_spec.n)
+        results = run(geom, tensors, run_spec, on_progress=lambda done, total: progress.update(task, completed=done))
+    out.mkdir(parents=True, exist_ok=True)
+    _write_table(table, results)
+    summary = {
+        "map": spec.name, "map_sha256": spec.sha256, "pe_jax_version": pe_jax.__version__,
+        "parameters": {**run_spec.__dict__}, "tensors": meta, "seed": run_spec.seed,
+        **summarise(results, run_spec),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    s = summary
+    print(f"{spec.name}: {s['escaped']}/{s['n']} escaped, P(escape) = {s['escape_prob']:.4f} "
+          f"[{s['ci_low']:.4f}, {s['ci_high']:.4f}], S-empty rate {s['s_empty_rate']:.4f}; wrote {table} and "
+          f"{out / 'summary.json'}")
+    return 0
+
+
+def _write_table(path: Path, results: dict) -> None:
+    if path.suffix == ".csv":
+        import csv
+
+        cols = list(results)
+        with path.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["trajectory", *cols])
+            for i in range(len(results[cols[0]])):
+                w.writerow([i, *(results[c][i].item() for c in cols)])
+        return
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    import numpy as np
+
+    pq.write_table(pa.table({"trajectory": np.arange(len(results["escaped"])), **results}), path)
+
+
+def cmd_bench(args) -> int:
+    import os
+    import resource
+    import time
+
+    import jax
+    import numpy as np
+
+    import pe_jax.kernel as K
+    import pe_jax.tensors as PT
+    from pe_jax.simulate import map_tensors, random_starts
+    from precompute.omega import compute_omega
+    from sims.reference import Reference, ReferenceConfig
+
+    spec = _load(args.map, quiet=args.json)
+    geom = _build(spec, quiet=args.json)
+    vp, ve = (args.vp, args.ve) if args.vp and args.ve else (spec.scenario().vp, spec.scenario().ve) if spec.scenarios else (1.0, 1.0)
+    tensors, _ = map_tensors(geom, vp, ve)
+    t = PT.to_device(tensors)
+    rng = np.random.default_rng(args.seed)
+    E0, P0 = random_starts(geom, args.n, rng)
+    dtype = np.asarray(t.reflex_xy).dtype
+    cfg = K.config_for(t, steps=args.steps, evader=args.evader, pursuer="s_set")
+    prm = K.make_params(vp, ve, args.dt, 0.3, spec.tol.scale, dtype=dtype)
+    s0 = K.initial_state(E0.astype(dtype), P0.astype(dtype), np.zeros(args.n, dtype))
+    keys = jax.random.split(jax.random.key(args.seed), args.n)
+    t0 = time.perf_counter()
+    jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
+        runs.append(time.perf_counter() - t0)
+    run_s = float(np.median(runs))
+    updates = args.n * args.steps / run_s
+    # the reference on a few trajectories, same starts and speeds
+    omega = compute_omega(geom, vp / ve)
+    ref = Reference(geom, omega, ReferenceConfig(vp=vp, ve=ve, dt=args.dt, steps=args.ref_steps, pursuer="s_set",
+                                                 evader=args.evader))
+    t0 = time.perf_counter()
+    for i in range(args.ref_trajectories):
+        ref.run(E0[i], P0[i], 0.0, rng.standard_normal(args.ref_steps))
+    ref_updates = args.ref_trajectories * args.ref_steps / (time.perf_counter() - t0)
+    out = {
+        "map": spec.name, "n": args.n, "steps": args.steps, "evader": args.evader, "pursuer": "s_set",
+        "dtype": str(dtype), "device": jax.devices()[0].device_kind,
+        "updates_per_s": updates, "run_s": run_s, "compile_s": max(first - run_s, 0.0),
+        "reference_updates_per_s": ref_updates, "ratio": updates / ref_updates,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+    if args.json:
+        json.dump(out, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(f"{spec.name}: {updates:,.0f} S-set updates/s (N={args.n}, T={args.steps}, {out['dtype']}, "
+              f"{out['device']}), reference {ref_updates:,.1f}/s, ratio {out['ratio']:,.0f}; compile "
+              f"{out['compile_s']:.1f} s; peak RSS {out['peak_rss_mb']:.0f} MB; XLA_FLAGS={out['xla_flags']!r}")
+    return 0
+
+
 # ----------------------------------------------------------------------------------------------
 
 
@@ -354,6 +524,61 @@ def build_parser() -> argparse.ArgumentParser:
     omega_options(p, speeds=False)
     p.add_argument("--resolution", type=float, default=1e-3, help="bisection resolution on Vp/Ve (default 1e-3)")
     p.set_defaults(func=cmd_critical_ratio)
+
+    def tensor_options(p):
+        p.add_argument("--method", choices=["thesis", "fixedpoint"], default="fixedpoint", help="how Ω is built")
+        p.add_argument("--paths", default="tree", metavar="tree|simple:H", help="escape paths for --method thesis")
+        p.add_argument("--spacing", type=float, default=None, metavar="S", help="ray sample spacing (map units)")
+
+    p = sub.add_parser("precompute", help="build the map tensors for a speed pair and save them (.npz)")
+    p.add_argument("map", metavar="MAP", help=map_help)
+    p.add_argument("--vp", type=float, required=True, help="pursuer speed")
+    p.add_argument("--ve", type=float, required=True, help="evader speed")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.npz")
+    p.add_argument("--force", action="store_true", help="overwrite FILE.npz if it exists")
+    tensor_options(p)
+    p.set_defaults(func=cmd_precompute)
+
+    from pe_jax.kernel_names import EVADERS, PURSUERS
+
+    def sim_options(p):
+        p.add_argument("map", metavar="MAP", help=map_help)
+        p.add_argument("--scenario", default=None, help="start from this scenario of the map (default: random "
+                       "starts in W with surveillance holding)")
+        p.add_argument("--vp", type=float, default=None, help="pursuer speed (default: the scenario's)")
+        p.add_argument("--ve", type=float, default=None, help="evader speed (default: the scenario's)")
+        p.add_argument("--evader", choices=EVADERS, default="random_walk")
+        p.add_argument("--pursuer", choices=PURSUERS, default="s_set")
+        p.add_argument("--dt", type=float, default=0.05, help="time step")
+        p.add_argument("--headings", type=int, default=32, help="pursuer candidate headings K")
+        p.add_argument("--turn-sigma", type=float, default=0.3, help="random-walk heading noise per step (rad)")
+        p.add_argument("--seed", type=int, default=0)
+        tensor_options(p)
+
+    p = sub.add_parser("simulate", help="simulate N trajectories; write a per-trajectory table and a summary")
+    sim_options(p)
+    p.add_argument("-n", type=int, default=1024, help="trajectories")
+    p.add_argument("--steps", type=int, default=500)
+    p.add_argument("--tensors", default=None, metavar="FILE.npz", help="use tensors saved by `pe-jax precompute`")
+    p.add_argument("-o", "--output", required=True, metavar="DIR")
+    p.add_argument("--csv", action="store_true", help="write trajectories.csv instead of Parquet")
+    p.add_argument("--force", action="store_true", help="overwrite results in DIR")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("bench", help="S-set pursuer updates per second: the JAX kernel against the plain reference")
+    p.add_argument("map", metavar="MAP", help=map_help)
+    p.add_argument("--n", type=int, default=1024, help="trajectories in the batch")
+    p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--vp", type=float, default=None)
+    p.add_argument("--ve", type=float, default=None)
+    p.add_argument("--dt", type=float, default=0.05)
+    p.add_argument("--evader", choices=EVADERS, default="random_walk")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs after compilation (median reported)")
+    p.add_argument("--ref-trajectories", type=int, default=2)
+    p.add_argument("--ref-steps", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench)
     return ap
 
 

@@ -13,6 +13,11 @@ import jax.numpy as jnp
 from precompute.tensors import MapTensors
 
 
+def _tiny(x):
+    """The smallest normal number of x's float type (1e-300 would underflow to 0 in float32)."""
+    return jnp.finfo(jnp.result_type(x)).tiny
+
+
 def cross(a, b):
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
@@ -44,7 +49,7 @@ def segment_clear(p, q, t: MapTensors, tol):
     a, b = t.edges[:, 0], t.edges[:, 1]
     d = q - p
     e = b - a
-    ld = jnp.sqrt((d * d).sum()) + 1e-300
+    ld = jnp.sqrt((d * d).sum()) + _tiny(d)
     le = jnp.sqrt((e * e).sum(-1))
     s1, s2 = cross(d, a - p) / ld, cross(d, b - p) / ld  # signed distances of the edge ends from line pq
     s3, s4 = cross(e, p - a) / le, cross(e, q - a) / le  # of p and q from the edge's line
@@ -68,7 +73,7 @@ def free_length(p, u, max_len, t: MapTensors, tol):
     e = b - a
     denom = cross(u, e)
     ap = a - p
-    safe = jnp.where(jnp.abs(denom) > 1e-300, denom, 1.0)
+    safe = jnp.where(jnp.abs(denom) > _tiny(denom), denom, 1.0)
     s = cross(ap, u) / safe  # position along the edge
     h = cross(ap, e) / safe  # distance along u
     le = jnp.sqrt((e * e).sum(-1))
@@ -144,7 +149,7 @@ def distance_to_segments(p, direct, segs, ok, from_reflex, t: MapTensors, tol):
     via = jnp.min(direct[:, None] + from_reflex, axis=0)  # (T,)
     a, b = segs[..., 0, :], segs[..., 1, :]
     ab = b - a
-    L2 = jnp.maximum((ab * ab).sum(-1), 1e-300)
+    L2 = jnp.maximum((ab * ab).sum(-1), _tiny(ab))
     s = jnp.clip(((p - a) * ab).sum(-1) / L2, 0.0, 1.0)
     foot = a + s[..., None] * ab
     cands = jnp.stack([a, b, foot], axis=-2)  # (T, S, 3, 2)

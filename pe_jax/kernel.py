@@ -20,8 +20,7 @@ from pe_jax import geometry as G
 from precompute.errors import PeJaxError
 from precompute.tensors import MapTensors
 
-EVADERS = ("random_walk", "static")
-PURSUERS = ("s_set", "static", "follow", "classic")
+from pe_jax.kernel_names import EVADERS, PURSUERS  # noqa: E402
 #: Blocked movers stop this many tolerances short of the wall (so they stay strictly inside W).
 WALL_MARGIN = 1000.0
 
@@ -177,7 +176,7 @@ def pursuer_move(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_
         gap = target - s.P
         dist = jnp.sqrt((gap * gap).sum())
         step = jnp.minimum(prm.vp * prm.dt, dist)
-        return s.P + jnp.where(dist > 0, step / jnp.maximum(dist, 1e-300), 0.0) * gap, jnp.asarray(False), inf
+        return s.P + jnp.where(dist > 0, step / jnp.maximum(dist, jnp.finfo(dist.dtype).tiny), 0.0) * gap, jnp.asarray(False), inf
     cands = candidates(cfg, prm, t, s.P)
     if cfg.pursuer == "s_set":
         k, empty, slack = s_set_choice(cfg, prm, t, E_new, s.P, cands)

@@ -1,0 +1,154 @@
+"""High-level simulation: start states, one batched run, per-trajectory tables and a summary.
+
+Host-side glue around :mod:`pe_jax.kernel`: it builds or loads MapTensors, draws start states with
+precompute's exact geometry, runs the jitted batch in chunks (so memory stays flat), and turns the
+results into NumPy columns and a JSON-ready summary.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import jax
+import numpy as np
+
+import pe_jax
+import pe_jax.kernel as K
+import pe_jax.tensors as PT
+from precompute.build import MapGeometry
+from precompute.errors import PeJaxError
+from precompute.omega import compute_omega
+from precompute.tensors import MapTensors, build_tensors
+
+RESULT_COLUMNS = ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps",
+                  "min_slack", "E_x", "E_y", "P_x", "P_y")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What a simulation run is: everything recorded next to its results."""
+
+    vp: float
+    ve: float
+    dt: float
+    steps: int
+    n: int
+    seed: int
+    evader: str = "random_walk"
+    pursuer: str = "s_set"
+    n_headings: int = 32
+    turn_sigma: float = 0.3
+    scenario: str | None = None  # None: random surveilled starts
+
+    def validate(self) -> None:
+        for name in ("vp", "ve", "dt"):
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                raise PeJaxError(f"--{name} must be a positive number, got {v}")
+        if self.steps < 1 or self.n < 1:
+            raise PeJaxError(f"--steps and -n must be at least 1 (got {self.steps}, {self.n})")
+
+
+def map_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoint", paths: str = "tree",
+                spacing: float | None = None) -> tuple[MapTensors, dict]:
+    """MapTensors for a speed pair, with the metadata that identifies them."""
+    res = compute_omega(geom, vp / ve, method, paths, spacing=spacing)
+    meta = {"map": geom.spec.name, "map_sha256": geom.spec.sha256, "vp": vp, "ve": ve, "method": method,
+            "paths": paths if method == "thesis" else None, "spacing": res.legs.spacing,
+            "empty_borders": len(res.empty_states()), "pe_jax_version": pe_jax.__version__}
+    return build_tensors(geom, res), meta
+
+
+def random_starts(geom: MapGeometry, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """n (E, P) pairs uniform in W with surveillance holding at t = 0. → (n, 2), (n, 2)"""
+    import shapely
+
+    poly = geom.spec.polygon
+    xmin, ymin, xmax, ymax = poly.bounds
+    E, P = np.empty((0, 2)), np.empty((0, 2))
+    for _ in range(1000):
+        m = max(4 * (n - len(E)), 64)
+        e = rng.uniform([xmin, ymin], [xmax, ymax], size=(m, 2))
+        p = rng.uniform([xmin, ymin], [xmax, ymax], size=(m, 2))
+        ok = shapely.contains_xy(poly, e[:, 0], e[:, 1]) & shapely.contains_xy(poly, p[:, 0], p[:, 1])
+        e, p = e[ok], p[ok]
+        keep = np.array([geom.surveillance_holds(a, b) for a, b in zip(e, p)], dtype=bool)
+        E, P = np.vstack([E, e[keep]]), np.vstack([P, p[keep]])
+        if len(E) >= n:
+            return E[:n], P[:n]
+    raise PeJaxError(f"could not draw {n} start states with surveillance holding in '{geom.spec.name}'")
+
+
+def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096,
+        on_progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
+    """Simulate ``spec.n`` trajectories; returns the per-trajectory columns of RESULT_COLUMNS."""
+    spec.validate()
+    rng = np.random.default_rng(spec.seed)
+    if spec.scenario is not None:
+        sc = geom.spec.scenario(spec.scenario)
+        E0, P0 = np.tile(sc.evader, (spec.n, 1)), np.tile(sc.pursuer, (spec.n, 1))
+    else:
+        E0, P0 = random_starts(geom, spec.n, rng)
+    heading0 = rng.uniform(0, 2 * np.pi, size=spec.n)
+    t = PT.to_device(tensors)
+    dtype = np.asarray(t.reflex_xy).dtype if t.reflex_xy.size else np.float32
+    cfg = K.config_for(t, steps=spec.steps, n_headings=spec.n_headings, evader=spec.evader, pursuer=spec.pursuer)
+    prm = K.make_params(spec.vp, spec.ve, spec.dt, spec.turn_sigma, geom.spec.tol.scale, dtype=dtype)
+    base = jax.random.key(spec.seed)
+    out: dict[str, list] = {c: [] for c in RESULT_COLUMNS}
+    for start in range(0, spec.n, chunk):
+        idx = np.arange(start, min(start + chunk, spec.n))
+        # per-trajectory keys from the trajectory index: chunking does not change the numbers
+        keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(idx)
+        s0 = K.initial_state(E0[idx].astype(dtype), P0[idx].astype(dtype), heading0[idx].astype(dtype))
+        final, _ = K.simulate_batch(cfg, prm, t, s0, keys)
+        final = jax.device_get(final)
+        for c in ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps", "min_slack"):
+            out[c].append(np.asarray(getattr(final, c)))
+        out["E_x"].append(final.E[:, 0])
+        out["E_y"].append(final.E[:, 1])
+        out["P_x"].append(final.P[:, 0])
+        out["P_y"].append(final.P[:, 1])
+        if on_progress is not None:
+            on_progress(int(idx[-1]) + 1, spec.n)
+    return {c: np.concatenate(v) for c, v in out.items()}
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval for k successes in n trials (95 % by default)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def summarise(results: dict[str, np.ndarray], spec: RunSpec) -> dict:
+    """Escape probability with its Wilson 95 % interval, time-to-escape quantiles, S-empty rate."""
+    n = len(results["escaped"])
+    k = int(results["escaped"].sum())
+    lo, hi = wilson_interval(k, n)
+    times = results["escape_step"][results["escaped"]] * spec.dt
+    q = {f"q{int(p * 100)}": (float(np.quantile(times, p)) if len(times) else None) for p in (0.1, 0.25, 0.5, 0.75, 0.9)}
+    live_steps = np.where(results["escaped"], results["escape_step"], spec.steps).sum()
+    return {
+        "n": n,
+        "escaped": k,
+        "escape_prob": k / n if n else None,
+        "ci_low": lo,
+        "ci_high": hi,
+        "time_to_escape": q,
+        "s_empty_rate": float(results["s_empty_steps"].sum() / max(live_steps, 1)),
+        "los_lost": int((results["los_lost_step"] >= 0).sum()),
+    }
+
+
+def timed(fn, *args, **kw):
+    t0 = time.perf_counter()
+    out = fn(*args, **kw)
+    return out, time.perf_counter() - t0

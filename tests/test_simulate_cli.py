@@ -1,0 +1,62 @@
+"""`pe-jax precompute`, `simulate` and `bench` end to end on small runs."""
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from pe_jax.cli import main
+from pe_jax.simulate import wilson_interval
+
+
+def test_wilson_interval():
+    lo, hi = wilson_interval(0, 100)
+    assert lo == pytest.approx(0.0, abs=1e-12) and 0.03 < hi < 0.04
+    lo, hi = wilson_interval(50, 100)
+    assert lo == pytest.approx(0.4038, abs=1e-3) and hi == pytest.approx(0.5962, abs=1e-3)
+
+
+def test_precompute_then_simulate(tmp_path, capsys):
+    npz = tmp_path / "spike.npz"
+    assert main(["precompute", "spike", "--vp", "1.5", "--ve", "1", "-o", str(npz)]) == 0
+    assert main(["precompute", "spike", "--vp", "1.5", "--ve", "1", "-o", str(npz)]) == 2  # no overwrite
+    assert "--force" in capsys.readouterr().err
+    out = tmp_path / "run"
+    args = ["simulate", "spike", "--vp", "1.5", "--ve", "1", "--tensors", str(npz), "-n", "40", "--steps", "30",
+            "--seed", "3", "-o", str(out)]
+    assert main(args) == 0
+    table = pq.read_table(out / "trajectories.parquet").to_pydict()
+    assert len(table["escaped"]) == 40
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("map_sha256", "pe_jax_version", "parameters", "seed", "escape_prob", "ci_low", "ci_high",
+                "time_to_escape", "s_empty_rate"):
+        assert key in summary
+    assert summary["ci_low"] <= summary["escape_prob"] <= summary["ci_high"]
+    # the same seed gives the same table
+    assert main(args[:-1] + [str(tmp_path / "again")]) == 0
+    again = pq.read_table(tmp_path / "again" / "trajectories.parquet").to_pydict()
+    assert again == table
+    # stale tensors are refused with a clear message
+    assert main(["simulate", "spike", "--vp", "2", "--ve", "1", "--tensors", str(npz), "-o", str(tmp_path / "x")]) == 2
+    assert "stale" in capsys.readouterr().err
+
+
+def test_simulate_scenario_csv_and_bad_input(tmp_path, capsys):
+    out = tmp_path / "csv"
+    assert main(["simulate", "l_shape", "--scenario", "default", "--pursuer", "static", "-n", "8", "--steps", "20",
+                 "--csv", "-o", str(out)]) == 0
+    lines = (out / "trajectories.csv").read_text().splitlines()
+    assert len(lines) == 9 and lines[0].startswith("trajectory,escaped")
+    assert main(["simulate", "l_shape", "--scenario", "nope", "-o", str(tmp_path / "y")]) == 2
+    assert "unknown scenario" in capsys.readouterr().err
+    assert main(["simulate", "l_shape", "--vp", "-1", "--ve", "1", "-o", str(tmp_path / "z")]) == 2
+    assert "positive" in capsys.readouterr().err
+
+
+def test_bench_json(capsys):
+    assert main(["bench", "spike", "--n", "64", "--steps", "5", "--repeats", "1", "--ref-steps", "3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("updates_per_s", "reference_updates_per_s", "ratio", "compile_s", "peak_rss_mb", "n", "steps", "xla_flags"):
+        assert key in out
+    assert out["updates_per_s"] > 0 and np.isfinite(out["ratio"])
