@@ -9,7 +9,6 @@ does not retrace. Shapes: B trajectories, R reflex vertices, K+1 pursuer candida
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from functools import partial
 
@@ -268,7 +267,3 @@ def config_for(t: MapTensors, **kw) -> SimConfig:
     import numpy as np
 
     return SimConfig(max_threats=int(np.asarray(t.max_threats)), **kw)
-
-
-def replace(cfg: SimConfig, **kw) -> SimConfig:
-    return dataclasses.replace(cfg, **kw)

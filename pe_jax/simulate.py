@@ -8,7 +8,6 @@ results into NumPy columns and a JSON-ready summary.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -146,9 +145,3 @@ def summarise(results: dict[str, np.ndarray], spec: RunSpec) -> dict:
         "s_empty_rate": float(results["s_empty_steps"].sum() / max(live_steps, 1)),
         "los_lost": int((results["los_lost_step"] >= 0).sum()),
     }
-
-
-def timed(fn, *args, **kw):
-    t0 = time.perf_counter()
-    out = fn(*args, **kw)
-    return out, time.perf_counter() - t0

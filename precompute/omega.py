@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import networkx as nx
@@ -525,12 +525,6 @@ def critical_ratio(geom: MapGeometry, method: str = "fixedpoint", paths_mode: st
         else:
             hi = mid
     return CriticalRatio(hi, lo, empties(lo), evals, resolution)
-
-
-def iter_states(geom: MapGeometry) -> Iterator[State]:
-    for v in geom.reflex:
-        for d in (DIR_CCW, DIR_CW):
-            yield (v.index, d)
 
 
 def compare_borders(inner: OmegaResult, outer: OmegaResult) -> list[dict]:

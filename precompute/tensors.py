@@ -22,7 +22,7 @@ from precompute.build import MapGeometry
 from precompute.errors import PeJaxError
 from precompute.omega import OmegaResult, state_ray_index
 
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 
 
 class ArtifactError(PeJaxError):
@@ -57,8 +57,6 @@ class MapTensors:
     #                         previous vertex; free space near w is the ccw sweep from the first to the second
     region_grid: np.ndarray  # (GX, GY, C) int32 regions overlapping each grid cell, −1 padded
     region_grid_frame: np.ndarray  # (4,) x0, y0, cell width, cell height
-    occluders_reflex: np.ndarray  # (N, R, L) int32 edges meeting conv(R_j ∪ {u}), −1 padded
-    occluders_omega: np.ndarray  # (N, R, 2, L2) int32 edges meeting conv(R_j ∪ Ω(v, δ)), −1 padded
 
     @property
     def num_reflex(self) -> int:
@@ -79,7 +77,6 @@ class MapTensors:
             "omega_segments": (R, 2, None, 2, 2), "omega_segment_valid": (R, 2, None),
             "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R), "ray_from_reflex": (R, R, 2), "max_threats": (),
             "edge_wedge": (None, 2, 2), "region_grid": (None, None, None), "region_grid_frame": (4,),
-            "occluders_reflex": (N, R, None), "occluders_omega": (N, R, 2, None),
         }
         for name, shape in expect.items():
             arr = getattr(self, name)
@@ -147,10 +144,6 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult) -> MapTensors:
     # threats a point can see: the union over the regions of any grid cell bounds the union over a point's regions
     cell_threats = (geom.threats[np.maximum(grid, 0)] & (grid >= 0)[..., None, None]).any(axis=2)
     max_threats = int(cell_threats.reshape(*cell_threats.shape[:2], -1).sum(-1).max()) if R else 0
-    occ_reflex = occluder_lists(geom, [np.asarray(v.xy)[None] for v in geom.reflex])
-    omega_pts = [segs[v, d][seg_valid[v, d]].reshape(-1, 2) for v in range(R) for d in (0, 1)]
-    occ_omega = occluder_lists(geom, omega_pts)
-    occ_omega = occ_omega.reshape(N, R, 2, occ_omega.shape[-1])
     t = MapTensors(
         edges=geom.edges.copy(),
         region_halfplanes=hp,
@@ -175,8 +168,6 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult) -> MapTensors:
         edge_wedge=edge_wedges(geom.edges),
         region_grid=grid,
         region_grid_frame=frame,
-        occluders_reflex=occ_reflex,
-        occluders_omega=occ_omega,
     )
     t.validate()
     return t
@@ -222,39 +213,6 @@ def region_grid(geom: MapGeometry, target_cells: int = 65536) -> tuple[np.ndarra
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     grid[cell_idx, np.arange(len(cell_idx)) - starts[cell_idx]] = reg_idx
     return grid.reshape(gx, gy, C), np.array([xmin, ymin, cw, ch])
-
-
-def occluder_lists(geom: MapGeometry, targets: list[np.ndarray]) -> np.ndarray:
-    """For every region j and target point set T_k (e.g. a reflex vertex, or the end points of an
-    Ω-border), the boundary edges meeting conv(R_j ∪ T_k): the only edges that can block a segment
-    from a point of R_j to a point of conv(T_k). (N, K, L) int32, −1 padded; an empty T_k has none."""
-    import shapely
-
-    N, K = geom.num_regions, len(targets)
-    if K == 0:
-        return np.full((N, 0, 1), -1, dtype=np.int32)
-    ring_pts = [np.asarray(r.exterior.coords)[:-1] for r in geom.regions]
-    hulls, owner = [], []
-    for j in range(N):
-        for k, t in enumerate(targets):
-            if len(t):
-                hulls.append(shapely.convex_hull(shapely.multipoints(np.vstack([ring_pts[j], t]))))
-                owner.append((j, k))
-    out_counts = np.zeros((N, K), dtype=np.int64)
-    if not hulls:
-        return np.full((N, K, 1), -1, dtype=np.int32)
-    tree = shapely.STRtree(shapely.linestrings(geom.edges))
-    h_idx, e_idx = tree.query(np.array(hulls, dtype=object), predicate="intersects")
-    owner = np.array(owner)
-    jj, kk = owner[h_idx, 0], owner[h_idx, 1]
-    np.add.at(out_counts, (jj, kk), 1)
-    L = max(1, int(out_counts.max()))
-    out = np.full((N, K, L), -1, dtype=np.int32)
-    fill = np.zeros((N, K), dtype=np.int64)
-    for j, k, e in zip(jj, kk, e_idx):
-        out[j, k, fill[j, k]] = e
-        fill[j, k] += 1
-    return out
 
 
 def save_tensors(path: str | Path, tensors: MapTensors, metadata: dict) -> None:

@@ -84,3 +84,15 @@ def test_spike_geodesic_path_bends_at_reflex_vertex():
     d, path = g.geodesic.path((-3.0, 7.0), (3.0, 7.0))
     np.testing.assert_allclose(path, [[-3, 7], [-1, 4], [1, 4], [3, 7]], atol=1e-12)
     assert d == pytest.approx(2 * math.hypot(2, 3) + 2, abs=1e-12)
+
+
+def test_l_shape_escapable_and_prevention_regions_eq_3_1():
+    from precompute.threats import escapable_regions, prevention_regions
+
+    g = geometry("l_shape")
+    low, up, right = region_at(g, (0.5, 0.5)), region_at(g, (0.5, 1.5)), region_at(g, (1.5, 0.5))
+    # a pursuer in the upper arm cannot see the right arm: that is the escapable region ...
+    assert set(escapable_regions(g.mvg_mat, up)) == {right}
+    # ... and a pursuer anywhere in the lower-left square or the right arm itself prevents it
+    assert set(prevention_regions(g.mvg_mat, right)) == {low, right}
+    assert set(escapable_regions(g.mvg_mat, low)) == set()
