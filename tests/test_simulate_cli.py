@@ -60,3 +60,25 @@ def test_bench_json(capsys):
     for key in ("updates_per_s", "reference_updates_per_s", "ratio", "compile_s", "peak_rss_mb", "n", "steps", "xla_flags"):
         assert key in out
     assert out["updates_per_s"] > 0 and np.isfinite(out["ratio"])
+
+
+def test_float32_kernel_in_a_fresh_process(tmp_path):
+    """The default (float32) kernel path, in its own process: other tests switch JAX to x64."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    cmd = [sys.executable, "-m", "pe_jax.cli", "bench", "zigzag4", "--n", "32", "--steps", "10", "--repeats", "1",
+           "--ref-steps", "2", "--json"]
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    assert out["dtype"] == "float32" and out["updates_per_s"] > 0
+    from importlib.metadata import version
+
+    import pe_jax
+
+    flag = pe_jax.XLA_DEFAULTS.get(".".join(version("jaxlib").split(".")[:2]))
+    if flag:
+        assert flag in out["xla_flags"]
