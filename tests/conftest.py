@@ -1,6 +1,7 @@
 """Hypothesis settings profiles.
 
-``ci`` (the default): 60 examples per property test, no deadline (geometry builds vary in time).
+``ci`` (the default): 60 examples per property test, no deadline (geometry builds vary in time),
+derandomized so that CI runs the same examples every time (the ``slow`` profile explores).
 ``slow``: used by the ``@pytest.mark.slow`` variants of the property tests (``pytest -m slow``);
 select it for every hypothesis test with ``HYPOTHESIS_PROFILE=slow``.
 """
@@ -13,6 +14,7 @@ settings.register_profile(
     "ci",
     max_examples=60,
     deadline=None,
+    derandomize=True,
     print_blob=True,
     suppress_health_check=[HealthCheck.too_slow],
 )
