@@ -74,7 +74,7 @@ def random_starts(geom: MapGeometry, n: int, rng: np.random.Generator) -> tuple[
         p = rng.uniform([xmin, ymin], [xmax, ymax], size=(m, 2))
         ok = shapely.contains_xy(poly, e[:, 0], e[:, 1]) & shapely.contains_xy(poly, p[:, 0], p[:, 1])
         e, p = e[ok], p[ok]
-        keep = np.array([geom.surveillance_holds(a, b) for a, b in zip(e, p)], dtype=bool)
+        keep = geom.surveillance_holds_many(e, p) if len(e) else np.zeros(0, dtype=bool)
         E, P = np.vstack([E, e[keep]]), np.vstack([P, p[keep]])
         if len(E) >= n:
             return E[:n], P[:n]

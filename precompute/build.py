@@ -6,6 +6,7 @@ import time
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import networkx as nx
 import numpy as np
@@ -67,21 +68,31 @@ class MapGeometry:
         """The inflection ray guarding an escape rounding ``vertex`` in ``direction`` (0 ccw, 1 cw)."""
         return self.rays[2 * vertex + threats.PREVENTION_RAY[direction]]
 
+    @cached_property
+    def _region_tree(self) -> shapely.STRtree:
+        return shapely.STRtree(np.array(self.regions, dtype=object))
+
     def regions_containing(self, pts) -> list[np.ndarray]:
         """For each point (P, 2), the indices of the (closed) regions containing it."""
         pts = np.atleast_2d(np.asarray(pts, dtype=np.float64))
-        arr = np.array(self.regions, dtype=object)
-        tree = shapely.STRtree(arr)
-        pi, ri = tree.query(shapely.points(pts), predicate="dwithin", distance=self.spec.tol.inside_growth)
+        pi, ri = self._region_tree.query(shapely.points(pts), predicate="dwithin",
+                                         distance=self.spec.tol.inside_growth)
         out = [[] for _ in range(len(pts))]
         for p, r in zip(pi, ri):
             out[int(p)].append(int(r))
         return [np.array(sorted(o), dtype=int) for o in out]
 
+    def surveillance_holds_many(self, E, P) -> np.ndarray:
+        """Ground truth for pairs (E[k], P[k]): some region containing P is MVG-adjacent to some
+        region containing E (DESIGN §2). (K, 2), (K, 2) → (K,) bool."""
+        E, P = np.atleast_2d(E), np.atleast_2d(P)
+        regs = self.regions_containing(np.vstack([E, P]))
+        re, rp = regs[: len(E)], regs[len(E):]
+        return np.array([bool(len(a) and len(b) and self.mvg_mat[np.ix_(b, a)].any()) for a, b in zip(re, rp)])
+
     def surveillance_holds(self, e_xy, p_xy) -> bool:
         """Ground truth (DESIGN §2): some region containing P is MVG-adjacent to some region containing E."""
-        re, rp = self.regions_containing(np.array([e_xy, p_xy]))
-        return bool(self.mvg_mat[np.ix_(rp, re)].any()) if len(re) and len(rp) else False
+        return bool(self.surveillance_holds_many(np.asarray(e_xy)[None], np.asarray(p_xy)[None])[0])
 
     def summary(self) -> dict:
         return {
