@@ -39,7 +39,7 @@ class Geodesic:
             D = np.where(better, via, D)
             nxt = np.where(better, nxt[:, k : k + 1], nxt)
         self.D = D  # (R, R) shortest distances between reflex vertices
-        self._next = nxt
+        self.next_hop = nxt  # (R, R) the vertex after i on the shortest path i → j
 
     # ------------------------------------------------------------------------------------------
     # building blocks
@@ -49,7 +49,7 @@ class Geodesic:
         p, q = np.atleast_2d(p), np.atleast_2d(q)
         return segments_inside(self.spec, p, q, self.grown)
 
-    def _to_reflex_direct(self, pts: np.ndarray) -> np.ndarray:
+    def to_reflex_direct(self, pts: np.ndarray) -> np.ndarray:
         """|p − u| where u is visible from p, else inf. (P, 2) → (P, R)."""
         P, R = len(pts), len(self.xy)
         if R == 0:
@@ -61,11 +61,11 @@ class Geodesic:
         return np.where(vis, d, np.inf)
 
     def to_reflex(self, pts, direct: np.ndarray | None = None) -> np.ndarray:
-        """d(p, w) for every reflex vertex w. (P, 2) → (P, R); ``direct`` is ``_to_reflex_direct(pts)``
+        """d(p, w) for every reflex vertex w. (P, 2) → (P, R); ``direct`` is ``to_reflex_direct(pts)``
         when the caller already has it."""
         pts = np.atleast_2d(np.asarray(pts, dtype=np.float64))
         if direct is None:
-            direct = self._to_reflex_direct(pts)
+            direct = self.to_reflex_direct(pts)
         if direct.shape[1] == 0:
             return direct
         return (direct[:, :, None] + self.D[None]).min(axis=1)
@@ -82,7 +82,7 @@ class Geodesic:
         out = np.linalg.norm(P[:, None] - Q[None], axis=-1)
         if (~vis).any() and len(self.xy):
             dP = self.to_reflex(P)  # (nP, R)
-            dQ = self._to_reflex_direct(Q)  # (nQ, R)
+            dQ = self.to_reflex_direct(Q)  # (nQ, R)
             via = (dP[:, None, :] + dQ[None, :, :]).min(axis=-1)
             out = np.where(vis, out, via)
         elif (~vis).any():
@@ -100,8 +100,8 @@ class Geodesic:
             return float(np.linalg.norm(q - p)), np.array([p, q])
         if len(self.xy) == 0:
             return float("inf"), np.empty((0, 2))
-        dp = self._to_reflex_direct(p[None])[0]  # (R,)
-        dq = self._to_reflex_direct(q[None])[0]
+        dp = self.to_reflex_direct(p[None])[0]  # (R,)
+        dq = self.to_reflex_direct(q[None])[0]
         total = dp[:, None] + self.D + dq[None, :]
         u, w = np.unravel_index(int(np.argmin(total)), total.shape)
         length = float(total[u, w])
@@ -109,7 +109,7 @@ class Geodesic:
             return length, np.empty((0, 2))
         hops = [u]
         while hops[-1] != w:
-            hops.append(int(self._next[hops[-1], w]))
+            hops.append(int(self.next_hop[hops[-1], w]))
         return length, np.vstack([p, self.xy[hops], q])
 
     # ------------------------------------------------------------------------------------------

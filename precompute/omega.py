@@ -242,7 +242,7 @@ def leg_distances(geom: MapGeometry, spacing: float | None = None, rvg: nx.Graph
     if wanted:
         flat = np.concatenate(samples)
         offs = np.concatenate([[0], np.cumsum([len(s) for s in samples])])
-        direct = geod._to_reflex_direct(flat)  # (S, R) straight-line where visible, else inf
+        direct = geod.to_reflex_direct(flat)  # (S, R) straight-line where visible, else inf
         to_reflex = geod.to_reflex(flat, direct)  # (S, R) geodesic sample → reflex vertex
         hulls = shapely.convex_hull(
             shapely.multipoints([np.vstack([samples[k][[0, -1]], samples[l][[0, -1]]]) for k, l in sorted(wanted)])

@@ -137,7 +137,7 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult) -> MapTensors:
     ray_from_reflex = np.full((R, R, 2), np.inf)
     if R:
         ray_from_reflex = geom.geodesic.reflex_to_segments(ray[:, :, 0].reshape(-1, 2), ray[:, :, 1].reshape(-1, 2)).reshape(R, R, 2)
-    pred = geom.geodesic._next.T.copy() if R else np.zeros((0, 0), dtype=np.int32)
+    pred = geom.geodesic.next_hop.T.copy() if R else np.zeros((0, 0), dtype=np.int32)
     if R:
         np.fill_diagonal(pred, np.arange(R))
     grid, frame = region_grid(geom)

@@ -283,7 +283,7 @@ class Reference:
         if geo.visible(P, E_new)[0]:
             target = E_new
         else:
-            direct = geo._to_reflex_direct(P[None])[0]  # |P − u| if visible, else inf
+            direct = geo.to_reflex_direct(P[None])[0]  # |P − u| if visible, else inf
             direct = np.where(np.linalg.norm(geo.xy - P, axis=1) <= self.tol, np.inf, direct)  # choice
             total = direct + geo.to_reflex(E_new[None])[0]
             if not np.isfinite(total).any():

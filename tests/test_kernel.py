@@ -80,7 +80,9 @@ def _agreement(name, pursuer, n, steps, dt=0.05):
 
 @pytest.mark.parametrize("name,pursuer,n,steps", AGREEMENT)
 def test_kernel_agrees_with_reference(name, pursuer, n, steps):
-    assert _agreement(name, pursuer, n, steps) >= 0.99 if n >= 100 else _agreement(name, pursuer, n, steps) >= 1 - 1 / n
+    rate = _agreement(name, pursuer, n, steps)
+    # ≥ 99 % as the issue asks; a CI subset of n < 100 trajectories may differ on at most one
+    assert rate >= min(0.99, 1 - 1 / n)
 
 
 @pytest.mark.slow
