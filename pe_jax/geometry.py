@@ -41,12 +41,17 @@ def _in_wedge(u, wedge, ang_tol):
 
 
 def segment_clear(p, q, t: MapTensors, tol):
-    """Whether the segment p → q (both (2,), both in W) lies in the closed map W. → bool.
+    """Whether the segment p → q (both (2,), both in W) lies in the closed map W. → bool."""
+    return segment_clear_among(p, q, t.edges, t.edge_wedge, jnp.ones(t.edges.shape[0], bool), tol)
+
+
+def segment_clear_among(p, q, edges, edge_wedge, valid, tol):
+    """segment_clear against the edges (E, 2, 2) with wedges (E, 2, 2) where ``valid`` (E,).
 
     It leaves W only by crossing an edge properly (both pairs of end points strictly apart) or by
     passing through a boundary vertex in a direction that leaves that vertex's free-space wedge.
     """
-    a, b = t.edges[:, 0], t.edges[:, 1]
+    a, b = edges[:, 0], edges[:, 1]
     d = q - p
     e = b - a
     ld = jnp.sqrt((d * d).sum()) + _tiny(d)
@@ -60,16 +65,21 @@ def segment_clear(p, q, t: MapTensors, tol):
     on_seg = (jnp.abs(s1) <= tol) & (along * ld > tol) & ((1 - along) * ld > tol)
     u = d / ld
     ang_tol = tol / jnp.maximum(le, tol)
-    passes = _in_wedge(u, t.edge_wedge, ang_tol) & _in_wedge(-u, t.edge_wedge, ang_tol)
-    return ~(proper.any() | (on_seg & ~passes).any())
+    passes = _in_wedge(u, edge_wedge, ang_tol) & _in_wedge(-u, edge_wedge, ang_tol)
+    return ~((valid & (proper | (on_seg & ~passes))).any())
 
 
 def free_length(p, u, max_len, t: MapTensors, tol):
-    """How far one can move from p along unit direction u inside W, up to ``max_len``. → scalar.
+    """How far one can move from p along unit direction u inside W, up to ``max_len``. → scalar."""
+    return free_length_among(p, u, max_len, t.edges, jnp.ones(t.edges.shape[0], bool), tol)
+
+
+def free_length_among(p, u, max_len, edges, valid, tol):
+    """free_length against the edges (E, 2, 2) where ``valid`` (E,).
 
     The first edge crossed from inside counts; an edge through p blocks only if u points to its
     outside (W is on the left of every edge)."""
-    a, b = t.edges[:, 0], t.edges[:, 1]
+    a, b = edges[:, 0], edges[:, 1]
     e = b - a
     denom = cross(u, e)
     ap = a - p
@@ -77,10 +87,28 @@ def free_length(p, u, max_len, t: MapTensors, tol):
     s = cross(ap, u) / safe  # position along the edge
     h = cross(ap, e) / safe  # distance along u
     le = jnp.sqrt((e * e).sum(-1))
-    hits = (jnp.abs(denom) > 1e-12 * le) & (s >= -tol / le) & (s <= 1 + tol / le)
+    hits = valid & (jnp.abs(denom) > 1e-12 * le) & (s >= -tol / le) & (s <= 1 + tol / le)
     outward = cross(e, u) < 0  # u points to the right of the edge: out of W
     blocks = hits & ((h > tol) | ((h >= -tol) & outward))
     return jnp.minimum(max_len, jnp.min(jnp.where(blocks, jnp.maximum(h, 0.0), jnp.inf)))
+
+
+def local_edges(p, t: MapTensors):
+    """The edges within the field grid's margin of p's cell: edges (O, 2, 2), wedges (O, 2, 2),
+    valid (O,). A segment inside the cell, or a move of length ≤ margin from p, meets no others."""
+    i, j = field_cell(p, t)
+    ids = t.field_cell_edges[i, j]
+    k = jnp.maximum(ids, 0)
+    return t.edges[k], t.edge_wedge[k], ids >= 0
+
+
+def field_cell(p, t: MapTensors):
+    """Indices (i, j) of the field cell holding p (clipped to the grid)."""
+    x0, y0, h = t.field_frame[0], t.field_frame[1], t.field_frame[2]
+    gx, gy = t.field_node_inside.shape
+    i = jnp.clip(jnp.floor((p[0] - x0) / h).astype(jnp.int32), 0, gx - 2)
+    j = jnp.clip(jnp.floor((p[1] - y0) / h).astype(jnp.int32), 0, gy - 2)
+    return i, j
 
 
 def regions_of(p, t: MapTensors, tol):
@@ -101,11 +129,39 @@ def mvg_adjacent(ids_a, ok_a, ids_b, ok_b, t: MapTensors):
     return (m & ok_a[:, None] & ok_b[None, :]).any()
 
 
+def segments_clear_from(p, Q, t: MapTensors, tol):
+    """segment_clear(p, q) for every row q of Q (R, 2). → (R,) bool
+
+    The same tests as :func:`segment_clear_among`, with a ``lax.scan`` over the edges that carries
+    a blocked mask: batched, this keeps (B, R) arrays instead of materialising (B, R, E) ones, which
+    was measured 4× faster (CALIBRATION.md)."""
+    import jax
+
+    d = Q - p  # (R, 2)
+    ld = jnp.sqrt((d * d).sum(-1)) + _tiny(d)
+    u = d / ld[:, None]
+
+    def body(blocked, edge):
+        (a, b), wedge = edge
+        e = b - a
+        le = jnp.sqrt((e * e).sum())
+        s1, s2 = cross(d, a - p) / ld, cross(d, b - p) / ld
+        s3, s4 = cross(e, p - a) / le, cross(e, Q - a) / le
+        apart = lambda x, y: ((x > tol) & (y < -tol)) | ((x < -tol) & (y > tol))  # noqa: E731
+        proper = apart(s1, s2) & apart(s3, s4)
+        along = ((a - p) * d).sum(-1) / (ld * ld)
+        on_seg = (jnp.abs(s1) <= tol) & (along * ld > tol) & ((1 - along) * ld > tol)
+        ang_tol = tol / jnp.maximum(le, tol)
+        passes = _in_wedge(u, wedge, ang_tol) & _in_wedge(-u, wedge, ang_tol)
+        return blocked | proper | (on_seg & ~passes), None
+
+    blocked, _ = jax.lax.scan(body, jnp.zeros(Q.shape[0], bool), ((t.edges[:, 0], t.edges[:, 1]), t.edge_wedge))
+    return ~blocked
+
+
 def reflex_direct(p, t: MapTensors, tol):
     """|p − u| for reflex vertices u visible from p, inf otherwise. → (R,)"""
-    from jax import vmap
-
-    vis = vmap(lambda u: segment_clear(p, u, t, tol))(t.reflex_xy)
+    vis = segments_clear_from(p, t.reflex_xy, t, tol)
     dist = jnp.sqrt(((t.reflex_xy - p) ** 2).sum(-1))
     return jnp.where(vis | (dist <= tol), dist, jnp.inf)
 

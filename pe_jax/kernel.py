@@ -1,10 +1,17 @@
 """The batched simulation kernel (DESIGN §5–§6, docs/step.md): one pure step for one trajectory,
 ``lax.scan`` over time, ``vmap`` over trajectories, ``jit`` at the boundary.
 
-Static configuration (:class:`SimConfig`: counts, policy names, sizes) is a frozen, hashable
-dataclass; every number (:class:`SimParams`: speeds, Δt, turn scale, tolerance) and the map
-(:class:`~precompute.tensors.MapTensors`) are pytrees passed as arguments, so a new speed or map
-does not retrace. Shapes: B trajectories, R reflex vertices, K+1 pursuer candidates, T threat slots.
+Static configuration (:class:`SimConfig`: counts, policy names, sizes, the geodesic mode) is a
+frozen, hashable dataclass; every number (:class:`SimParams`: speeds, Δt, turn scale, tolerance,
+waypoints) and the map (:class:`~precompute.tensors.MapTensors`) are pytrees passed as arguments,
+so a new speed or map of the same shapes does not retrace.
+
+Geodesic modes: ``exact`` evaluates every geodesic with visibility tests against all boundary edges
+(docs/step.md to the letter; the reference agrees with it); ``field`` answers the many geodesic
+queries of the S set (candidates, adversary options, the evader's bound) from the distance field of
+:mod:`pe_jax.fields` (error ≤ √2·h) and keeps exact geometry for moves, regions, surveillance, line
+of sight and the evader's own path planning. Shapes: R reflex vertices, C = K+1 pursuer candidates,
+T threat slots, O adversary options.
 """
 
 from __future__ import annotations
@@ -14,12 +21,14 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from pe_jax import fields as F
 from pe_jax import geometry as G
+from pe_jax.kernel_names import EVADERS, GEODESIC_MODES, PURSUERS
 from precompute.errors import PeJaxError
 from precompute.tensors import MapTensors
 
-from pe_jax.kernel_names import EVADERS, PURSUERS  # noqa: E402
 #: Blocked movers stop this many tolerances short of the wall (so they stay strictly inside W).
 WALL_MARGIN = 1000.0
 
@@ -29,22 +38,29 @@ class SimConfig:
     """Static configuration: changing it recompiles."""
 
     steps: int
-    n_headings: int = 32
+    n_headings: int = 32  # K pursuer headings (candidates: P plus K moves)
     evader: str = "random_walk"
     pursuer: str = "s_set"
-    max_threats: int = 1  # threat slots; take MapTensors.max_threats
-    trace_stride: int = 0  # 0: no traces; k: record E, P every k steps
+    max_threats: int = 1  # T threat slots; take MapTensors.max_threats (config_for does)
+    trace_stride: int = 0  # 0: no traces; k: record every k-th step
+    evader_headings: int = 16  # H headings of the adversary
+    geodesic: str = "exact"  # "exact" or "field"
+    local_moves: bool = False  # moves test only the field cell's edges (needs every move ≤ the margin)
 
     def __post_init__(self):
         if self.evader not in EVADERS:
             raise PeJaxError(f"unknown evader policy '{self.evader}' (known: {', '.join(EVADERS)})")
         if self.pursuer not in PURSUERS:
             raise PeJaxError(f"unknown pursuer policy '{self.pursuer}' (known: {', '.join(PURSUERS)})")
-        if self.steps < 1 or self.n_headings < 1 or self.max_threats < 1 or self.trace_stride < 0:
+        if self.geodesic not in GEODESIC_MODES:
+            raise PeJaxError(f"unknown geodesic mode '{self.geodesic}' (known: {', '.join(GEODESIC_MODES)})")
+        if (self.steps < 1 or self.n_headings < 1 or self.max_threats < 1 or self.trace_stride < 0
+                or self.evader_headings < 1):
             raise PeJaxError(f"invalid simulation configuration: {self}")
 
 
-@partial(jax.tree_util.register_dataclass, data_fields=["vp", "ve", "dt", "turn_sigma", "tol"], meta_fields=[])
+@partial(jax.tree_util.register_dataclass, data_fields=["vp", "ve", "dt", "turn_sigma", "tol", "waypoints"],
+         meta_fields=[])
 @dataclass(frozen=True)
 class SimParams:
     """Numeric parameters (a pytree; vmap over it to sweep speeds)."""
@@ -54,9 +70,10 @@ class SimParams:
     dt: jax.Array  # () time step
     turn_sigma: jax.Array  # () random-walk heading noise per step, radians
     tol: jax.Array  # () geometric tolerance, a length
+    waypoints: jax.Array  # (M, 2) the waypoints evader's route (M ≥ 1)
 
 
-_STATE_FIELDS = ["E", "P", "heading", "escaped", "escape_step", "los_lost_step", "first_s_empty_step",
+_STATE_FIELDS = ["E", "P", "heading", "goal", "escaped", "escape_step", "los_lost_step", "first_s_empty_step",
                  "s_empty_steps", "min_slack"]
 
 
@@ -68,6 +85,7 @@ class TrajState:
     E: jax.Array  # (2,) evader
     P: jax.Array  # (2,) pursuer
     heading: jax.Array  # () random-walk heading
+    goal: jax.Array  # () int32: waypoint index (waypoints) or target reflex vertex (rvg_tour); −1 at the start
     escaped: jax.Array  # () bool
     escape_step: jax.Array  # () int32, −1 if none
     los_lost_step: jax.Array  # () int32, −1 if none
@@ -76,76 +94,188 @@ class TrajState:
     min_slack: jax.Array  # () float, +inf if never constrained
 
 
+@partial(jax.tree_util.register_dataclass, data_fields=["E", "P", "threat", "t_e", "t_pe"], meta_fields=[])
+@dataclass(frozen=True)
+class Trace:
+    """Every ``trace_stride``-th state after the step (batched: (B, n, ...)): positions and the most
+    urgent threat (flattened 2v + δ, −1 if none) with its t_e and t_pe (inf if none)."""
+
+    E: jax.Array  # (n, 2)
+    P: jax.Array  # (n, 2)
+    threat: jax.Array  # (n,) int32
+    t_e: jax.Array  # (n,)
+    t_pe: jax.Array  # (n,)
+
+
 def initial_state(E0, P0, heading0) -> TrajState:
     """Start states from (B, 2), (B, 2), (B,) arrays (or unbatched (2,), (2,), ())."""
     E0, P0, heading0 = jnp.asarray(E0), jnp.asarray(P0), jnp.asarray(heading0)
     shape = heading0.shape
     minus1 = jnp.full(shape, -1, dtype=jnp.int32)
-    return TrajState(E=E0, P=P0, heading=heading0, escaped=jnp.zeros(shape, bool), escape_step=minus1,
-                     los_lost_step=minus1, first_s_empty_step=minus1,
-                     s_empty_steps=jnp.zeros(shape, jnp.int32), min_slack=jnp.full(shape, jnp.inf, heading0.dtype))
+    return TrajState(E=E0, P=P0, heading=heading0, goal=minus1,
+                     escaped=jnp.zeros(shape, bool), escape_step=minus1, los_lost_step=minus1,
+                     first_s_empty_step=minus1, s_empty_steps=jnp.zeros(shape, jnp.int32),
+                     min_slack=jnp.full(shape, jnp.inf, heading0.dtype))
 
 
 # ----------------------------------------------------------------------------------------------
-# moves and policies
+# moving
 
 
-def move(p, u, length, t: MapTensors, tol):
-    """Move from p along unit u by ``length``, stopping short of a wall. → (new point, blocked)."""
-    free = G.free_length(p, u, length, t, tol)
+def move(cfg: SimConfig, p, u, length, t: MapTensors, tol):
+    """Move from p along unit u by ``length``, stopping short of a wall. → (new point, blocked)"""
+    if cfg.local_moves:
+        edges, _, valid = G.local_edges(p, t)
+        free = G.free_length_among(p, u, length, edges, valid, tol)
+    else:
+        free = G.free_length(p, u, length, t, tol)
     blocked = free < length
     step = jnp.where(blocked, jnp.maximum(free - WALL_MARGIN * tol, 0.0), length)
     return p + step * u, blocked
 
 
-def evader_move(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z):
-    """E_{t+1} and the new heading. ``z`` is this step's standard normal."""
-    if cfg.evader == "static":
-        return s.E, s.heading
-    heading = s.heading + prm.turn_sigma * z
-    u = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
-    E_new, blocked = move(s.E, u, prm.ve * prm.dt, t, prm.tol)
-    return E_new, jnp.where(blocked, heading + jnp.pi, heading)
+def _unit(gap):
+    dist = jnp.sqrt((gap * gap).sum(-1))
+    return gap / jnp.maximum(dist, jnp.finfo(gap.dtype).tiny)[..., None], dist
+
+
+def straight_towards(p, f, length):
+    """min(length, |f − p|) straight from p towards f, landing exactly on f when it reaches it."""
+    u, dist = _unit(f - p)
+    return jnp.where(length >= dist, f, p + length * u)
+
+
+def headings(n: int, dtype):
+    phi = 2 * jnp.pi * jnp.arange(n, dtype=dtype) / n
+    return jnp.stack([jnp.cos(phi), jnp.sin(phi)], axis=-1)
 
 
 def candidates(cfg: SimConfig, prm: SimParams, t: MapTensors, P):
-    """P itself and the move along each of K evenly spaced headings. → (K+1, 2)"""
-    phi = 2 * jnp.pi * jnp.arange(cfg.n_headings, dtype=P.dtype) / cfg.n_headings
-    u = jnp.stack([jnp.cos(phi), jnp.sin(phi)], axis=-1)
-    moved, _ = jax.vmap(lambda d: move(P, d, prm.vp * prm.dt, t, prm.tol))(u)
+    """P itself and the move along each of K evenly spaced headings. → (C, 2)"""
+    moved, _ = jax.vmap(lambda d: move(cfg, P, d, prm.vp * prm.dt, t, prm.tol))(headings(cfg.n_headings, P.dtype))
     return jnp.concatenate([P[None], moved], axis=0)
 
 
-def active_threats(cfg: SimConfig, t: MapTensors, P, dE, qE, tol):
-    """The pursuer region's threats (v, δ) whose δ is admissible from the evader, gathered into T
-    slots: vertex (T,), direction (T,), valid (T,)."""
+# ----------------------------------------------------------------------------------------------
+# threats and geodesic queries
+
+
+@partial(jax.tree_util.register_dataclass, data_fields=["v", "d", "valid"], meta_fields=[])
+@dataclass(frozen=True)
+class Slots:
+    """The threat table of the pursuer's regions gathered into T slots in flattened (2v + δ) order."""
+
+    v: jax.Array  # (T,) reflex vertex
+    d: jax.Array  # (T,) direction 0 ccw, 1 cw
+    valid: jax.Array  # (T,) bool
+
+
+def threat_slots(cfg: SimConfig, t: MapTensors, P, tol) -> Slots:
     ids, ok = G.regions_of(P, t, tol)
-    thr = (t.threats[jnp.maximum(ids, 0)] & ok[:, None, None]).any(axis=0)  # (R, 2)
-    R = t.reflex_xy.shape[0]
-    adm = G.rounding_directions(jnp.arange(R), qE, t, tol)  # (R, 2)
-    active = (thr & adm).reshape(-1)
-    (idx,) = jnp.nonzero(active, size=cfg.max_threats, fill_value=0)
-    valid = jnp.arange(cfg.max_threats) < active.sum()
-    return idx // 2, idx % 2, valid
+    table = (t.threats[jnp.maximum(ids, 0)] & ok[:, None, None]).any(axis=0).reshape(-1)  # (2R,)
+    (idx,) = jnp.nonzero(table, size=cfg.max_threats, fill_value=0)
+    return Slots(v=idx // 2, d=idx % 2, valid=jnp.arange(cfg.max_threats) < table.sum())
 
 
-def s_set_choice(cfg: SimConfig, prm: SimParams, t: MapTensors, E_new, P, cands):
-    """DESIGN §5's S-set pursuer: index of the chosen candidate, S-empty flag, its min slack."""
-    tol = prm.tol
-    directE = G.reflex_direct(E_new, t, tol)
-    dE, qE = G.geodesic_to_reflex(E_new, directE, t, tol)
-    v_idx, d_idx, valid = active_threats(cfg, t, P, dE, qE, tol)
-    bound = dE[v_idx] * prm.vp / prm.ve  # (T,)
-    ids_E, ok_E = G.regions_of(E_new, t, tol)
+@partial(jax.tree_util.register_dataclass, data_fields=["dist", "adm"], meta_fields=[])
+@dataclass(frozen=True)
+class EvaderView:
+    """What the S set needs of an evader position: d(E, v) of each slot's vertex and whether the
+    slot's direction is admissible from E."""
 
-    def judge(c):
-        ids_c, ok_c = G.regions_of(c, t, tol)
-        region_ok = G.mvg_adjacent(ids_c, ok_c, ids_E, ok_E, t)
-        d_omega = G.distance_to_omega(c, G.reflex_direct(c, t, tol), v_idx, d_idx, t, tol)
-        slack = jnp.where(valid, bound - d_omega, jnp.inf)
-        return region_ok, slack.min()
+    dist: jax.Array  # (T,)
+    adm: jax.Array  # (T,) bool
 
-    region_ok, min_slack = jax.vmap(judge)(cands)  # (K+1,), (K+1,)
+
+def evader_view(cfg: SimConfig, t: MapTensors, X, slots: Slots, tol) -> EvaderView:
+    if cfg.geodesic == "field":
+        c = F.corners(X, t, tol)
+        dist = F.interpolate(c, slots.v, t)
+        adm = F.admissible(c, slots.v, t)
+    else:
+        dist_all, q = G.geodesic_to_reflex(X, G.reflex_direct(X, t, tol), t, tol)
+        dist = dist_all[slots.v]
+        adm = G.rounding_directions(slots.v, q[slots.v], t, tol)
+    return EvaderView(dist=dist, adm=jnp.take_along_axis(adm, slots.d[:, None], axis=1)[:, 0])
+
+
+def omega_distances(cfg: SimConfig, t: MapTensors, c, slots: Slots, tol):
+    """d(c, Ω(v, δ)) per slot. → (T,)"""
+    if cfg.geodesic == "field":
+        return F.interpolate(F.corners(c, t, tol), F.omega_columns(slots.v, slots.d, t.reflex_xy.shape[0]), t)
+    return G.distance_to_omega(c, G.reflex_direct(c, t, tol), slots.v, slots.d, t, tol)
+
+
+def ray_distances(cfg: SimConfig, t: MapTensors, c, slots: Slots, tol):
+    """d(c, ρ(v, δ)) to each slot's whole prevention ray. → (T,)"""
+    if cfg.geodesic == "field":
+        return F.interpolate(F.corners(c, t, tol), F.ray_columns(slots.v, slots.d, t.reflex_xy.shape[0]), t)
+    return G.distance_to_prevention_ray(c, G.reflex_direct(c, t, tol), slots.v, slots.d, t, tol)
+
+
+def min_slacks(prm: SimParams, view: EvaderView, d_omega, slots: Slots):
+    """min over the active constraints of d(E, v)·vp/ve − d(c, Ω) for each candidate: d_omega (C, T)
+    → (C,), +inf where nothing is constrained."""
+    active = slots.valid & view.adm
+    slack = view.dist * (prm.vp / prm.ve) - d_omega
+    return jnp.where(active, slack, jnp.inf).min(axis=-1)
+
+
+def time_tol(prm: SimParams):
+    """The tolerance of comparisons between times: tol over the slower speed."""
+    return prm.tol / jnp.minimum(prm.ve, prm.vp)
+
+
+def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
+    """The active threat with the least t_e − t_pe. → (flattened index or −1, t_e, t_pe)"""
+    slots = threat_slots(cfg, t, P, prm.tol)
+    view = evader_view(cfg, t, E, slots, prm.tol)
+    t_e = view.dist / prm.ve
+    t_pe = ray_distances(cfg, t, P, slots, prm.tol) / prm.vp
+    active = slots.valid & view.adm
+    gap = jnp.where(active, t_e - t_pe, jnp.inf)
+    j = jnp.argmax(gap <= gap.min() + time_tol(prm))  # ties within a time tolerance: the lowest index
+    some = active.any()
+    inf = jnp.asarray(jnp.inf, E.dtype)
+    return (jnp.where(some, 2 * slots.v[j] + slots.d[j], -1).astype(jnp.int32), jnp.where(some, t_e[j], inf),
+            jnp.where(some, t_pe[j], inf))
+
+
+# ----------------------------------------------------------------------------------------------
+# the pursuer's reply (shared by the S-set pursuer and the adversary that models it)
+
+
+@partial(jax.tree_util.register_dataclass, data_fields=["cands", "slots", "d_omega", "mvg_rows"], meta_fields=[])
+@dataclass(frozen=True)
+class Reply:
+    """The pursuer's candidates from P_t and what does not depend on the evader's next position."""
+
+    cands: jax.Array  # (C, 2)
+    slots: Slots
+    d_omega: jax.Array  # (C, T)
+    mvg_rows: jax.Array  # (C, N) bool: the regions MVG-adjacent to some region of each candidate
+
+
+def reply_context(cfg: SimConfig, prm: SimParams, t: MapTensors, P) -> Reply:
+    cands = candidates(cfg, prm, t, P)
+    slots = threat_slots(cfg, t, P, prm.tol)
+    d_omega = jax.vmap(lambda c: omega_distances(cfg, t, c, slots, prm.tol))(cands)
+    ids, ok = jax.vmap(lambda c: G.regions_of(c, t, prm.tol))(cands)
+    # one (N,) row per candidate, so each evader position costs C·Cr lookups instead of C·Cr²
+    mvg_rows = (t.mvg[jnp.maximum(ids, 0)] & ok[..., None]).any(axis=1)
+    return Reply(cands=cands, slots=slots, d_omega=d_omega, mvg_rows=mvg_rows)
+
+
+def judge(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, X):
+    """Each candidate against the evader at X: region_ok (C,) and min slack (C,)."""
+    ids_X, ok_X = G.regions_of(X, t, prm.tol)
+    region_ok = (ctx.mvg_rows[:, jnp.maximum(ids_X, 0)] & ok_X[None, :]).any(axis=1)
+    view = evader_view(cfg, t, X, ctx.slots, prm.tol)
+    return region_ok, min_slacks(prm, view, ctx.d_omega, ctx.slots)
+
+
+def s_set_choice(region_ok, min_slack, tol):
+    """DESIGN §5's choice: index of the chosen candidate, S-empty flag, its min slack."""
     in_s = region_ok & (min_slack >= -tol)
     any_s = in_s.any()
     score = jnp.where(any_s, jnp.where(in_s, min_slack, -jnp.inf), min_slack)
@@ -153,41 +283,151 @@ def s_set_choice(cfg: SimConfig, prm: SimParams, t: MapTensors, E_new, P, cands)
     return k, ~any_s, min_slack[k]
 
 
+# ----------------------------------------------------------------------------------------------
+# evaders
+
+
+def _reflex_direct_from(E, t: MapTensors, tol):
+    """|E − u| for visible reflex u, with a vertex E stands on excluded (it is no first point)."""
+    direct = G.reflex_direct(E, t, tol)
+    return direct, jnp.where(jnp.sqrt(((t.reflex_xy - E) ** 2).sum(-1)) <= tol, jnp.inf, direct)
+
+
+def towards_vertex(E, v, direct, hop_direct, t: MapTensors, length, tol):
+    """docs/step.md's geodesic step from E towards reflex vertex v (one leg)."""
+    visible = jnp.isfinite(direct[v]) | (jnp.sqrt(((E - t.reflex_xy[v]) ** 2).sum()) <= tol)
+    u = jnp.argmin(hop_direct + t.reflex_dist[:, v])
+    return straight_towards(E, jnp.where(visible, t.reflex_xy[v], t.reflex_xy[u]), length)
+
+
+def rounding_normal(t: MapTensors, v, d):
+    """Inward normal of the wall on the far side of v when rounding it in direction d."""
+    ea, eb = t.reflex_e_a[v], t.reflex_e_b[v]
+    normal_a = jnp.stack([-ea[..., 1], ea[..., 0]], axis=-1)  # left of v → next
+    normal_b = jnp.stack([eb[..., 1], -eb[..., 0]], axis=-1)  # left of previous → v
+    return jnp.where((d == 1)[..., None], normal_a, normal_b)
+
+
+def dash(cfg: SimConfig, prm: SimParams, t: MapTensors, E, v, d, direct, hop_direct):
+    """The rounding step at v in direction d if E is on v, else the geodesic step towards v."""
+    L = prm.ve * prm.dt
+    xy = t.reflex_xy[v]
+    on_v = jnp.sqrt(((E - xy) ** 2).sum()) <= prm.tol
+    # the two edges at v never block the rounding step: its normal lies inside v's free wedge, and
+    # the |h| ≤ tol rule of free_length would block it at h = 0 when sweep(v) > 3π/2
+    near = lambda x: jnp.sqrt(((x - xy) ** 2).sum(-1)) <= prm.tol  # noqa: E731
+    incident = near(t.edges[:, 0]) | near(t.edges[:, 1])
+    u = rounding_normal(t, v, d)
+    free = G.free_length_among(E, u, L, t.edges, ~incident, prm.tol)
+    rounded = E + jnp.where(free < L, jnp.maximum(free - WALL_MARGIN * prm.tol, 0.0), L) * u
+    return jnp.where(on_v, rounded, towards_vertex(E, v, direct, hop_direct, t, L, prm.tol))
+
+
+def waypoint_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState):
+    M = prm.waypoints.shape[0]
+    i = jnp.maximum(s.goal, 0)
+    at = jnp.sqrt(((s.E - prm.waypoints[i]) ** 2).sum()) <= prm.tol
+    i = jnp.where(at & (i < M - 1), i + 1, i)
+    X = prm.waypoints[i]
+    direct, hop = _reflex_direct_from(s.E, t, prm.tol)
+    # d(u, X) for every reflex u: through the last reflex vertex that sees X
+    d_from = jnp.min(t.reflex_dist + G.reflex_direct(X, t, prm.tol)[None, :], axis=1)
+    u = jnp.argmin(hop + d_from)
+    seen = G.segment_clear(s.E, X, t, prm.tol) | (jnp.sqrt(((s.E - X) ** 2).sum()) <= prm.tol)
+    f = jnp.where(seen, X, t.reflex_xy[u])
+    return straight_towards(s.E, f, prm.ve * prm.dt), i
+
+
+def rvg_step(prm: SimParams, t: MapTensors, s: TrajState, w):
+    direct, hop = _reflex_direct_from(s.E, t, prm.tol)
+    dist, _ = G.geodesic_to_reflex(s.E, direct, t, prm.tol)
+    target = jnp.where(s.goal < 0, jnp.argmin(dist).astype(jnp.int32), s.goal)
+    nbrs = t.rvg_adjacent[target]
+    deg = nbrs.sum()
+    at = jnp.sqrt(((s.E - t.reflex_xy[target]) ** 2).sum()) <= prm.tol
+    k = jnp.minimum(jnp.floor(w * deg).astype(jnp.int32), deg - 1)
+    chosen = jnp.argmax(jnp.cumsum(nbrs) > k).astype(jnp.int32)  # the k-th neighbour in index order
+    target = jnp.where(at & (deg > 0), chosen, target)
+    return towards_vertex(s.E, target, direct, hop, t, prm.ve * prm.dt, prm.tol), target
+
+
+def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, ctx: Reply):
+    """One-step minimax against the modelled S-set pursuer (docs/step.md)."""
+    L = prm.ve * prm.dt
+    direct, hop = _reflex_direct_from(s.E, t, prm.tol)
+    slots = ctx.slots
+    urgent, t_e, t_pe = most_urgent(cfg, prm, t, s.E, s.P)
+    slot_of = jnp.argmax((2 * slots.v + slots.d) == urgent)
+    dashes = jax.vmap(lambda v, d: dash(cfg, prm, t, s.E, v, d, direct, hop))(slots.v, slots.d)  # (T, 2)
+    moved, _ = jax.vmap(lambda u: move(cfg, s.E, u, L, t, prm.tol))(headings(cfg.evader_headings, s.E.dtype))
+    options = jnp.concatenate([s.E[None], moved, dashes], axis=0)  # (O, 2)
+    view_E = evader_view(cfg, t, s.E, slots, prm.tol)
+    option_ok = jnp.concatenate([jnp.ones(1 + cfg.evader_headings, bool), slots.valid & view_E.adm])
+
+    def reply_value(X):
+        region_ok, slack = judge(cfg, prm, t, ctx, X)
+        return jnp.where(region_ok, slack, -jnp.inf).max()
+
+    value = jnp.where(option_ok, jax.vmap(reply_value)(options), jnp.inf)
+    best = options[jnp.argmax(value <= value.min() + prm.tol)]  # ties within tol: the lowest option
+    return jnp.where(t_e < t_pe - time_tol(prm), dashes[slot_of], best)
+
+
+def evader_move(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, ctx: Reply | None):
+    """E_{t+1}, the new heading and the new goal. ``z``, ``w``: this step's normal and uniform."""
+    if cfg.evader == "static":
+        return s.E, s.heading, s.goal
+    if cfg.evader == "random_walk":
+        heading = s.heading + prm.turn_sigma * z
+        u = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
+        E_new, blocked = move(cfg, s.E, u, prm.ve * prm.dt, t, prm.tol)
+        return E_new, jnp.where(blocked, heading + jnp.pi, heading), s.goal
+    if cfg.evader == "waypoints":
+        E_new, goal = waypoint_step(cfg, prm, t, s)
+        return E_new, s.heading, goal
+    if cfg.evader == "rvg_tour":
+        E_new, goal = rvg_step(prm, t, s, w)
+        return E_new, s.heading, goal
+    if cfg.evader == "adversary":
+        return adversary_step(cfg, prm, t, s, ctx), s.heading, s.goal
+    # shortest_escape: the dash at the most urgent threat, or stay
+    urgent, _, _ = most_urgent(cfg, prm, t, s.E, s.P)
+    direct, hop = _reflex_direct_from(s.E, t, prm.tol)
+    v, d = jnp.maximum(urgent, 0) // 2, jnp.maximum(urgent, 0) % 2
+    return jnp.where(urgent >= 0, dash(cfg, prm, t, s.E, v, d, direct, hop), s.E), s.heading, s.goal
+
+
+# ----------------------------------------------------------------------------------------------
+# pursuers
+
+
 def follow_target(t: MapTensors, P, E_new, tol):
     """First point of the geodesic P → E: E if visible, else the best visible reflex vertex."""
-    directP = G.reflex_direct(P, t, tol)
-    # a reflex vertex the pursuer stands on is not the next point of its path
-    directP = jnp.where(jnp.sqrt(((t.reflex_xy - P) ** 2).sum(-1)) <= tol, jnp.inf, directP)
-    directE = G.reflex_direct(E_new, t, tol)
-    dE, _ = G.geodesic_to_reflex(E_new, directE, t, tol)
+    _, directP = _reflex_direct_from(P, t, tol)
+    dE, _ = G.geodesic_to_reflex(E_new, G.reflex_direct(E_new, t, tol), t, tol)
     u = jnp.argmin(directP + dE)
-    visible = G.segment_clear(P, E_new, t, tol)
-    return jnp.where(visible, E_new, t.reflex_xy[u])
+    return jnp.where(G.segment_clear(P, E_new, t, tol), E_new, t.reflex_xy[u])
 
 
-def pursuer_move(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new):
+def pursuer_move(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx: Reply | None):
     """P_{t+1}, S-empty flag, the chosen candidate's min slack."""
     inf = jnp.asarray(jnp.inf, s.P.dtype)
     if cfg.pursuer == "static":
         return s.P, jnp.asarray(False), inf
     if cfg.pursuer == "follow":
-        target = follow_target(t, s.P, E_new, prm.tol)
-        gap = target - s.P
-        dist = jnp.sqrt((gap * gap).sum())
-        step = jnp.minimum(prm.vp * prm.dt, dist)
-        return s.P + jnp.where(dist > 0, step / jnp.maximum(dist, jnp.finfo(dist.dtype).tiny), 0.0) * gap, jnp.asarray(False), inf
-    cands = candidates(cfg, prm, t, s.P)
+        return straight_towards(s.P, follow_target(t, s.P, E_new, prm.tol), prm.vp * prm.dt), jnp.asarray(False), inf
     if cfg.pursuer == "s_set":
-        k, empty, slack = s_set_choice(cfg, prm, t, E_new, s.P, cands)
-        return cands[k], empty, slack
+        k, empty, slack = s_set_choice(*judge(cfg, prm, t, ctx, E_new), prm.tol)
+        return ctx.cands[k], empty, slack
     # classic: towards the prevention ray of the admissible threat the evader reaches first
-    tol = prm.tol
-    dE, qE = G.geodesic_to_reflex(E_new, G.reflex_direct(E_new, t, tol), t, tol)
-    v_idx, d_idx, valid = active_threats(cfg, t, s.P, dE, qE, tol)
-    j = jnp.argmin(jnp.where(valid, dE[v_idx], jnp.inf))
-    dist = jax.vmap(lambda c: G.distance_to_prevention_ray(c, G.reflex_direct(c, t, tol), v_idx[j][None],
-                                                            d_idx[j][None], t, tol)[0])(cands)
-    k = jnp.where(valid.any(), jnp.argmin(dist), 0)
+    cands = candidates(cfg, prm, t, s.P)
+    slots = threat_slots(cfg, t, s.P, prm.tol)
+    view = evader_view(cfg, t, E_new, slots, prm.tol)
+    active = slots.valid & view.adm
+    j = jnp.argmin(jnp.where(active, view.dist, jnp.inf))
+    first = Slots(v=slots.v[j][None], d=slots.d[j][None], valid=jnp.ones(1, bool))
+    dist = jax.vmap(lambda c: ray_distances(cfg, t, c, first, prm.tol)[0])(cands)
+    k = jnp.where(active.any(), jnp.argmin(dist), 0)
     return cands[k], jnp.asarray(False), inf
 
 
@@ -195,10 +435,12 @@ def pursuer_move(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_
 # the step and the rollout
 
 
-def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, n):
+def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
     """One step t → t+1 (``n`` = t+1, the step number) of one trajectory. → new TrajState."""
-    E_new, heading = evader_move(cfg, prm, t, s, z)
-    P_new, s_empty, slack = pursuer_move(cfg, prm, t, s, E_new)
+    needs_reply = cfg.pursuer == "s_set" or cfg.evader == "adversary"
+    ctx = reply_context(cfg, prm, t, s.P) if needs_reply else None
+    E_new, heading, goal = evader_move(cfg, prm, t, s, z, w, ctx)
+    P_new, s_empty, slack = pursuer_move(cfg, prm, t, s, E_new, ctx)
     ids_E, ok_E = G.regions_of(E_new, t, prm.tol)
     ids_P, ok_P = G.regions_of(P_new, t, prm.tol)
     surveilled = G.mvg_adjacent(ids_P, ok_P, ids_E, ok_E, t)
@@ -210,6 +452,7 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, n):
         E=keep(E_new, s.E),
         P=keep(P_new, s.P),
         heading=keep(heading, s.heading),
+        goal=keep(goal, s.goal),
         escaped=s.escaped | escaped_now,
         escape_step=jnp.where(escaped_now, n, s.escape_step),
         los_lost_step=jnp.where(live & ~los & (s.los_lost_step < 0), n, s.los_lost_step),
@@ -220,50 +463,78 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, n):
 
 
 def rollout(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, key):
-    """``cfg.steps`` steps of one trajectory with ``lax.scan``. → (final state, trace or None).
+    """``cfg.steps`` steps of one trajectory with ``lax.scan``. → (final state, Trace or None).
 
-    The random-walk normals come from ``key`` (one per step); the trace (if ``cfg.trace_stride``)
-    holds E and P after every ``trace_stride``-th step: (steps // stride, 2) each."""
-    z = jax.random.normal(key, (cfg.steps,), dtype=s0.E.dtype)
-    return rollout_with_noise(cfg, prm, t, s0, z)
+    Per step a standard normal (random walk) and a uniform (rvg_tour) come from ``key``; the trace
+    (if ``cfg.trace_stride``) holds every ``trace_stride``-th state: (steps // stride, ...)."""
+    kz, kw = jax.random.split(key)
+    z = jax.random.normal(kz, (cfg.steps,), dtype=s0.E.dtype)
+    w = jax.random.uniform(kw, (cfg.steps,), dtype=s0.E.dtype)
+    return rollout_with_noise(cfg, prm, t, s0, z, w)
 
 
-def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, z):
-    """As :func:`rollout` with the per-step normals given: z (steps,)."""
-    def body(s, xs):
-        zn, n = xs
-        s2 = step(cfg, prm, t, s, zn, n)
-        return s2, ((s2.E, s2.P) if cfg.trace_stride else None)
-
+def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, z, w=None):
+    """As :func:`rollout` with the per-step normals z (steps,) and uniforms w (steps,) given."""
+    w = jnp.zeros_like(z) if w is None else w
     ns = jnp.arange(1, cfg.steps + 1, dtype=jnp.int32)
-    final, trace = jax.lax.scan(body, s0, (z, ns))
-    if cfg.trace_stride and trace is not None:
-        trace = jax.tree_util.tree_map(lambda x: x[cfg.trace_stride - 1 :: cfg.trace_stride], trace)
-    return final, trace
+
+    def run(s, xs):
+        def body(s, x):
+            return step(cfg, prm, t, s, *x), None
+
+        return jax.lax.scan(body, s, xs)[0]
+
+    stride = cfg.trace_stride
+    if not stride:
+        return run(s0, (z, w, ns)), None
+    # an outer scan over blocks of ``stride`` steps records once per block: memory ∝ steps / stride
+    n_rec = cfg.steps // stride
+    blocks = jax.tree_util.tree_map(lambda x: x[: n_rec * stride].reshape(n_rec, stride), (z, w, ns))
+
+    def block(s, xs):
+        s2 = run(s, xs)
+        return s2, Trace(s2.E, s2.P, *most_urgent(cfg, prm, t, s2.E, s2.P))
+
+    s, trace = jax.lax.scan(block, s0, blocks)
+    rest = jax.tree_util.tree_map(lambda x: x[n_rec * stride :], (z, w, ns))
+    return (run(s, rest) if cfg.steps % stride else s), trace
 
 
 @partial(jax.jit, static_argnums=0)
 def simulate_batch(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, keys):
-    """vmap of :func:`rollout` over B trajectories: s0 fields (B, ...), keys (B, 2)."""
+    """vmap of :func:`rollout` over B trajectories: s0 fields (B, ...), keys (B,)."""
     return jax.vmap(lambda s, k: rollout(cfg, prm, t, s, k))(s0, keys)
 
 
 @partial(jax.jit, static_argnums=0)
-def simulate_batch_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, z):
-    """vmap of :func:`rollout_with_noise`: z (B, steps)."""
-    return jax.vmap(lambda s, zz: rollout_with_noise(cfg, prm, t, s, zz))(s0, z)
+def simulate_batch_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, z, w=None):
+    """vmap of :func:`rollout_with_noise`: z, w (B, steps)."""
+    w = jnp.zeros_like(z) if w is None else w
+    return jax.vmap(lambda s, zz, ww: rollout_with_noise(cfg, prm, t, s, zz, ww))(s0, z, w)
 
 
-def make_params(vp, ve, dt, turn_sigma, scale, dtype=None) -> SimParams:
-    """SimParams with the tolerance chosen for the float width: 1e-9·scale in float64, 2e-5·scale in float32."""
+def make_params(vp, ve, dt, turn_sigma, scale, dtype=None, waypoints=None) -> SimParams:
+    """SimParams with the tolerance chosen for the float width: 1e-9·scale in float64, 2e-5·scale in
+    float32. ``waypoints`` (M, 2) for the waypoints evader (default: one dummy point)."""
     dt_ = jnp.zeros((), dtype).dtype if dtype is not None else jnp.zeros(()).dtype
     rel = 1e-9 if dt_ == jnp.float64 else 2e-5
     f = lambda x: jnp.asarray(x, dt_)  # noqa: E731
-    return SimParams(vp=f(vp), ve=f(ve), dt=f(dt), turn_sigma=f(turn_sigma), tol=f(rel * scale))
+    wp = np.zeros((1, 2)) if waypoints is None else np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
+    if len(wp) == 0:
+        raise PeJaxError("the waypoints evader needs at least one waypoint")
+    for name, v in (("vp", vp), ("ve", ve), ("dt", dt)):
+        if not (np.isfinite(v) and v > 0):
+            raise PeJaxError(f"{name} must be a positive number, got {v}")
+    return SimParams(vp=f(vp), ve=f(ve), dt=f(dt), turn_sigma=f(turn_sigma), tol=f(rel * scale), waypoints=f(wp))
 
 
-def config_for(t: MapTensors, **kw) -> SimConfig:
-    """A SimConfig whose threat slots fit the map."""
-    import numpy as np
-
+def config_for(t: MapTensors, prm: SimParams | None = None, **kw) -> SimConfig:
+    """A SimConfig whose threat slots fit the map. In ``field`` mode (needs ``t.has_field``) moves
+    test only local edges when every move fits in the field's margin (which needs ``prm``)."""
+    mode = kw.get("geodesic", "exact")
+    if mode == "field" and not np.asarray(t.field_values).shape[0]:
+        raise PeJaxError("the field geodesic mode needs the distance field: pe_jax.fields.with_field(tensors, tol)")
+    if prm is not None and "local_moves" not in kw:
+        longest = float(max(prm.vp, prm.ve) * prm.dt)
+        kw["local_moves"] = mode == "field" and longest <= float(np.asarray(t.field_frame)[3])
     return SimConfig(max_threats=int(np.asarray(t.max_threats)), **kw)

@@ -22,7 +22,7 @@ from precompute.build import MapGeometry
 from precompute.errors import PeJaxError
 from precompute.omega import OmegaResult, state_ray_index
 
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 
 
 class ArtifactError(PeJaxError):
@@ -52,11 +52,19 @@ class MapTensors:
     omega_from_reflex: np.ndarray  # (R_u, R, 2) d(u, Ω(v, δ)) for every reflex vertex u (inf if empty)
     ray_from_reflex: np.ndarray  # (R_u, R, 2) d(u, ρ(v, δ)) to the whole prevention ray
     max_threats: np.ndarray  # () int32: most threats any point's regions can have (a static size)
+    rvg_adjacent: np.ndarray  # (R, R) bool, the RVG (after forbidden edges) for the rvg_tour evader
     reflex_pred: np.ndarray  # (R, R) int32: the vertex before v on the shortest path u → v (v itself if u = v)
     edge_wedge: np.ndarray  # (E, 2, 2) at each edge's start vertex w: unit directions to the next and the
     #                         previous vertex; free space near w is the ccw sweep from the first to the second
     region_grid: np.ndarray  # (GX, GY, C) int32 regions overlapping each grid cell, −1 padded
     region_grid_frame: np.ndarray  # (4,) x0, y0, cell width, cell height
+    # the distance field (pe_jax/fields.py): a square grid of nodes with spacing h over W's bounding box
+    field_frame: np.ndarray  # (4,) x0, y0, h, occluder margin (= h)
+    field_node_inside: np.ndarray  # (GX, GY) bool, node in the closed W
+    field_cell_edges: np.ndarray  # (GX−1, GY−1, O) int32 edges within the margin of each cell, −1 padded
+    field_values: np.ndarray  # (GX, GY, 5R) exact geodesic values at the nodes: d(·, v) [0, R),
+    #   d(·, Ω(v, δ)) at R + 2v + δ, d(·, ρ(v, δ)) at 3R + 2v + δ; shape (0, 0, 5R) until pe_jax fills it
+    field_admissible: np.ndarray  # (GX, GY, R) uint8 rounding directions at the nodes: bit 1 ccw, bit 2 cw
 
     @property
     def num_reflex(self) -> int:
@@ -75,8 +83,10 @@ class MapTensors:
             "reflex_e_b": (R, 2), "reflex_sweep": (R,), "reflex_dist": (R, R),
             "prevention_ray": (R, 2, 2, 2), "omega_samples": (R, 2, None, 2), "omega_mask": (R, 2, None),
             "omega_segments": (R, 2, None, 2, 2), "omega_segment_valid": (R, 2, None),
-            "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R), "ray_from_reflex": (R, R, 2), "max_threats": (),
+            "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R), "rvg_adjacent": (R, R), "ray_from_reflex": (R, R, 2), "max_threats": (),
             "edge_wedge": (None, 2, 2), "region_grid": (None, None, None), "region_grid_frame": (4,),
+            "field_frame": (4,), "field_node_inside": (None, None), "field_cell_edges": (None, None, None),
+            "field_values": (None, None, 5 * R), "field_admissible": (None, None, R),
         }
         for name, shape in expect.items():
             arr = getattr(self, name)
@@ -84,10 +94,22 @@ class MapTensors:
                 raise ArtifactError(f"MapTensors.{name} has shape {arr.shape}, expected {shape}")
         if not np.array_equal(self.mvg, self.mvg.T):
             raise ArtifactError("MapTensors.mvg is not symmetric")
+        gx, gy = self.field_node_inside.shape
+        if self.field_cell_edges.shape[:2] != (gx - 1, gy - 1):
+            raise ArtifactError(f"MapTensors.field_cell_edges has shape {self.field_cell_edges.shape} for a {gx}×{gy} grid")
+        for name in ("field_values", "field_admissible"):
+            if getattr(self, name).shape[:2] not in ((gx, gy), (0, 0)):
+                raise ArtifactError(f"MapTensors.{name} has shape {getattr(self, name).shape} for a {gx}×{gy} grid")
+
+    @property
+    def has_field(self) -> bool:
+        """Whether the field values are filled in (pe_jax.fields.with_field)."""
+        return self.field_values.shape[0] > 0
 
 
-def build_tensors(geom: MapGeometry, omega: OmegaResult) -> MapTensors:
-    """Fill MapTensors from the geometry and the Ω-borders at one speed ratio."""
+def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 65536) -> MapTensors:
+    """Fill MapTensors from the geometry and the Ω-borders at one speed ratio; the distance field's
+    grid gets about ``field_nodes`` nodes (its values are left for pe_jax.fields to fill)."""
     R, N = geom.num_reflex, geom.num_regions
     # regions as half-planes: ccw rings, so inside is to the left of every edge
     rings = [np.asarray(r.exterior.coords)[:-1] for r in geom.regions]
@@ -144,6 +166,7 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult) -> MapTensors:
     # threats a point can see: the union over the regions of any grid cell bounds the union over a point's regions
     cell_threats = (geom.threats[np.maximum(grid, 0)] & (grid >= 0)[..., None, None]).any(axis=2)
     max_threats = int(cell_threats.reshape(*cell_threats.shape[:2], -1).sum(-1).max()) if R else 0
+    field_frame, inside, cell_edges = field_grid(geom, field_nodes)
     t = MapTensors(
         edges=geom.edges.copy(),
         region_halfplanes=hp,
@@ -165,12 +188,28 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult) -> MapTensors:
         ray_from_reflex=ray_from_reflex,
         max_threats=np.array(max(max_threats, 1), dtype=np.int32),
         reflex_pred=pred.astype(np.int32),
+        rvg_adjacent=rvg_matrix(geom),
         edge_wedge=edge_wedges(geom.edges),
         region_grid=grid,
         region_grid_frame=frame,
+        field_frame=field_frame,
+        field_node_inside=inside,
+        field_cell_edges=cell_edges,
+        field_values=np.zeros((0, 0, 5 * R)),
+        field_admissible=np.zeros((0, 0, R), dtype=np.uint8),
     )
     t.validate()
     return t
+
+
+def rvg_matrix(geom: MapGeometry) -> np.ndarray:
+    """The RVG as an (R, R) boolean matrix."""
+    R = geom.num_reflex
+    m = np.zeros((R, R), dtype=bool)
+    for a, b in geom.rvg.edges:
+        if a != b:
+            m[a, b] = m[b, a] = True
+    return m
 
 
 def edge_wedges(edges: np.ndarray) -> np.ndarray:
@@ -213,6 +252,38 @@ def region_grid(geom: MapGeometry, target_cells: int = 65536) -> tuple[np.ndarra
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     grid[cell_idx, np.arange(len(cell_idx)) - starts[cell_idx]] = reg_idx
     return grid.reshape(gx, gy, C), np.array([xmin, ymin, cw, ch])
+
+
+def field_grid(geom: MapGeometry, nodes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The distance field's square grid over W's bounding box (one cell of margin around it): frame
+    (x0, y0, h, margin), which nodes lie in the closed W, and per cell the boundary edges that come
+    within ``margin`` = h of it. A segment between two points of a cell, and a move of length ≤ h from
+    a point of a cell, can only meet those edges, so the kernel tests a handful instead of all."""
+    import shapely
+
+    xmin, ymin, xmax, ymax = geom.spec.polygon.bounds
+    h = float(np.sqrt(max(xmax - xmin, 1e-12) * max(ymax - ymin, 1e-12) / nodes))
+    x0, y0 = xmin - h, ymin - h
+    gx = int(np.ceil((xmax + h - x0) / h)) + 1
+    gy = int(np.ceil((ymax + h - y0) / h)) + 1
+    X, Y = np.meshgrid(x0 + h * np.arange(gx), y0 + h * np.arange(gy), indexing="ij")
+    grown = geom.spec.polygon.buffer(geom.spec.tol.inside_growth)
+    inside = shapely.contains_xy(grown, X.ravel(), Y.ravel()).reshape(gx, gy)
+    margin = h
+    ix, iy = np.meshgrid(np.arange(gx - 1), np.arange(gy - 1), indexing="ij")
+    boxes = shapely.box((x0 + ix * h - margin).ravel(), (y0 + iy * h - margin).ravel(),
+                        (x0 + (ix + 1) * h + margin).ravel(), (y0 + (iy + 1) * h + margin).ravel())
+    lines = shapely.linestrings(geom.edges)
+    tree = shapely.STRtree(lines)
+    cell_idx, edge_idx = tree.query(boxes, predicate="intersects")
+    counts = np.bincount(cell_idx, minlength=len(boxes))
+    O = max(1, int(counts.max()))
+    cell_edges = np.full((len(boxes), O), -1, dtype=np.int32)
+    order = np.lexsort((edge_idx, cell_idx))
+    cell_idx, edge_idx = cell_idx[order], edge_idx[order]
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    cell_edges[cell_idx, np.arange(len(cell_idx)) - starts[cell_idx]] = edge_idx
+    return np.array([x0, y0, h, margin]), inside, cell_edges.reshape(gx - 1, gy - 1, O)
 
 
 def save_tensors(path: str | Path, tensors: MapTensors, metadata: dict) -> None:

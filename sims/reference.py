@@ -20,6 +20,38 @@ Choices where docs/step.md leaves room (each is marked "choice:" below):
   that detects the escape);
 * pursuers other than ``s_set`` still get the S-set diagnostics: a step is S-empty when no candidate
   is in S, and the recorded min slack is that of the point the pursuer actually moved to.
+
+Planning evaders (docs/step.md "Evader policies that plan") and traces:
+
+* ``toward``: X within tol of E counts as visible; when the step reaches f (L ≥ |f − E|) the evader
+  lands exactly on f; the reflex vertex minimising |E − u| + d(u, X) is an exact argmin (lowest
+  index on exact ties, as ``follow``); if no first point exists (X unreachable, impossible in a
+  connected W) the evader stays;
+* the rounding step's ray cast ignores the two boundary edges incident to v. Taken literally
+  (``move`` from v) it is blocked at h = 0 whenever sweep(v) > 3π/2 (spike's a and b: 7π/4): the
+  normal of one edge points to the outside of the other incident edge, which free_length's |h| ≤ tol
+  rule counts as blocking, so the evader would sit on v for ever. The normal is at π/2 from an
+  incident edge, always inside the interior wedge (sweep > π), so those two edges cannot block it;
+  every other edge blocks as in free_length, and a blocked rounding step backs off 1000·tol as ``move``;
+* ties of t_e − t_pe (most urgent threat) are within ``tol / min(ve, vp)`` (a time): the lowest
+  flattened index whose t_e − t_pe is at most the least + that tolerance; symmetric maps (the spike
+  scenario) give ties that are exact only up to rounding;
+* ``adversary`` dashes when t_e < t_pe − tol / min(ve, vp) (an exact tie, as at the spike scenario's
+  start, is not a feasible escape); its options tie within ``tol`` (a slack is a length): the lowest o
+  whose reply value is at most the least + tol; every active threat gets a dash option (no cap: the
+  reference has no threat slots);
+* ``rvg_tour``: nearest reflex vertex by exact argmin of d(E, v) (lowest index on ties); neighbours of a
+  target are its RVG neighbours other than itself; a map without reflex vertices: the evader stays;
+  ``w`` must hold at least T numbers in [0, 1) (ValueError otherwise);
+* ``waypoints``: every waypoint must lie in W (ValueError otherwise); non-empty ``waypoints`` are
+  validated whatever the evader, empty ones only matter for the ``waypoints`` evader;
+* the per-step ``evader_choice`` of ``run`` (not in docs/step.md): waypoints → i, rvg_tour → the target,
+  shortest_escape → the flattened index dashed at (−1: stayed), adversary → the option o taken (a
+  feasible-escape dash is recorded as the option that dashes at the same threat, H + 1 + j); −1 for
+  random_walk and static; one entry per step taken (up to the escape);
+* traces: n = T // stride rows, after steps stride, 2·stride, …; rows after an escape repeat the
+  frozen state; ``run`` returns the full path (t = 0..T) as ``path`` and the strided trace as
+  ``trace`` (None when trace_stride = 0).
 """
 
 from __future__ import annotations
@@ -35,7 +67,8 @@ from precompute.geometry import cross
 from precompute.omega import OmegaResult
 from precompute.threats import DIR_CCW, DIR_CW
 
-EVADERS = ("random_walk", "static")
+EVADERS = ("random_walk", "static", "shortest_escape", "waypoints", "rvg_tour", "adversary")
+PLANNERS = ("shortest_escape", "waypoints", "rvg_tour", "adversary")
 PURSUERS = ("s_set", "static", "follow", "classic")
 
 #: Angle tolerance (radians) of the sector classification, the same as ReflexVertex.sector_of's.
@@ -56,6 +89,8 @@ class ReferenceConfig:
     evader: str = "random_walk"
     pursuer: str = "s_set"
     turn_sigma: float = 0.3
+    evader_headings: int = 16  # H, the adversary's headings
+    waypoints: tuple = ()  # ((x, y), ...) for the waypoints evader
 
 
 class Reference:
@@ -78,6 +113,51 @@ class Reference:
         self._omega_segments = {s: omega.segments(s) for s in omega.masks}
         phis = 2 * np.pi * np.arange(cfg.n_headings) / cfg.n_headings
         self._headings = np.stack([np.cos(phis), np.sin(phis)], axis=1)  # (K, 2)
+        # times tie within this (a length over the slower speed)
+        self.time_tol = self.tol / min(cfg.vp, cfg.ve)
+        if cfg.evader == "adversary" and int(cfg.evader_headings) < 1:
+            raise ValueError(f"the adversary needs evader_headings >= 1, got {cfg.evader_headings}")
+        H = max(int(cfg.evader_headings), 1)
+        psis = 2 * np.pi * np.arange(H) / H
+        self._evader_headings = np.stack([np.cos(psis), np.sin(psis)], axis=1)  # (H, 2)
+        self._waypoints = self._check_waypoints(cfg)
+        # d(u, w_i) for every waypoint and reflex vertex u, for toward()
+        self._waypoint_dist = (geom.geodesic.to_reflex(self._waypoints) if len(self._waypoints)
+                               else np.zeros((0, geom.num_reflex)))
+        # per reflex vertex, the boundary edges incident to it (ignored by its rounding step)
+        R = geom.num_reflex
+        self._incident = np.zeros((R, len(geom.edges)), dtype=bool)
+        for v in range(R):
+            xy = geom.reflex[v].xy
+            self._incident[v] = ((np.linalg.norm(geom.edges[:, 0] - xy, axis=1) <= self.tol)
+                                 | (np.linalg.norm(geom.edges[:, 1] - xy, axis=1) <= self.tol))
+        # inward normals of the rounding steps: [v, ccw] the left normal of edge b (prev → v),
+        # [v, cw] the left normal of edge a (v → next)
+        self._round_normal = np.zeros((R, 2, 2))
+        for v in range(R):
+            ea, eb = geom.reflex[v].e_a, geom.reflex[v].e_b
+            self._round_normal[v, DIR_CW] = [-ea[1], ea[0]]  # edge a has direction e_a
+            self._round_normal[v, DIR_CCW] = [eb[1], -eb[0]]  # edge b has direction −e_b
+        self._neighbours = [sorted(int(u) for u in geom.rvg.neighbors(v) if int(u) != v) if v in geom.rvg else []
+                            for v in range(R)]
+
+    def _check_waypoints(self, cfg) -> np.ndarray:
+        wp = cfg.waypoints
+        if len(wp) == 0:
+            if cfg.evader == "waypoints":
+                raise ValueError("the waypoints evader needs a non-empty ReferenceConfig.waypoints "
+                                 "((x, y), ...)")
+            return np.zeros((0, 2))
+        try:
+            arr = np.asarray(wp, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"waypoints must be (x, y) pairs, got {wp!r}") from exc
+        if arr.ndim != 2 or arr.shape[1] != 2:
+            raise ValueError(f"waypoints must be (x, y) pairs, got shape {arr.shape}")
+        for k, w in enumerate(arr):
+            if not self.geom.spec.contains(w):
+                raise ValueError(f"waypoint {k} ({w[0]:g}, {w[1]:g}) lies outside the map '{self.geom.spec.name}'")
+        return arr
 
     # ------------------------------------------------------------------------------------------
     # moving inside W
@@ -86,12 +166,13 @@ class Reference:
         """How far one can move from p along the unit direction u inside W, at most max_len."""
         return float(self._free_lengths(p, np.asarray(u, dtype=np.float64)[None], max_len)[0])
 
-    def _free_lengths(self, p, U, max_len) -> np.ndarray:
+    def _free_lengths(self, p, U, max_len, skip=None) -> np.ndarray:
         """free_length from p along each unit direction of U (K, 2). → (K,)
 
         Every boundary edge a→b (W on its left, e = b − a) that the ray p + h·u meets (edge parameter
         s within tol of [0, 1], not parallel) at h > tol blocks at h; one met at |h| ≤ tol blocks
         only if u points to its outside (cross(e, u) < 0). The result is min(max_len, blocking h).
+        Edges marked in ``skip`` (E,) never block (the rounding step's incident edges).
         """
         p = np.asarray(p, dtype=np.float64)
         tol = self.tol
@@ -109,6 +190,8 @@ class Reference:
         hits &= (s >= -tol / le) & (s <= 1 + tol / le)
         outward = cross(e, u) < 0
         blocks = hits & ((h > tol) | ((np.abs(h) <= tol) & outward))
+        if skip is not None:
+            blocks &= ~np.asarray(skip, dtype=bool)[None, :]
         best = np.minimum(float(max_len), np.where(blocks, h, np.inf).min(axis=1))
         return np.maximum(best, 0.0)  # choice: a blocking h in [−tol, 0] gives 0
 
@@ -320,6 +403,162 @@ class Reference:
         return E_new, heading
 
     # ------------------------------------------------------------------------------------------
+    # evaders that plan (docs/step.md "Evader policies that plan")
+
+    def first_point(self, E, X, dX=None):
+        """The first point f of the geodesic E → X: X if the segment E–X lies in W, else the reflex
+        vertex u visible from E (one within tol of E does not count) minimising |E − u| + d(u, X),
+        lowest index on ties. ``dX`` (R,) is d(u, X) for every reflex u. None if there is none."""
+        E = np.asarray(E, dtype=np.float64)
+        X = np.asarray(X, dtype=np.float64)
+        geo = self.geom.geodesic
+        if np.linalg.norm(X - E) <= self.tol or geo.visible(E, X)[0]:
+            return X
+        if self.geom.num_reflex == 0:
+            return None
+        if dX is None:
+            dX = geo.to_reflex(X[None])[0]
+        direct = geo.to_reflex_direct(E[None])[0]
+        direct = np.where(np.linalg.norm(geo.xy - E, axis=1) <= self.tol, np.inf, direct)
+        total = direct + dX
+        if not np.isfinite(total).any():  # choice: no first point, the evader stays
+            return None
+        return geo.xy[int(np.argmin(total))]
+
+    def toward(self, E, X, L, dX=None) -> np.ndarray:
+        """min(L, |f − E|) straight towards the first point f of the geodesic E → X (one leg per step)."""
+        E = np.asarray(E, dtype=np.float64)
+        f = self.first_point(E, X, dX)
+        if f is None:
+            return E.copy()
+        gap = f - E
+        dist = float(np.linalg.norm(gap))
+        if dist == 0.0:
+            return E.copy()
+        if L >= dist:  # choice: a step that reaches f lands exactly on it
+            return np.array(f, dtype=np.float64)
+        return E + gap / dist * L
+
+    def rounding_step(self, E, v: int, d: int, L) -> np.ndarray:
+        """Move by L along the inward normal of the wall edge on the far side of v (δ = cw: edge a,
+        δ = ccw: edge b), stopping at walls; the two edges at v never block (choice, see above)."""
+        E = np.asarray(E, dtype=np.float64)
+        u = self._round_normal[v, d]
+        free = self._free_lengths(E, u[None], L, skip=self._incident[v])
+        m, _ = self._move_lengths(free, L)
+        return E + m[0] * u
+
+    def dash(self, E, v: int, d: int, L) -> np.ndarray:
+        """The rounding step at (v, δ) if E is within tol of v, else toward(E, v, L)."""
+        E = np.asarray(E, dtype=np.float64)
+        xy = self.geom.reflex[v].xy
+        if np.linalg.norm(E - xy) <= self.tol:
+            return self.rounding_step(E, v, d, L)
+        return self.toward(E, xy, L, dX=self.geom.geodesic.D[:, v])
+
+    def threat_times(self, E, P) -> list[tuple[int, int, float, float]]:
+        """(v, δ, t_e, t_pe) of every active threat of (E, P), in flattened (2v + δ) order: t_e =
+        d(E, v)/ve, t_pe = d(P, ρ(v, δ))/vp with ρ the whole prevention ray."""
+        threats = self._admissible_threats(E, P)
+        if not threats:
+            return []
+        rays = [self.geom.prevention_ray(v, d) for v, d, _ in threats]
+        dist, _ = self.geom.geodesic.to_segments(np.asarray(P, dtype=np.float64)[None],
+                                                 np.array([r.start for r in rays]), np.array([r.end for r in rays]))
+        return [(v, d, dE / self.cfg.ve, float(dist[0, k]) / self.cfg.vp)
+                for k, (v, d, dE) in enumerate(threats)]
+
+    def _urgent(self, times) -> int:
+        """Position in ``times`` of the most urgent threat: the least t_e − t_pe, the lowest index
+        among those within time_tol of it (choice); −1 if there is none."""
+        if not times:
+            return -1
+        gap = np.array([te - tpe for _, _, te, tpe in times])
+        return int(np.flatnonzero(gap <= gap.min() + self.time_tol)[0])
+
+    def most_urgent(self, E, P) -> tuple[int, float, float]:
+        """(flattened index 2v + δ, t_e, t_pe) of the most urgent active threat; (−1, inf, inf) if none."""
+        times = self.threat_times(E, P)
+        j = self._urgent(times)
+        if j < 0:
+            return -1, math.inf, math.inf
+        v, d, te, tpe = times[j]
+        return 2 * v + d, te, tpe
+
+    def reply_values(self, options, P) -> np.ndarray:
+        """The S-set pursuer's reply value for each evader position E'_o of ``options`` (O, 2): max over
+        the candidates c of P of min_slack(c) for S(E'_o, P) if region_ok(c), else −inf. → (O,)"""
+        P = np.asarray(P, dtype=np.float64)
+        options = np.atleast_2d(np.asarray(options, dtype=np.float64))
+        cands = self.candidates(P)
+        reg_c = self._regions_of(cands)
+        rp = self.regions(P)
+        table = (self.geom.threats[rp].any(axis=0) if len(rp)
+                 else np.zeros((self.geom.num_reflex, 2), dtype=bool))
+        states = [(int(v), int(d)) for v, d in zip(*np.nonzero(table))]  # (v, δ) order
+        # d(c, Ω(v, δ)) does not depend on the evader: once per step
+        om = self._omega_distances(cands, [(v, d, 0.0) for v, d in states]) if states else None
+        dE_all = self.geom.geodesic.to_reflex(options) if states else None
+        out = np.empty(len(options))
+        for o, Eo in enumerate(options):
+            re = self.regions(Eo)
+            ok = np.array([self._adjacent(rc, re) for rc in reg_c])
+            slack = np.full(len(cands), np.inf)
+            adm = {}
+            for k, (v, d) in enumerate(states):
+                if v not in adm:
+                    adm[v] = self.admissible(Eo, v)
+                if adm[v][d]:
+                    slack = np.minimum(slack, dE_all[o, v] * self.ratio - om[:, k])
+            out[o] = np.where(ok, slack, -np.inf).max()
+        return out
+
+    def plan_step(self, E, P, state: int, w: float = 0.0) -> tuple[np.ndarray, int, int]:
+        """One move of a planning evader from (E_t, P_t). ``state``: the waypoint index (waypoints) or
+        the target reflex vertex, −1 = none (rvg_tour); ignored otherwise. → (E_new, state, choice)"""
+        E = np.asarray(E, dtype=np.float64)
+        P = np.asarray(P, dtype=np.float64)
+        L = self.cfg.ve * self.cfg.dt
+        policy = self.cfg.evader
+        if policy == "waypoints":
+            i = int(state)
+            wp = self._waypoints
+            if np.linalg.norm(E - wp[i]) <= self.tol and i < len(wp) - 1:
+                i += 1
+            return self.toward(E, wp[i], L, dX=self._waypoint_dist[i]), i, i
+        if policy == "rvg_tour":
+            target = int(state)
+            if self.geom.num_reflex == 0:
+                return E.copy(), -1, -1
+            if target < 0:
+                target = int(np.argmin(self.geom.geodesic.to_reflex(E[None])[0]))
+            nb = self._neighbours[target]
+            if np.linalg.norm(E - self.geom.reflex[target].xy) <= self.tol and nb:
+                target = nb[int(math.floor(float(w) * len(nb)))]
+            xy = self.geom.reflex[target].xy
+            return self.toward(E, xy, L, dX=self.geom.geodesic.D[:, target]), target, target
+        times = self.threat_times(E, P)
+        j = self._urgent(times)
+        if policy == "shortest_escape":
+            if j < 0:
+                return E.copy(), state, -1
+            v, d, _, _ = times[j]
+            return self.dash(E, v, d, L), state, 2 * v + d
+        if policy != "adversary":
+            raise ValueError(f"{policy!r} is not a planning evader")
+        H = len(self._evader_headings)
+        if j >= 0 and times[j][2] < times[j][3] - self.time_tol:  # an escape is feasible: take it
+            v, d, _, _ = times[j]
+            return self.dash(E, v, d, L), state, H + 1 + j
+        opts = [E.copy()]
+        m, _ = self._move_lengths(self._free_lengths(E, self._evader_headings, L), L)
+        opts.extend(E[None] + m[:, None] * self._evader_headings)
+        opts.extend(self.dash(E, v, d, L) for v, d, _, _ in times)
+        reply = self.reply_values(np.array(opts), P)
+        o = int(np.flatnonzero(reply <= reply.min() + self.tol)[0])  # choice: ties within tol
+        return opts[o], state, o
+
+    # ------------------------------------------------------------------------------------------
     # a whole trajectory
 
     def surveillance(self, E, P) -> bool:
@@ -329,18 +568,35 @@ class Reference:
     def line_of_sight(self, E, P) -> bool:
         return bool(self.geom.geodesic.visible(np.asarray(E, dtype=np.float64), np.asarray(P, dtype=np.float64))[0])
 
-    def run(self, E0, P0, heading0: float = 0.0, z: np.ndarray | None = None) -> dict:
+    def run(self, E0, P0, heading0: float = 0.0, z: np.ndarray | None = None, w: np.ndarray | None = None,
+            trace_stride: int = 0) -> dict:
         """T steps from (E0, P0). ``z`` are the standard normals z_1..z_T of the random walk (drawn
-        from ``np.random.default_rng(0)`` when None)."""
+        from ``np.random.default_rng(0)`` when None); ``w`` the per-step uniforms in [0, 1) of
+        rvg_tour (zeros when None). The result holds docs/step.md's per-trajectory results, the full
+        ``path`` [(E_t, P_t) for t = 0..T], ``evader_choice`` (one int per step taken, see the module
+        docstring) and, when ``trace_stride`` = k > 0, ``trace``: arrays E (n, 2), P (n, 2), threat (n,)
+        (flattened 2v + δ of the most urgent threat, −1 if none), t_e (n,), t_pe (n,) (inf if none),
+        recorded after steps k, 2k, … (n = T // k) from the state after the step."""
         T = self.cfg.steps
+        policy = self.cfg.evader
         if z is None:
             z = np.random.default_rng(0).standard_normal(T)
         z = np.asarray(z, dtype=np.float64)
-        if self.cfg.evader == "random_walk" and len(z) < T:
+        if policy == "random_walk" and len(z) < T:
             raise ValueError(f"need {T} normals z, got {len(z)}")
+        w = np.zeros(T) if w is None else np.asarray(w, dtype=np.float64)
+        if policy == "rvg_tour":
+            if w.ndim != 1 or len(w) < T:
+                raise ValueError(f"need {T} uniforms w, got shape {w.shape}")
+            if not ((w[:T] >= 0) & (w[:T] < 1)).all():
+                raise ValueError("the uniforms w must lie in [0, 1)")
+        k = int(trace_stride)
+        if k < 0 or k != trace_stride:
+            raise ValueError(f"trace_stride must be an integer >= 0, got {trace_stride!r}")
         E = np.asarray(E0, dtype=np.float64).copy()
         P = np.asarray(P0, dtype=np.float64).copy()
         heading = float(heading0)
+        state = 0 if policy == "waypoints" else -1
         res = {
             "escaped": False,
             "escape_step": -1,
@@ -350,27 +606,58 @@ class Reference:
             "min_slack": math.inf,
             "start_surveilled": self.surveillance(E, P),  # not part of step.md: step 0 is never checked
         }
-        trace = [(E.copy(), P.copy())]
+        path = [(E.copy(), P.copy())]
+        choices = []
+        rows = []  # trace rows (E, P, threat, t_e, t_pe)
+
+        def record():
+            idx, te, tpe = self.most_urgent(E, P)
+            rows.append((E.copy(), P.copy(), idx, te, tpe))
+
         for t in range(1, T + 1):
-            E, heading = self.evader_step(E, heading, z[t - 1] if self.cfg.evader == "random_walk" else 0.0)
+            if policy in PLANNERS:
+                E, state, choice = self.plan_step(E, P, state, float(w[t - 1]) if policy == "rvg_tour" else 0.0)
+            else:
+                E, heading = self.evader_step(E, heading, z[t - 1] if policy == "random_walk" else 0.0)
+                choice = -1
+            choices.append(choice)
             P, s_empty, slack, _ = self.pursuer_step(E, P)
             if s_empty:
                 res["s_empty_steps"] += 1
                 if res["first_s_empty_step"] < 0:
                     res["first_s_empty_step"] = t
             res["min_slack"] = min(res["min_slack"], slack)
-            trace.append((E.copy(), P.copy()))
+            path.append((E.copy(), P.copy()))
             if res["los_lost_step"] < 0 and not self.line_of_sight(E, P):
                 res["los_lost_step"] = t
-            if not self.surveillance(E, P):
+            escaped = not self.surveillance(E, P)
+            if k and t % k == 0:
+                record()
+            if escaped:
                 res["escaped"] = True
                 res["escape_step"] = t
                 break
         # escape is absorbing: E and P stay put for the remaining steps
-        while len(trace) < T + 1:
-            trace.append((E.copy(), P.copy()))
+        while len(path) < T + 1:
+            path.append((E.copy(), P.copy()))
+        if k:
+            n = T // k
+            if len(rows) < n:
+                idx, te, tpe = self.most_urgent(E, P)
+                rows.extend([(E.copy(), P.copy(), idx, te, tpe)] * (n - len(rows)))
+            res["trace"] = {
+                "E": np.array([r[0] for r in rows]).reshape(n, 2),
+                "P": np.array([r[1] for r in rows]).reshape(n, 2),
+                "threat": np.array([r[2] for r in rows], dtype=int).reshape(n),
+                "t_e": np.array([r[3] for r in rows], dtype=np.float64).reshape(n),
+                "t_pe": np.array([r[4] for r in rows], dtype=np.float64).reshape(n),
+            }
+        else:
+            res["trace"] = None
         res["final_E"] = E
         res["final_P"] = P
         res["final_heading"] = heading
-        res["trace"] = trace
+        res["final_evader_state"] = state
+        res["evader_choice"] = np.array(choices, dtype=int)
+        res["path"] = path
         return res

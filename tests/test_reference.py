@@ -44,10 +44,10 @@ def test_l_shape_pursuer_at_reflex_vertex_never_loses_the_evader():
     assert res["los_lost_step"] == -1  # (1, 1) sees all of the L
     assert np.array_equal(res["final_P"], [1.0, 1.0])
     spec = geometry("l_shape").spec
-    assert len(res["trace"]) == 301
-    assert all(spec.contains(E) for E, _ in res["trace"])
+    assert len(res["path"]) == 301
+    assert all(spec.contains(E) for E, _ in res["path"])
     # the walk visits both arms, so the test is not vacuous
-    xs = np.array([E for E, _ in res["trace"]])
+    xs = np.array([E for E, _ in res["path"]])
     assert (xs[:, 1] > 1).any() and (xs[:, 0] > 1).any()
 
 
@@ -61,8 +61,8 @@ def test_l_shape_pursuer_in_right_arm_evader_in_upper_arm_escapes_at_step_1():
     assert res["escaped"] and res["escape_step"] == 1
     assert res["los_lost_step"] == 1
     # absorbing: nothing moves after the escape
-    E1, P1 = res["trace"][1]
-    assert all(np.array_equal(E, E1) and np.array_equal(P, P1) for E, P in res["trace"][1:])
+    E1, P1 = res["path"][1]
+    assert all(np.array_equal(E, E1) and np.array_equal(P, P1) for E, P in res["path"][1:])
     assert np.array_equal(res["final_E"], E1)
 
 
@@ -73,7 +73,7 @@ def test_spike_s_set_pursuer_keeps_a_static_evader_for_200_steps():
     assert res["s_empty_steps"] == 0 and res["first_s_empty_step"] == -1
     assert res["min_slack"] >= -ref.tol
     assert np.array_equal(res["final_E"], sc.evader)
-    assert all(ref.surveillance(E, P) for E, P in res["trace"])
+    assert all(ref.surveillance(E, P) for E, P in res["path"])
 
 
 def test_spike_scenario_is_a_tie_at_the_start():
@@ -94,7 +94,7 @@ def test_same_normals_same_results_different_normals_different_walk():
     c = ref.run([0.0, 2.0], [0.0, 0.0], heading0=1.0, z=z_normals(40, seed=8))
     for k in ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps", "min_slack"):
         assert a[k] == b[k]
-    assert all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]) for x, y in zip(a["trace"], b["trace"]))
+    assert all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]) for x, y in zip(a["path"], b["path"]))
     assert not np.array_equal(a["final_E"], c["final_E"])
 
 
@@ -103,7 +103,7 @@ def test_every_pursuer_moves_at_most_vp_dt_and_stays_in_w(pursuer):
     ref = reference("spike", vp=1.3, dt=0.1, steps=40, pursuer=pursuer)
     res = ref.run([2.0, 2.0], [-2.0, 0.0], heading0=2.0, z=z_normals(40, seed=3))
     spec = geometry("spike").spec
-    for (E0, P0), (E1, P1) in zip(res["trace"], res["trace"][1:]):
+    for (E0, P0), (E1, P1) in zip(res["path"], res["path"][1:]):
         assert spec.contains(E1) and spec.contains(P1)
         assert np.linalg.norm(P1 - P0) <= 1.3 * 0.1 + 1e-9
         assert np.linalg.norm(E1 - E0) <= 1.0 * 0.1 + 1e-9
@@ -199,3 +199,225 @@ def test_candidates_lie_in_w_within_one_step(name, points):
         assert c.shape == (33, 2) and np.array_equal(c[0], P)
         assert all(spec.contains(x) for x in c)
         assert (np.linalg.norm(c - np.asarray(P), axis=1) <= 1.5 * 0.1 + 1e-9).all()
+
+
+# ----------------------------------------------------------------------------------------------
+# evaders that plan (docs/step.md "Evader policies that plan") and traces
+
+SQ2 = math.sqrt(2)
+
+
+def test_spike_most_urgent_threat_matches_table_4_1():
+    # Table 4.1: both players straight up, t_e, t_pe = 2, 2 at t = 0; 1.5868, 1.64645 at 0.5;
+    # 1.23931, 1.29289 at 1.0. By symmetry (b, ccw) and (a, cw) tie; the lowest flattened index wins.
+    ref, sc = spike()
+    for t, te, tpe in [(0.0, 2.0, 2.0), (0.5, 1.5868, 1.64645), (1.0, 1.23931, 1.29289)]:
+        E = np.array(sc.evader) + [0.0, t * sc.ve]
+        P = np.array(sc.pursuer) + [0.0, t * sc.vp]
+        idx, t_e, t_pe = ref.most_urgent(E, P)
+        assert idx == 2 * 0 + 0  # (b, ccw)
+        assert t_e == pytest.approx(te, abs=1e-5) and t_pe == pytest.approx(tpe, abs=1e-5)
+        times = ref.threat_times(E, P)
+        assert [(v, d) for v, d, _, _ in times] == [(0, 0), (1, 1)]
+        assert times[0][2:] == pytest.approx(times[1][2:], abs=1e-12)
+
+
+def test_most_urgent_without_threats():
+    ref = reference("l_shape")
+    # P in the lower-left square, MVG-adjacent to both arms: its region has no threats
+    assert ref.most_urgent([0.5, 1.5], [0.5, 0.5]) == (-1, math.inf, math.inf)
+    assert ref.threat_times([0.5, 1.5], [0.5, 0.5]) == []
+
+
+def test_toward_goes_round_the_corner_one_leg_per_step():
+    ref = reference("l_shape")
+    E = np.array([0.5, 1.5])
+    X = np.array([1.5, 0.8])  # hidden from E behind (1, 1)
+    f = ref.first_point(E, X)
+    assert np.array_equal(f, [1.0, 1.0])
+    E1 = ref.toward(E, X, 0.1)
+    assert math.isclose(np.linalg.norm(E1 - E), 0.1)
+    assert np.allclose((E1 - E) / 0.1, (f - E) / np.linalg.norm(f - E))
+    # a step that reaches the bend ends on it
+    assert np.array_equal(ref.toward(E, X, 5.0), [1.0, 1.0])
+    # from the bend the vertex itself does not count: straight on to X
+    u = (X - [1.0, 1.0]) / np.linalg.norm(X - [1.0, 1.0])
+    assert np.allclose(ref.toward([1.0, 1.0], X, 0.1), np.array([1.0, 1.0]) + 0.1 * u)
+    assert np.array_equal(ref.toward(X, X, 0.1), X)
+
+
+def test_rounding_step_leaves_the_reflex_vertex_along_the_far_wall_normal():
+    ref, _ = spike(dt=0.05)
+    b, a = ref.geom.reflex[0].xy, ref.geom.reflex[1].xy
+    # b = (1, 4), ccw: the left normal of edge b (0.2, 4.8) → b, i.e. (1, 1)/√2, into the right pocket
+    assert np.allclose(ref.dash(b, 0, 0, 0.05), b + 0.05 * np.array([1, 1]) / SQ2)
+    # a = (−1, 4), cw: the left normal of edge a → (−0.2, 4.8), i.e. (−1, 1)/√2
+    assert np.allclose(ref.dash(a, 1, 1, 0.05), a + 0.05 * np.array([-1, 1]) / SQ2)
+    # away from v a dash is toward(E, v)
+    E = np.array([0.0, 2.0])
+    assert np.allclose(ref.dash(E, 0, 0, 0.05), ref.toward(E, b, 0.05))
+    # the l_shape's reflex vertex (1, 1) (sweep 3π/2): edge a is (1, 1) → (1, 2), edge b (2, 1) → (1, 1)
+    ref = reference("l_shape")
+    assert np.allclose(ref.rounding_step([1.0, 1.0], 0, 1, 0.1), [0.9, 1.0])  # cw: left normal of edge a
+    assert np.allclose(ref.rounding_step([1.0, 1.0], 0, 0, 0.1), [1.0, 0.9])  # ccw: left normal of edge b
+    r = ref.geom.reflex[0]
+    for d, edge_dir in ((1, r.e_a), (0, -r.e_b)):
+        x = ref.rounding_step(r.xy, 0, d, 0.1)
+        assert math.isclose(np.linalg.norm(x - r.xy), 0.1)
+        assert abs(np.dot(x - r.xy, edge_dir)) < 1e-12  # perpendicular to that edge
+        assert geometry("l_shape").spec.contains(x)
+
+
+def test_shortest_escape_on_spike_heads_for_b_and_rounds_it():
+    # the static pursuer keeps (b, ccw) the most urgent: the evader walks straight to b = (1, 4),
+    # 2 away (40 steps of 0.05), then the rounding step takes it into the right pocket
+    ref, sc = spike(dt=0.05, steps=80, evader="shortest_escape", pursuer="static")
+    res = ref.run(sc.evader, sc.pursuer)
+    b = ref.geom.reflex[0].xy
+    E = np.array([E for E, _ in res["path"]])[: res["escape_step"] + 1]
+    dist = np.linalg.norm(E - b, axis=1)
+    k = int(np.flatnonzero(dist <= ref.tol)[0])  # it reaches b ...
+    assert k == 40
+    assert (np.diff(dist[: k + 1]) < 0).all()  # ... getting closer every step
+    assert (res["evader_choice"] == 0).all()  # always dashing at (b, ccw)
+    # ... and rounds it: one step of L along (1, 1)/√2, which escapes
+    assert res["escaped"] and res["escape_step"] == k + 1
+    assert np.allclose(res["final_E"], b + 0.05 * np.array([1, 1]) / SQ2)
+
+
+def test_waypoints_are_visited_in_order_on_the_l_shape():
+    wps = ((0.5, 1.8), (0.2, 0.2), (1.8, 0.5), (0.5, 1.5))
+    ref = reference("l_shape", dt=0.05, steps=160, evader="waypoints", pursuer="static", waypoints=wps)
+    res = ref.run([0.5, 0.5], [1.0, 1.0])  # (1, 1) sees all of the L: no escape
+    assert not res["escaped"]
+    E = np.array([E for E, _ in res["path"]])
+    last = -1
+    for w in wps:
+        hits = np.flatnonzero(np.linalg.norm(E - w, axis=1) <= 1e-9)
+        hits = hits[hits > last]
+        assert len(hits), f"waypoint {w} never reached after step {last}"
+        last = int(hits[0])
+    # after the last one it stays there
+    assert np.array_equal(res["final_E"], wps[-1]) and last < 160
+    assert res["final_evader_state"] == len(wps) - 1
+    steps = np.linalg.norm(np.diff(E, axis=0), axis=1)
+    assert (steps <= 0.05 + 1e-12).all()
+    assert all(geometry("l_shape").spec.contains(x) for x in E)
+
+
+def test_waypoints_on_zigzag4_follow_the_corridor():
+    wps = ((3.0, 0.5), (5.5, 5.5), (10.5, 5.5), (14.5, 10.5), (0.5, 0.5))
+    ref = reference("zigzag4", dt=0.1, evader="waypoints", waypoints=wps)
+    E, i, reached = np.array([0.5, 0.5]), 0, []
+    for _ in range(600):
+        E, i, _ = ref.plan_step(E, [0.5, 0.5], i)
+        if np.linalg.norm(E - wps[i]) <= ref.tol and (not reached or reached[-1] != i):
+            reached.append(i)
+        assert geometry("zigzag4").spec.contains(E)
+    assert reached == list(range(len(wps)))
+
+
+def test_waypoints_need_waypoints():
+    with pytest.raises(ValueError, match="waypoints"):
+        reference("l_shape", evader="waypoints")
+    with pytest.raises(ValueError, match="outside"):
+        reference("l_shape", evader="waypoints", waypoints=((1.5, 1.5),))
+    with pytest.raises(ValueError, match="pairs"):
+        reference("l_shape", evader="waypoints", waypoints=((1.5, 1.5, 0.0),))
+
+
+@pytest.mark.parametrize("name", ["pillar5", "zigzag4"])
+def test_rvg_tour_only_moves_on_to_rvg_neighbours(name):
+    ref = reference(name, dt=0.1, evader="rvg_tour")
+    g = geometry(name)
+    rng = np.random.default_rng(0)
+    E0 = np.array(g.spec.scenarios[0].evader, dtype=float)
+    E, target, targets = E0, -1, []
+    for _ in range(400):
+        E, target, choice = ref.plan_step(E, [0.0, 0.0], target, rng.uniform())
+        assert choice == target
+        if not targets or targets[-1] != target:
+            targets.append(target)
+        assert g.spec.contains(E)
+    assert targets[0] == int(np.argmin(g.geodesic.to_reflex(E0[None])[0]))  # the nearest reflex vertex first
+    assert len(targets) >= 5  # not vacuous
+    for prev, nxt in zip(targets, targets[1:]):
+        assert g.rvg.has_edge(prev, nxt)
+
+
+def test_rvg_tour_in_run_uses_w():
+    ref = reference("pillar5", dt=0.1, steps=200, evader="rvg_tour", pursuer="static")
+    g = geometry("pillar5")
+    E0 = np.array(g.reflex[0].xy) + [0.05, 0.0]
+    runs = [ref.run(E0, E0, w=np.full(200, w)) for w in (0.0, 0.99)]
+    for res in runs:
+        tg = res["evader_choice"]
+        changes = [(a, b) for a, b in zip(tg, tg[1:]) if a != b]
+        assert changes and all(g.rvg.has_edge(a, b) for a, b in changes)
+    # w = 0 takes the lowest neighbour, w = 0.99 the highest: the tours differ
+    assert not np.array_equal(runs[0]["evader_choice"][:40], runs[1]["evader_choice"][:40])
+    with pytest.raises(ValueError, match="uniforms"):
+        ref.run(E0, E0, w=np.ones(200))
+
+
+def test_adversary_escapes_the_classic_pursuer_on_spike():
+    # thesis Prop. 4.2: the evader that does not simply take the shortest path escapes the classic
+    # pursuer. (At dt = 0.05 the adversary escapes at step 46; the shortest-escape evader, zigzagging
+    # between b and a as the most urgent threat flips, happens to escape it too, at step 48.)
+    ref, sc = spike(dt=0.05, steps=200, evader="adversary", pursuer="classic")
+    res = ref.run(sc.evader, sc.pursuer)
+    print(f"adversary vs classic on spike, dt=0.05: escape step {res['escape_step']}")
+    assert res["escaped"] and 0 < res["escape_step"] < 200
+    H = ref.cfg.evader_headings
+    assert res["evader_choice"][-1] >= H + 1  # it escapes with a dash
+    assert not ref.surveillance(res["final_E"], res["final_P"])
+
+
+def test_adversary_against_the_s_set_pursuer_is_reported():
+    # not asserted (the design does not promise a result): printed for the record
+    ref, sc = spike(dt=0.05, steps=200, evader="adversary", pursuer="s_set")
+    res = ref.run(sc.evader, sc.pursuer)
+    print(f"adversary vs s_set on spike, dt=0.05: escape step {res['escape_step']}, "
+          f"S-empty steps {res['s_empty_steps']}, final E {res['final_E']}, P {res['final_P']}")
+    assert len(res["evader_choice"]) == (res["escape_step"] if res["escaped"] else 200)
+
+
+def test_adversary_options_and_reply_values():
+    ref, sc = spike(dt=0.05, evader="adversary")
+    E, P = np.array(sc.evader), np.array(sc.pursuer)
+    # the reply value of staying is the S-set pursuer's best min slack for E' = E
+    region_ok, slack, _ = ref._s_set(E, P, ref.candidates(P))
+    assert ref.reply_values(E[None], P)[0] == pytest.approx(np.where(region_ok, slack, -np.inf).max())
+    E1, _, o = ref.plan_step(E, P, -1)
+    H = ref.cfg.evader_headings
+    assert 0 <= o <= H + 2  # stay, 16 headings, 2 dashes
+    assert np.linalg.norm(E1 - E) <= 0.05 + 1e-12
+
+
+def test_traces_have_the_documented_shapes():
+    ref, sc = spike(dt=0.05, steps=10, evader="shortest_escape", pursuer="s_set")
+    res = ref.run(sc.evader, sc.pursuer, trace_stride=3)
+    tr = res["trace"]
+    assert tr["E"].shape == (3, 2) and tr["P"].shape == (3, 2)
+    assert tr["threat"].shape == (3,) and tr["threat"].dtype.kind == "i"
+    assert tr["t_e"].shape == (3,) and tr["t_pe"].shape == (3,)
+    for row, t in enumerate((3, 6, 9)):
+        E, P = res["path"][t]
+        assert np.array_equal(tr["E"][row], E) and np.array_equal(tr["P"][row], P)
+        assert (tr["threat"][row], tr["t_e"][row], tr["t_pe"][row]) == ref.most_urgent(E, P)
+    assert ref.run(sc.evader, sc.pursuer)["trace"] is None
+    # t = 0 of the spike scenario (thesis Table 4.1): 2, 2
+    idx, t_e, t_pe = ref.most_urgent(sc.evader, sc.pursuer)
+    assert idx == 0 and t_e == pytest.approx(2.0, abs=1e-12) and t_pe == pytest.approx(2.0, abs=1e-12)
+
+
+def test_traces_after_an_escape_repeat_the_frozen_state():
+    ref, sc = spike(dt=0.05, steps=50, evader="shortest_escape", pursuer="static")
+    res = ref.run(sc.evader, sc.pursuer, trace_stride=1)
+    tr = res["trace"]
+    assert res["escape_step"] == 41 and tr["E"].shape == (50, 2)
+    assert (tr["E"][40:] == res["final_E"]).all() and (tr["P"][40:] == res["final_P"]).all()
+    # before the escape the evader dashes at (b, ccw): the urgent threat is 0 with t_e shrinking by dt
+    assert (tr["threat"][:39] == 0).all()
+    assert np.allclose(np.diff(tr["t_e"][:39]), -0.05)
+    assert np.isinf(tr["t_e"][tr["threat"] < 0]).all()
