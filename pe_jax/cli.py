@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -294,6 +295,18 @@ def cmd_precompute(args) -> int:
     console = _console()
     with console.status("Ω-borders and tensors", spinner="dots") if console.is_terminal else _nullcontext():
         tensors, meta = map_tensors(geom, args.vp, args.ve, args.method, args.paths, args.spacing)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the field's node values in float64, like the rest of the file
+    from pe_jax.simulate import with_field
+
+    with Progress("[bold]distance field", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console,
+                  transient=True, disable=not console.is_terminal) as progress:
+        task = progress.add_task("nodes", total=None)
+        tensors = with_field(geom, tensors, lambda done, total: progress.update(task, completed=done, total=total))
+    meta["field_h"] = float(tensors.field_frame[2])
     save_tensors(out, tensors, meta)
     print(f"wrote {out} ({spec.name}, Vp/Ve = {args.vp / args.ve:.6g}, {tensors.num_regions} regions, "
           f"{tensors.num_reflex} reflex vertices)", file=sys.stderr)
@@ -318,7 +331,28 @@ def _run_spec(args, spec):
         raise PeJaxError("give --vp and --ve (or a --scenario that has speeds)")
     return RunSpec(vp=vp, ve=ve, dt=args.dt, steps=args.steps, n=args.n, seed=args.seed, evader=args.evader,
                    pursuer=args.pursuer, n_headings=args.headings, turn_sigma=args.turn_sigma,
-                   scenario=args.scenario)
+                   scenario=args.scenario, starts=args.starts, geodesic=args.geodesic,
+                   evader_headings=args.evader_headings, waypoints=_waypoints(args.waypoints),
+                   trace_stride=getattr(args, "trace_stride", 0))
+
+
+def _waypoints(text: str | None) -> tuple:
+    """'x,y x,y ...' (or ';'-separated) → ((x, y), ...)."""
+    if not text:
+        return ()
+    out = []
+    for item in text.replace(";", " ").split():
+        parts = item.split(",")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            x, y = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise PeJaxError(f"--waypoints: '{item}' is not a point x,y") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise PeJaxError(f"--waypoints: '{item}' is not a finite point")
+        out.append((x, y))
+    return tuple(out)
 
 
 def _tensors_for(args, geom, run):
@@ -347,12 +381,21 @@ def cmd_simulate(args) -> int:
     geom = _build(spec)
     tensors, meta = _tensors_for(args, geom, run_spec)
     console = _console()
-    with Progress("[bold]simulate", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console,
-                  transient=True, disable=not console.is_terminal) as progress:
-        task = progress.add_task("trajectories", total=run_spec.n)
-        results = run(geom, tensors, run_spec, on_progress=lambda done, total: progress.update(task, completed=done))
+    traces: dict = {}
+    with Progress("[bold]{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, transient=True, disable=not console.is_terminal) as progress:
+        if run_spec.geodesic == "field" and not tensors.has_field:
+            from pe_jax.simulate import with_field
+
+            ftask = progress.add_task("distance field (nodes)", total=None)
+            tensors = with_field(geom, tensors, lambda done, total: progress.update(ftask, completed=done, total=total))
+        task = progress.add_task("simulate", total=run_spec.n)
+        results = run(geom, tensors, run_spec, traces=traces,
+                      on_progress=lambda done, total: progress.update(task, completed=done))
     out.mkdir(parents=True, exist_ok=True)
     _write_table(table, results)
+    if traces:
+        _write_table(out / ("traces.csv" if args.csv else "traces.parquet"), _trace_rows(traces, run_spec))
     summary = {
         "map": spec.name, "map_sha256": spec.sha256, "pe_jax_version": pe_jax.__version__,
         "parameters": {**run_spec.__dict__}, "tensors": meta, "seed": run_spec.seed,
@@ -366,6 +409,18 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _trace_rows(traces: dict, run_spec) -> dict:
+    """(n, m) trace arrays → long columns: one row per trajectory and recorded step."""
+    import numpy as np
+
+    n, m = traces["E_x"].shape
+    rows = {"trajectory": np.repeat(np.arange(n), m),
+            "step": np.tile(run_spec.trace_stride * np.arange(1, m + 1), n)}
+    rows["time"] = rows["step"] * run_spec.dt
+    rows.update({c: v.reshape(-1) for c, v in traces.items()})
+    return rows
+
+
 def _write_table(path: Path, results: dict) -> None:
     if path.suffix == ".csv":
         import csv
@@ -373,16 +428,18 @@ def _write_table(path: Path, results: dict) -> None:
         cols = list(results)
         with path.open("w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["trajectory", *cols])
+            index = "trajectory" not in results
+            w.writerow((["trajectory"] if index else []) + cols)
             for i in range(len(results[cols[0]])):
-                w.writerow([i, *(results[c][i].item() for c in cols)])
+                w.writerow(([i] if index else []) + [results[c][i].item() for c in cols])
         return
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     import numpy as np
 
-    pq.write_table(pa.table({"trajectory": np.arange(len(results["escaped"])), **results}), path)
+    cols = results if "trajectory" in results else {"trajectory": np.arange(len(results["escaped"])), **results}
+    pq.write_table(pa.table(cols), path)
 
 
 def cmd_bench(args) -> int:
@@ -393,9 +450,9 @@ def cmd_bench(args) -> int:
     import jax
     import numpy as np
 
+    import pe_jax
     import pe_jax.kernel as K
-    import pe_jax.tensors as PT
-    from pe_jax.simulate import map_tensors, random_starts
+    from pe_jax.simulate import RunSpec, kernel_setup, map_tensors, random_starts
     from precompute.omega import compute_omega
     from sims.reference import Reference, ReferenceConfig
 
@@ -403,12 +460,13 @@ def cmd_bench(args) -> int:
     geom = _build(spec, quiet=args.json)
     vp, ve = (args.vp, args.ve) if args.vp and args.ve else (spec.scenario().vp, spec.scenario().ve) if spec.scenarios else (1.0, 1.0)
     tensors, _ = map_tensors(geom, vp, ve)
-    t = PT.to_device(tensors)
     rng = np.random.default_rng(args.seed)
     E0, P0 = random_starts(geom, args.n, rng)
-    dtype = np.asarray(t.reflex_xy).dtype
-    cfg = K.config_for(t, steps=args.steps, evader=args.evader, pursuer="s_set")
-    prm = K.make_params(vp, ve, args.dt, 0.3, spec.tol.scale, dtype=dtype)
+    run_spec = RunSpec(vp=vp, ve=ve, dt=args.dt, steps=args.steps, n=args.n, seed=args.seed, evader=args.evader,
+                       n_headings=args.headings, geodesic=args.geodesic, evader_headings=args.evader_headings)
+    t0 = time.perf_counter()
+    t, cfg, prm, dtype = kernel_setup(geom, tensors, run_spec)
+    field_s = time.perf_counter() - t0 if args.geodesic == "field" else 0.0
     s0 = K.initial_state(E0.astype(dtype), P0.astype(dtype), np.zeros(args.n, dtype))
     keys = jax.random.split(jax.random.key(args.seed), args.n)
     t0 = time.perf_counter()
@@ -424,13 +482,16 @@ def cmd_bench(args) -> int:
     # the reference on a few trajectories, same starts and speeds
     omega = compute_omega(geom, vp / ve)
     ref = Reference(geom, omega, ReferenceConfig(vp=vp, ve=ve, dt=args.dt, steps=args.ref_steps, pursuer="s_set",
-                                                 evader=args.evader))
+                                                 evader=args.evader, n_headings=args.headings,
+                                                 evader_headings=args.evader_headings))
     t0 = time.perf_counter()
     for i in range(args.ref_trajectories):
         ref.run(E0[i], P0[i], 0.0, rng.standard_normal(args.ref_steps))
     ref_updates = args.ref_trajectories * args.ref_steps / (time.perf_counter() - t0)
     out = {
         "map": spec.name, "n": args.n, "steps": args.steps, "evader": args.evader, "pursuer": "s_set",
+        "geodesic": args.geodesic, "headings": args.headings, "evader_headings": args.evader_headings,
+        "field_build_s": field_s, "pe_jax_version": pe_jax.__version__,
         "dtype": str(dtype), "device": jax.devices()[0].device_kind,
         "updates_per_s": updates, "run_s": run_s, "compile_s": max(first - run_s, 0.0),
         "reference_updates_per_s": ref_updates, "ratio": updates / ref_updates,
@@ -441,7 +502,8 @@ def cmd_bench(args) -> int:
         json.dump(out, sys.stdout)
         sys.stdout.write("\n")
     else:
-        print(f"{spec.name}: {updates:,.0f} S-set updates/s (N={args.n}, T={args.steps}, {out['dtype']}, "
+        print(f"{spec.name}: {updates:,.0f} S-set updates/s ({args.evader} vs s_set, {args.geodesic} geodesics, "
+              f"N={args.n}, T={args.steps}, {out['dtype']}, "
               f"{out['device']}), reference {ref_updates:,.1f}/s, ratio {out['ratio']:,.0f}; compile "
               f"{out['compile_s']:.1f} s; peak RSS {out['peak_rss_mb']:.0f} MB; XLA_FLAGS={out['xla_flags']!r}")
     return 0
@@ -539,7 +601,7 @@ def build_parser() -> argparse.ArgumentParser:
     tensor_options(p)
     p.set_defaults(func=cmd_precompute)
 
-    from pe_jax.kernel_names import EVADERS, PURSUERS
+    from pe_jax.kernel_names import EVADERS, GEODESIC_MODES, PURSUERS
 
     def sim_options(p):
         p.add_argument("map", metavar="MAP", help=map_help)
@@ -551,6 +613,14 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--pursuer", choices=PURSUERS, default="s_set")
         p.add_argument("--dt", type=float, default=0.05, help="time step")
         p.add_argument("--headings", type=int, default=32, help="pursuer candidate headings K")
+        p.add_argument("--evader-headings", type=int, default=16, help="adversary headings H")
+        p.add_argument("--geodesic", choices=GEODESIC_MODES, default="field",
+                       help="field: S-set geodesics from the distance field (error ≤ √2·h, fast; default); "
+                            "exact: visibility against every edge (docs/step.md to the letter, slow)")
+        p.add_argument("--waypoints", default=None, metavar="'X,Y X,Y ...'", help="the waypoints evader's route")
+        p.add_argument("--starts", choices=["random", "eq31"], default="random",
+                       help="without --scenario: random starts with surveillance holding, or also with eq. "
+                            "3.1's condition that the evader cannot escape at once")
         p.add_argument("--turn-sigma", type=float, default=0.3, help="random-walk heading noise per step (rad)")
         p.add_argument("--seed", type=int, default=0)
         tensor_options(p)
@@ -562,6 +632,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tensors", default=None, metavar="FILE.npz", help="use tensors saved by `pe-jax precompute`")
     p.add_argument("-o", "--output", required=True, metavar="DIR")
     p.add_argument("--csv", action="store_true", help="write trajectories.csv instead of Parquet")
+    p.add_argument("--trace-stride", type=int, default=0, metavar="K",
+                   help="also write traces.parquet: E, P and the most urgent threat's t_e, t_pe every K steps")
     p.add_argument("--force", action="store_true", help="overwrite results in DIR")
     p.set_defaults(func=cmd_simulate)
 
@@ -572,7 +644,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vp", type=float, default=None)
     p.add_argument("--ve", type=float, default=None)
     p.add_argument("--dt", type=float, default=0.05)
-    p.add_argument("--evader", choices=EVADERS, default="random_walk")
+    p.add_argument("--evader", choices=EVADERS, default="adversary")
+    p.add_argument("--headings", type=int, default=32, help="pursuer candidate headings K")
+    p.add_argument("--evader-headings", type=int, default=16, help="adversary headings H")
+    p.add_argument("--geodesic", choices=GEODESIC_MODES, default="field")
     p.add_argument("--repeats", type=int, default=3, help="timed runs after compilation (median reported)")
     p.add_argument("--ref-trajectories", type=int, default=2)
     p.add_argument("--ref-steps", type=int, default=20)

@@ -209,7 +209,7 @@ def distance_to_segments(p, direct, segs, ok, from_reflex, t: MapTensors, tol):
     s = jnp.clip(((p - a) * ab).sum(-1) / L2, 0.0, 1.0)
     foot = a + s[..., None] * ab
     cands = jnp.stack([a, b, foot], axis=-2)  # (T, S, 3, 2)
-    vis = vmap(lambda c: segment_clear(p, c, t, tol))(cands.reshape(-1, 2)).reshape(cands.shape[:-1])
+    vis = segments_clear_from(p, cands.reshape(-1, 2), t, tol).reshape(cands.shape[:-1])
     dist = jnp.sqrt(((cands - p) ** 2).sum(-1))
     direct_seg = jnp.where(vis & ok[..., None], dist, jnp.inf).min(axis=(-1, -2))
     return jnp.minimum(via, direct_seg)

@@ -315,10 +315,11 @@ def dash(cfg: SimConfig, prm: SimParams, t: MapTensors, E, v, d, direct, hop_dir
     on_v = jnp.sqrt(((E - xy) ** 2).sum()) <= prm.tol
     # the two edges at v never block the rounding step: its normal lies inside v's free wedge, and
     # the |h| ≤ tol rule of free_length would block it at h = 0 when sweep(v) > 3π/2
+    edges, _, valid = G.local_edges(E, t) if cfg.local_moves else (t.edges, None, jnp.ones(t.edges.shape[0], bool))
     near = lambda x: jnp.sqrt(((x - xy) ** 2).sum(-1)) <= prm.tol  # noqa: E731
-    incident = near(t.edges[:, 0]) | near(t.edges[:, 1])
+    incident = near(edges[:, 0]) | near(edges[:, 1])
     u = rounding_normal(t, v, d)
-    free = G.free_length_among(E, u, L, t.edges, ~incident, prm.tol)
+    free = G.free_length_among(E, u, L, edges, valid & ~incident, prm.tol)
     rounded = E + jnp.where(free < L, jnp.maximum(free - WALL_MARGIN * prm.tol, 0.0), L) * u
     return jnp.where(on_v, rounded, towards_vertex(E, v, direct, hop_direct, t, L, prm.tol))
 

@@ -40,7 +40,12 @@ class RunSpec:
     pursuer: str = "s_set"
     n_headings: int = 32
     turn_sigma: float = 0.3
-    scenario: str | None = None  # None: random surveilled starts
+    scenario: str | None = None  # None: random starts (see ``starts``)
+    starts: str = "random"  # without a scenario: "random" (surveillance holds) or "eq31" (and eq. 3.1 too)
+    geodesic: str = "field"  # the kernel's geodesic mode (pe_jax.kernel)
+    evader_headings: int = 16
+    waypoints: tuple = ()  # ((x, y), ...) for the waypoints evader
+    trace_stride: int = 0
 
     def validate(self) -> None:
         for name in ("vp", "ve", "dt"):
@@ -49,6 +54,12 @@ class RunSpec:
                 raise PeJaxError(f"--{name} must be a positive number, got {v}")
         if self.steps < 1 or self.n < 1:
             raise PeJaxError(f"--steps and -n must be at least 1 (got {self.steps}, {self.n})")
+        if self.starts not in ("random", "eq31"):
+            raise PeJaxError(f"unknown start option '{self.starts}' (known: random, eq31)")
+        if self.evader == "waypoints" and not self.waypoints:
+            raise PeJaxError("the waypoints evader needs --waypoints")
+        if self.trace_stride < 0 or self.n_headings < 1 or self.evader_headings < 1:
+            raise PeJaxError("--trace-stride must be ≥ 0 and the heading counts ≥ 1")
 
 
 def map_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoint", paths: str = "tree",
@@ -59,6 +70,24 @@ def map_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoi
             "paths": paths if method == "thesis" else None, "spacing": res.legs.spacing,
             "empty_borders": len(res.empty_states()), "pe_jax_version": pe_jax.__version__}
     return build_tensors(geom, res), meta
+
+
+def with_field(geom: MapGeometry, tensors: MapTensors, on_progress: Callable[[int, int], None] | None = None) -> MapTensors:
+    """``tensors`` with the distance field filled in (built once per process and map tensors; a
+    saved file from `pe-jax precompute` already has it)."""
+    from pe_jax import fields
+
+    if tensors.has_field:
+        return tensors
+    key = (id(tensors), jax.config.jax_enable_x64)
+    if key not in _FIELD_CACHE:
+        _FIELD_CACHE.clear()  # one map at a time: a field is tens of MB
+        tol = (1e-9 if jax.config.jax_enable_x64 else 2e-5) * geom.spec.tol.scale
+        _FIELD_CACHE[key] = (tensors, fields.with_field(tensors, tol, on_progress=on_progress))
+    return _FIELD_CACHE[key][1]
+
+
+_FIELD_CACHE: dict = {}
 
 
 def random_starts(geom: MapGeometry, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -81,30 +110,62 @@ def random_starts(geom: MapGeometry, n: int, rng: np.random.Generator) -> tuple[
     raise PeJaxError(f"could not draw {n} start states with surveillance holding in '{geom.spec.name}'")
 
 
-def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096,
-        on_progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
-    """Simulate ``spec.n`` trajectories; returns the per-trajectory columns of RESULT_COLUMNS."""
-    spec.validate()
-    rng = np.random.default_rng(spec.seed)
+def start_states(geom: MapGeometry, spec: RunSpec, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The (E, P) start of every trajectory: the scenario's, or drawn as ``spec.starts`` says."""
     if spec.scenario is not None:
         sc = geom.spec.scenario(spec.scenario)
-        E0, P0 = np.tile(sc.evader, (spec.n, 1)), np.tile(sc.pursuer, (spec.n, 1))
-    else:
-        E0, P0 = random_starts(geom, spec.n, rng)
-    heading0 = rng.uniform(0, 2 * np.pi, size=spec.n)
+        return np.tile(sc.evader, (spec.n, 1)), np.tile(sc.pursuer, (spec.n, 1))
+    if spec.starts == "eq31":
+        from precompute.starts import eq31_starts
+
+        return eq31_starts(geom, spec.n, spec.vp, spec.ve, rng)
+    return random_starts(geom, spec.n, rng)
+
+
+def kernel_setup(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, on_field_progress=None):
+    """Device tensors, SimConfig and SimParams for a run (the field built first if the mode needs it)."""
+    if spec.geodesic == "field":
+        tensors = with_field(geom, tensors, on_field_progress)
     t = PT.to_device(tensors)
     dtype = np.asarray(t.reflex_xy).dtype if t.reflex_xy.size else np.float32
-    cfg = K.config_for(t, steps=spec.steps, n_headings=spec.n_headings, evader=spec.evader, pursuer=spec.pursuer)
-    prm = K.make_params(spec.vp, spec.ve, spec.dt, spec.turn_sigma, geom.spec.tol.scale, dtype=dtype)
+    for w in spec.waypoints:
+        geom.spec.require_inside(np.asarray(w, dtype=float), "waypoint")
+    prm = K.make_params(spec.vp, spec.ve, spec.dt, spec.turn_sigma, geom.spec.tol.scale, dtype=dtype,
+                        waypoints=spec.waypoints or None)
+    cfg = K.config_for(t, prm, steps=spec.steps, n_headings=spec.n_headings, evader=spec.evader,
+                       pursuer=spec.pursuer, geodesic=spec.geodesic, evader_headings=spec.evader_headings,
+                       trace_stride=spec.trace_stride)
+    return t, cfg, prm, dtype
+
+
+TRACE_COLUMNS = ("E_x", "E_y", "P_x", "P_y", "threat", "t_e", "t_pe")
+
+
+def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096,
+        on_progress: Callable[[int, int], None] | None = None, traces: dict | None = None) -> dict[str, np.ndarray]:
+    """Simulate ``spec.n`` trajectories; returns the per-trajectory columns of RESULT_COLUMNS. With
+    ``spec.trace_stride`` the dict ``traces`` (if given) receives (n, steps // stride) arrays of
+    TRACE_COLUMNS."""
+    spec.validate()
+    rng = np.random.default_rng(spec.seed)
+    E0, P0 = start_states(geom, spec, rng)
+    heading0 = rng.uniform(0, 2 * np.pi, size=spec.n)
+    t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
     base = jax.random.key(spec.seed)
     out: dict[str, list] = {c: [] for c in RESULT_COLUMNS}
+    tr: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
     for start in range(0, spec.n, chunk):
         idx = np.arange(start, min(start + chunk, spec.n))
         # per-trajectory keys from the trajectory index: chunking does not change the numbers
         keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(idx)
         s0 = K.initial_state(E0[idx].astype(dtype), P0[idx].astype(dtype), heading0[idx].astype(dtype))
-        final, _ = K.simulate_batch(cfg, prm, t, s0, keys)
+        final, trace = K.simulate_batch(cfg, prm, t, s0, keys)
         final = jax.device_get(final)
+        if trace is not None:
+            trace = jax.device_get(trace)
+            for c, arr in zip(TRACE_COLUMNS, (trace.E[..., 0], trace.E[..., 1], trace.P[..., 0], trace.P[..., 1],
+                                               trace.threat, trace.t_e, trace.t_pe)):
+                tr[c].append(np.asarray(arr))
         for c in ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps", "min_slack"):
             out[c].append(np.asarray(getattr(final, c)))
         out["E_x"].append(final.E[:, 0])
@@ -113,6 +174,8 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
         out["P_y"].append(final.P[:, 1])
         if on_progress is not None:
             on_progress(int(idx[-1]) + 1, spec.n)
+    if traces is not None and spec.trace_stride:
+        traces.update({c: np.concatenate(v) for c, v in tr.items()})
     return {c: np.concatenate(v) for c, v in out.items()}
 
 

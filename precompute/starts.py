@@ -73,8 +73,14 @@ class _RegionTable:
 
     edge_a: np.ndarray  # (num_regions, max_edges, 2) region edges, padded by repeating the last edge
     edge_b: np.ndarray  # (num_regions, max_edges, 2)
-    reflex_member: np.ndarray  # (num_reflex, num_regions) bool: region contains the reflex vertex
-    reflex_sees: np.ndarray  # (num_reflex, num_regions) bool: some region at w is MVG-adjacent to R
+    flat_a: np.ndarray  # (S, 2) all region edges, grouped by region
+    flat_b: np.ndarray  # (S, 2)
+    flat_start: np.ndarray  # (num_regions,) index of each region's first edge in flat_*
+    mvg_f: np.ndarray  # (num_regions, num_regions) float32 MVG matrix (for BLAS boolean products)
+    nb_idx: np.ndarray  # concatenated MVG neighbour lists (the prevention regions of each region)
+    nb_start: np.ndarray  # (num_regions,) start of each region's list in nb_idx
+    nb_len: np.ndarray  # (num_regions,) length of each region's list
+    reflex_member_f: np.ndarray  # (num_reflex, num_regions) float32: region contains the reflex vertex
     reflex_to_region: np.ndarray  # (num_reflex, num_regions) geodesic d(w, R)
     tol: float  # the map's length tolerance
     boundary: object  # prepared boundary of W grown by the inside tolerance (see :func:`_visible`)
@@ -96,8 +102,8 @@ def _table(geom) -> _RegionTable:
 
 def _build_table(geom) -> _RegionTable:
     rings = [np.asarray(r.exterior.coords)[:-1] for r in geom.regions]
-    max_e = max(len(r) for r in rings)
     nreg = len(rings)
+    max_e = max(len(r) for r in rings)
     edge_a = np.empty((nreg, max_e, 2))
     edge_b = np.empty((nreg, max_e, 2))
     for i, r in enumerate(rings):
@@ -105,30 +111,36 @@ def _build_table(geom) -> _RegionTable:
         k = len(r)
         edge_a[i, :k], edge_b[i, :k] = a, b
         edge_a[i, k:], edge_b[i, k:] = a[-1], b[-1]
-    tol = float(geom.spec.tol.length)
+    flat_a = np.concatenate(rings)
+    flat_b = np.concatenate([np.roll(r, -1, axis=0) for r in rings])
+    flat_start = np.concatenate([[0], np.cumsum([len(r) for r in rings])[:-1]]).astype(np.intp)
+    mvg = geom.mvg_mat
+    nbs = [np.flatnonzero(mvg[r]) for r in range(nreg)]  # never empty: the diagonal is true
+    nb_idx = np.concatenate(nbs)
+    nb_start = np.concatenate([[0], np.cumsum([len(x) for x in nbs])[:-1]]).astype(np.intp)
     boundary = geom.geodesic.grown.boundary
     shapely.prepare(boundary)
-    nrx = geom.num_reflex
-    reflex_member = np.zeros((nrx, nreg), dtype=bool)
+    xy = geom.geodesic.xy
+    nrx = len(xy)
+    reflex_member = _membership(geom, xy) if nrx else np.zeros((0, nreg), dtype=bool)
+    table = _RegionTable(
+        edge_a=edge_a, edge_b=edge_b, flat_a=flat_a, flat_b=flat_b, flat_start=flat_start,
+        mvg_f=mvg.astype(np.float32), nb_idx=nb_idx, nb_start=nb_start,
+        nb_len=np.array([len(x) for x in nbs], dtype=np.intp),
+        reflex_member_f=reflex_member.astype(np.float32), reflex_to_region=np.zeros((nrx, nreg)),
+        tol=float(geom.spec.tol.length), boundary=boundary,
+    )
     if nrx:
-        xy = geom.geodesic.xy
-        reflex_member = _membership(geom, xy)
-        mvg = geom.mvg_mat
-        reflex_sees = (reflex_member.astype(np.int32) @ mvg.astype(np.int32)) > 0
-        # direct part: |w x0(w)| where w sees its projection on R, else inf
-        eu, x0 = _euclid_to_regions(xy, edge_a, edge_b)
+        # d(w, R) = min_w' D[w, w'] + direct(w', R), direct = |w' x0(w')| where w' sees x0, else inf
+        eu = _euclid_to_regions(xy, table)
         direct = np.where(reflex_member, 0.0, eu)
-        todo = ~reflex_member & ~reflex_sees
-        wi, ri = np.nonzero(todo)
+        sees = _bool_product(reflex_member, table.mvg_f)
+        wi, ri = np.nonzero(~reflex_member & ~sees)
         if len(wi):
-            vis = _visible(boundary, xy[wi], x0[wi, ri])
+            vis = _visible(boundary, xy[wi], _projections(xy[wi], ri, table))
             direct[wi[~vis], ri[~vis]] = np.inf
-        # d(w, R) = min_w' D[w, w'] + direct(w', R)
-        reflex_to_region = (geom.geodesic.D[:, :, None] + direct[None]).min(axis=1)
-    else:
-        reflex_sees = reflex_member.copy()
-        reflex_to_region = np.zeros((0, nreg))
-    return _RegionTable(edge_a, edge_b, reflex_member, reflex_sees, reflex_to_region, tol, boundary)
+        table.reflex_to_region = (geom.geodesic.D[:, :, None] + direct[None]).min(axis=1)
+    return table
 
 
 # ----------------------------------------------------------------------------------------------
@@ -147,6 +159,12 @@ def _visible(boundary, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return ~shapely.intersects(boundary, shapely.linestrings(np.stack([a, b], axis=1)))
 
 
+def _bool_product(a: np.ndarray, b_f32: np.ndarray) -> np.ndarray:
+    """Boolean matrix product: out[i, j] = any_k a[i, k] & b[k, j]; b given as float32 0/1 (BLAS; exact
+    for fewer than 2^24 terms)."""
+    return (a.astype(np.float32) @ b_f32) > 0.5
+
+
 def _membership(geom, pts: np.ndarray) -> np.ndarray:
     """(n, num_regions) bool: which closed regions contain each point (``geom.regions_containing``)."""
     regs = geom.regions_containing(pts)
@@ -157,35 +175,119 @@ def _membership(geom, pts: np.ndarray) -> np.ndarray:
     return m
 
 
-def _euclid_to_regions(pts: np.ndarray, edge_a: np.ndarray, edge_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Euclidean distance from each point to each region's boundary and the nearest boundary point
-    (for a point outside a convex region: its projection on the region). → (n, R), (n, R, 2)."""
-    ab = edge_b - edge_a  # (R, M, 2)
-    L2 = np.maximum((ab * ab).sum(-1), 1e-300)  # (R, M)
-    rel = pts[:, None, None, :] - edge_a[None]  # (n, R, M, 2)
-    t = ((rel * ab[None]).sum(-1) / L2[None]).clip(0.0, 1.0)
-    foot = edge_a[None] + t[..., None] * ab[None]
-    d = np.linalg.norm(pts[:, None, None, :] - foot, axis=-1)  # (n, R, M)
-    k = d.argmin(axis=-1)
-    best = np.take_along_axis(d, k[..., None], axis=-1)[..., 0]
-    near = np.take_along_axis(foot, k[..., None, None], axis=2)[:, :, 0]
-    return best, near
+def _euclid_to_regions(pts: np.ndarray, table: _RegionTable) -> np.ndarray:
+    """Euclidean distance from each point to each region's boundary (for a point outside a convex
+    region, the distance to the region). (n, 2) → (n, num_regions)."""
+    A, B = table.flat_a, table.flat_b
+    ab = B - A
+    L2 = np.maximum((ab * ab).sum(-1), 1e-300)
+    out = np.empty((len(pts), len(table.flat_start)))
+    for s in range(0, len(pts), _CHUNK):
+        p = pts[s : s + _CHUNK]
+        rx = p[:, None, 0] - A[None, :, 0]
+        ry = p[:, None, 1] - A[None, :, 1]
+        t = ((rx * ab[:, 0] + ry * ab[:, 1]) / L2).clip(0.0, 1.0)
+        dx = rx - t * ab[:, 0]
+        dy = ry - t * ab[:, 1]
+        out[s : s + _CHUNK] = np.minimum.reduceat(dx * dx + dy * dy, table.flat_start, axis=1)
+    return np.sqrt(out)
 
 
-def _to_reflex(geom, pts: np.ndarray, member: np.ndarray, table: _RegionTable) -> np.ndarray:
-    """Geodesic d(p, w) for every reflex vertex w. (n, 2) → (n, num_reflex).
+def _projections(pts: np.ndarray, regs: np.ndarray, table: _RegionTable) -> np.ndarray:
+    """The point of region regs[k]'s boundary nearest to pts[k]. (K, 2), (K,) → (K, 2)."""
+    a, b = table.edge_a[regs], table.edge_b[regs]  # (K, M, 2)
+    ab = b - a
+    L2 = np.maximum((ab * ab).sum(-1), 1e-300)
+    t = (((pts[:, None] - a) * ab).sum(-1) / L2).clip(0.0, 1.0)
+    foot = a + t[..., None] * ab
+    k = np.linalg.norm(pts[:, None] - foot, axis=-1).argmin(axis=1)
+    return foot[np.arange(len(pts)), k]
 
-    Same as ``Geodesic.to_reflex``, with the visibility test skipped where the MVG implies it."""
-    geod = geom.geodesic
-    xy = geod.xy
-    sees_reg = (member.astype(np.int32) @ geom.mvg_mat.astype(np.int32)) > 0  # (n, R) p sees all of R
-    shortcut = (sees_reg.astype(np.int32) @ table.reflex_member.T.astype(np.int32)) > 0  # (n, W)
-    d = np.linalg.norm(pts[:, None] - xy[None], axis=-1)
-    pi, wi = np.nonzero(~shortcut)
-    if len(pi):
+
+def _grouped_min(rows: np.ndarray, vals: np.ndarray, n: int) -> np.ndarray:
+    """out[k] = min of vals[i] over i with rows[i] == k (rows sorted), inf for empty groups."""
+    out = np.full((n, vals.shape[1]), np.inf)
+    if len(rows):
+        first = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+        out[rows[first]] = np.minimum.reduceat(vals, first, axis=0)
+    return out
+
+
+@dataclass
+class _Bounds:
+    """Distances from points to every region, as bounds lb ≤ d ≤ ub that :meth:`refine` makes exact.
+
+    lb is |p x0| (Euclidean), ub the bent route min_w d(p, w) + d(w, R) or |p x0| where the MVG says p
+    sees R; ``todo`` marks the entries where they differ, i.e. where one visibility test of p → x0
+    decides between them (the module docstring says why that is exact)."""
+
+    pts: np.ndarray
+    member: np.ndarray  # (n, R) bool
+    lb: np.ndarray  # (n, R)
+    ub: np.ndarray  # (n, R)
+    todo: np.ndarray  # (n, R) bool
+
+    def refine(self, table: _RegionTable, mask: np.ndarray | None = None) -> None:
+        """Make the entries under ``mask`` (all when None) exact."""
+        sel = self.todo if mask is None else self.todo & mask
+        pi, ri = np.nonzero(sel)
+        if not len(pi):
+            return
+        vis = _visible(table.boundary, self.pts[pi], _projections(self.pts[pi], ri, table))
+        self.ub[pi[vis], ri[vis]] = self.lb[pi[vis], ri[vis]]
+        self.lb[pi[~vis], ri[~vis]] = self.ub[pi[~vis], ri[~vis]]
+        self.todo[pi, ri] = False
+
+    def refine_pairs(self, table: _RegionTable, k: np.ndarray, r: np.ndarray) -> None:
+        """Make the entries (k[i], r[i]) exact."""
+        sel = self.todo[k, r]
+        if not sel.any():
+            return
+        key = np.unique(k[sel] * self.todo.shape[1] + r[sel])
+        pi, ri = np.divmod(key, self.todo.shape[1])
+        vis = _visible(table.boundary, self.pts[pi], _projections(self.pts[pi], ri, table))
+        self.ub[pi[vis], ri[vis]] = self.lb[pi[vis], ri[vis]]
+        self.lb[pi[~vis], ri[~vis]] = self.ub[pi[~vis], ri[~vis]]
+        self.todo[pi, ri] = False
+
+
+def _bounds(geom, pts: np.ndarray, member: np.ndarray, table: _RegionTable) -> _Bounds:
+    n, nreg = len(pts), geom.num_regions
+    sees = _bool_product(member, table.mvg_f)  # p sees every point of R
+    eu = _euclid_to_regions(pts, table)
+    eu[member] = 0.0
+    via = np.full((n, nreg), np.inf)
+    xy = geom.geodesic.xy
+    if len(xy):
+        D = geom.geodesic.D
+        dpw = np.linalg.norm(pts[:, None] - xy[None], axis=-1)  # (n, W)
+        sc = _bool_product(sees, table.reflex_member_f.T)  # w in a region p sees: visible
+        # a vertex w matters as a first bend only if |p w| beats the route through a vertex p is
+        # known to see (triangle inequality of D and d(·, R)), so only those get a visibility test
+        k1, w1 = np.nonzero(sc)
+        ub_w = _grouped_min(k1, dpw[k1, w1][:, None] + D[w1], n)
+        pi, wi = np.nonzero(~sc & (dpw < ub_w))
         vis = _visible(table.boundary, pts[pi], xy[wi])
-        d[pi[~vis], wi[~vis]] = np.inf
-    return (d[:, :, None] + geod.D[None]).min(axis=1)
+        seen = sc.copy()
+        seen[pi[vis], wi[vis]] = True
+        k2, w2 = np.nonzero(seen)  # sorted by point
+        for s in range(0, len(k2), 8 * _CHUNK):
+            kk, ww = k2[s : s + 8 * _CHUNK], w2[s : s + 8 * _CHUNK]
+            part = _grouped_min(kk - kk[0], dpw[kk, ww][:, None] + table.reflex_to_region[ww], kk[-1] - kk[0] + 1)
+            via[kk[0] : kk[-1] + 1] = np.minimum(via[kk[0] : kk[-1] + 1], part)
+    exact = sees | member | (eu >= via)
+    ub = np.where(sees | member, eu, via)
+    lb = np.where(exact, ub, eu)
+    return _Bounds(pts=pts, member=member, lb=lb, ub=ub, todo=~exact)
+
+
+def _prevention_min(table: _RegionTable, dP: np.ndarray) -> np.ndarray:
+    """out[k, R] = min over the prevention regions R' of R (R' ~ R in the MVG) of dP[k, R']."""
+    out = np.empty_like(dP)
+    step = max(1, (1 << 22) // max(1, len(table.nb_idx)))
+    for s in range(0, len(dP), step):
+        out[s : s + step] = np.minimum.reduceat(dP[s : s + step][:, table.nb_idx], table.nb_start, axis=1)
+    return out
 
 
 def distances_to_regions(geom, pts, member: np.ndarray | None = None) -> np.ndarray:
@@ -198,29 +300,9 @@ def distances_to_regions(geom, pts, member: np.ndarray | None = None) -> np.ndar
     table = _table(geom)
     if member is None:
         member = _membership(geom, pts)
-    out = np.empty((len(pts), geom.num_regions))
-    for s in range(0, len(pts), _CHUNK):
-        sl = slice(s, s + _CHUNK)
-        out[sl] = _distances_block(geom, pts[sl], member[sl], table)
-    return out
-
-
-def _distances_block(geom, pts: np.ndarray, member: np.ndarray, table: _RegionTable) -> np.ndarray:
-    eu, x0 = _euclid_to_regions(pts, table.edge_a, table.edge_b)
-    sees = (member.astype(np.int32) @ geom.mvg_mat.astype(np.int32)) > 0  # p sees all of R
-    if geom.num_reflex:
-        dpw = _to_reflex(geom, pts, member, table)  # (n, W)
-        via = (dpw[:, :, None] + table.reflex_to_region[None]).min(axis=1)  # (n, R)
-    else:
-        via = np.full(eu.shape, np.inf)
-    d = np.where(sees, eu, via)
-    # p might see its projection although the MVG does not say so: test only where that would help
-    pi, ri = np.nonzero(~sees & (eu < via))
-    if len(pi):
-        vis = _visible(table.boundary, pts[pi], x0[pi, ri])
-        d[pi[vis], ri[vis]] = eu[pi[vis], ri[vis]]
-    d[member] = 0.0
-    return d
+    b = _bounds(geom, pts, member, table)
+    b.refine(table)
+    return b.ub
 
 
 def _check_speeds(vp, ve) -> tuple[float, float]:
@@ -240,23 +322,9 @@ def _points(name: str, x) -> np.ndarray:
     return a
 
 
-# ----------------------------------------------------------------------------------------------
-# eq. 3.1
-
-
-def eq31_margin(geom, E, P, vp, ve) -> np.ndarray:
-    """The evader's best immediate advantage: max over escapable regions R (for the regions containing
-    P) of ``t_pe(R) − t_e(R)``, with t_e = d(E, R)/Ve and t_pe = min over prevention regions R' of
-    d(P, R')/Vp; −inf where nothing is escapable. (n, 2), (n, 2) → (n,) float, in time units.
-
-    choice: P in several regions → escapable means MVG-adjacent to none of them (see module docstring).
-    """
+def _setup(geom, E, P, vp, ve):
     E, P = _points("E", E), _points("P", P)
-    margin, _ = _margin_and_threshold(geom, E, P, *_check_speeds(vp, ve))
-    return margin
-
-
-def _margin_and_threshold(geom, E, P, vp, ve):
+    vp, ve = _check_speeds(vp, ve)
     if len(E) != len(P):
         raise PeJaxError(f"E and P must hold the same number of points, got {len(E)} and {len(P)}")
     table = _table(geom)
@@ -268,21 +336,30 @@ def _margin_and_threshold(geom, E, P, vp, ve):
             f"{int(outside.sum())} of {len(E)} (E, P) pairs have a point outside the map W "
             f"(first: E={E[k].tolist()}, P={P[k].tolist()})"
         )
-    mvg = geom.mvg_mat
-    mvg_i = mvg.astype(np.int32)
     # choice: escapable = MVG-adjacent to no region containing P (the pursuer-favourable reading)
-    escapable = (mP.astype(np.int32) @ mvg_i) == 0  # (n, R)
+    escapable = ~_bool_product(mP, table.mvg_f)  # (n, R)
+    return E, P, vp, ve, table, mE, mP, escapable
+
+
+# ----------------------------------------------------------------------------------------------
+# eq. 3.1
+
+
+def eq31_margin(geom, E, P, vp, ve) -> np.ndarray:
+    """The evader's best immediate advantage: max over escapable regions R (for the regions containing
+    P) of ``t_pe(R) − t_e(R)``, with t_e = d(E, R)/Ve and t_pe = min over prevention regions R' of
+    d(P, R')/Vp; −inf where nothing is escapable. (n, 2), (n, 2) → (n,) float, in time units.
+    :func:`escapes_at_once` is ``margin > tol · (1/Ve + 1/Vp)`` (tol the map's length tolerance).
+
+    choice: P in several regions → escapable means MVG-adjacent to none of them (see module docstring).
+    """
+    E, P, vp, ve, table, mE, mP, escapable = _setup(geom, E, P, vp, ve)
+    if not len(E):
+        return np.zeros(0)
     dE = distances_to_regions(geom, E, mE)
     dP = distances_to_regions(geom, P, mP)
-    # min over prevention regions R' ~ R of d(P, R'), for every R
-    dP_prev = np.empty_like(dP)
-    for r in range(geom.num_regions):
-        dP_prev[:, r] = dP[:, mvg[r]].min(axis=1)
-    margin_r = np.where(escapable, dP_prev / vp - dE / ve, -np.inf)
-    margin = margin_r.max(axis=1) if margin_r.shape[1] else np.full(len(E), -np.inf)
-    # choice: ties go to the pursuer — each distance gets the length tolerance in its favour
-    threshold = table.tol * (1.0 / ve + 1.0 / vp)
-    return margin, threshold
+    margin = np.where(escapable, _prevention_min(table, dP) / vp - dE / ve, -np.inf)
+    return margin.max(axis=1)
 
 
 def escapes_at_once(geom, E, P, vp, ve) -> np.ndarray:
@@ -295,16 +372,105 @@ def escapes_at_once(geom, E, P, vp, ve) -> np.ndarray:
     choice: when P lies in several closed regions (on a shared edge), the escapable regions are those
     MVG-adjacent to none of them — what P really sees, DESIGN's surveillance convention, and the reading
     most favourable to the pursuer (an escape here is an escape for every single region containing P).
+    This is also the more faithful reading of thesis eq. 3.1, which is stated for a pursuer in one region
+    R_j: every region adjacent to any region containing P is seen from P, so none of them is escapable.
     choice: ties go to the pursuer (the thesis' constraint is t_e ≥ t_pe): an escape needs
     (d(E, R) + tol)/Ve < (d(P, R') − tol)/Vp with tol the map's length tolerance, so the exact tie of
     thesis Table 4.1 (t_e = t_pe = 2) is no escape, and the answer is monotone in Vp.
+
+    Exactly :func:`eq31_margin` ``> tol · (1/Ve + 1/Vp)``, but faster: pairs are decided from cheap bounds
+    on the distances where they suffice, candidate regions are tried most promising first, and only the
+    distances a decision needs are made exact.
     """
-    E, P = _points("E", E), _points("P", P)
-    vp, ve = _check_speeds(vp, ve)
-    if len(E) == 0 and len(P) == 0:
-        return np.zeros(0, dtype=bool)
-    margin, threshold = _margin_and_threshold(geom, E, P, vp, ve)
-    return margin > threshold
+    E, P, vp, ve, table, mE, mP, escapable = _setup(geom, E, P, vp, ve)
+    return _escapes(geom, table, E, P, mE, mP, escapable, vp, ve)
+
+
+def _pair_neighbours(table: _RegionTable, k: np.ndarray, r: np.ndarray):
+    """Flattened (row, prevention region) pairs for the pairs (k[i], r[i]), and each pair's offset."""
+    deg = table.nb_len[r]
+    first = np.cumsum(deg) - deg
+    rows = np.repeat(k, deg)
+    pos = np.arange(int(deg.sum())) - np.repeat(first, deg) + np.repeat(table.nb_start[r], deg)
+    return rows, table.nb_idx[pos], first
+
+
+def _prevention_min_pairs(table: _RegionTable, X: np.ndarray, k: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """min over the prevention regions R' of r[i] of X[k[i], R']. → (len(k),)."""
+    if not len(k):
+        return np.zeros(0)
+    rows, cols, first = _pair_neighbours(table, k, r)
+    return np.minimum.reduceat(X[rows, cols], first)
+
+
+def _first_success(cand: np.ndarray, score: np.ndarray, test, rows: np.ndarray) -> np.ndarray:
+    """For each row in ``rows``, whether ``test(k, r)`` holds for some candidate column r of
+    ``cand[k]``; candidates are tried in decreasing ``score``, a few per row and round (a row stops at
+    its first success). → (len(rows),) bool."""
+    out = np.zeros(len(rows), dtype=bool)
+    if not len(rows):
+        return out
+    c = cand[rows]
+    sc = np.where(c, score[rows], -np.inf)
+    order = np.argsort(-sc, axis=1, kind="stable")
+    count = c.sum(axis=1)
+    active = np.flatnonzero(count > 0)
+    j, m = 0, 2
+    while len(active):
+        cols = order[active, j : j + m]  # (a, m)
+        valid = (j + np.arange(cols.shape[1]))[None, :] < count[active, None]
+        ai, ci = np.nonzero(valid)
+        ok = test(rows[active[ai]], cols[ai, ci])
+        hit = np.zeros(len(active), dtype=bool)
+        hit[ai[ok]] = True
+        out[active[hit]] = True
+        j += m
+        m *= 2
+        active = active[~hit & (count[active] > j)]
+    return out
+
+
+def _escapes(geom, table, E, P, mE, mP, escapable, vp, ve) -> np.ndarray:
+    n = len(E)
+    out = np.zeros(n, dtype=bool)
+    if not n:
+        return out
+    tol = table.tol
+    bE = _bounds(geom, E, mE, table)
+    bP = _bounds(geom, P, mP, table)
+
+    def t_e(d):
+        return (d + tol) / ve
+
+    def t_pe(d):
+        return (d - tol) / vp
+
+    # 1. certain escapes: the evader's longest possible time beats the pursuer's shortest possible one
+    #    (R itself is one of its prevention regions, so t_pe(lb d(P, R)) bounds the test from above)
+    cand = escapable & (t_e(bE.ub) < t_pe(bP.lb))
+    score = t_pe(bP.lb) - t_e(bE.ub)
+
+    def sure(k, r):
+        return t_e(bE.ub[k, r]) < t_pe(_prevention_min_pairs(table, bP.lb, k, r))
+
+    out[:] = _first_success(cand, score, sure, np.arange(n))
+    # 2. the rest, exactly, over the regions that an escape might go to
+    cand = escapable & (t_e(bE.lb) < t_pe(bP.ub))
+    score = t_pe(bP.ub) - t_e(bE.lb)
+
+    def exact(k, r):
+        maybe = t_e(bE.lb[k, r]) < t_pe(_prevention_min_pairs(table, bP.ub, k, r))
+        k, r = k[maybe], r[maybe]
+        bE.refine_pairs(table, k, r)
+        rows, cols, _ = _pair_neighbours(table, k, r)
+        bP.refine_pairs(table, rows, cols)
+        ok = np.zeros(len(maybe), dtype=bool)
+        ok[maybe] = t_e(bE.ub[k, r]) < t_pe(_prevention_min_pairs(table, bP.ub, k, r))
+        return ok
+
+    rest = np.flatnonzero(~out)
+    out[rest] = _first_success(cand, score, exact, rest)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
