@@ -356,13 +356,18 @@ def _waypoints(text: str | None) -> tuple:
 
 
 def _tensors_for(args, geom, run):
-    from pe_jax.simulate import map_tensors
+    from pe_jax.simulate import cached_tensors
     from precompute.tensors import load_tensors
 
     if getattr(args, "tensors", None):
         t, meta = load_tensors(args.tensors, {"map_sha256": geom.spec.sha256, "vp": run.vp, "ve": run.ve})
         return t, meta
-    return map_tensors(geom, run.vp, run.ve, args.method, args.paths, args.spacing)
+    console = _console()
+    with console.status("map tensors (cached after the first run)", spinner="dots") if console.is_terminal \
+            else _nullcontext() as status:
+        return cached_tensors(geom, run.vp, run.ve, args.method, args.paths, args.spacing,
+                              field=run.geodesic == "field",
+                              on_stage=(lambda s: status.update(f"{s} (cached after the first run)")) if status else None)
 
 
 def cmd_simulate(args) -> int:
@@ -452,21 +457,21 @@ def cmd_bench(args) -> int:
 
     import pe_jax
     import pe_jax.kernel as K
-    from pe_jax.simulate import RunSpec, kernel_setup, map_tensors, random_starts
+    from pe_jax.simulate import RunSpec, cached_tensors, kernel_setup, random_starts
     from precompute.omega import compute_omega
     from sims.reference import Reference, ReferenceConfig
 
     spec = _load(args.map, quiet=args.json)
     geom = _build(spec, quiet=args.json)
     vp, ve = (args.vp, args.ve) if args.vp and args.ve else (spec.scenario().vp, spec.scenario().ve) if spec.scenarios else (1.0, 1.0)
-    tensors, _ = map_tensors(geom, vp, ve)
+    t0 = time.perf_counter()
+    tensors, _ = cached_tensors(geom, vp, ve, field=args.geodesic == "field")
+    tensors_s = time.perf_counter() - t0
     rng = np.random.default_rng(args.seed)
     E0, P0 = random_starts(geom, args.n, rng)
     run_spec = RunSpec(vp=vp, ve=ve, dt=args.dt, steps=args.steps, n=args.n, seed=args.seed, evader=args.evader,
                        n_headings=args.headings, geodesic=args.geodesic, evader_headings=args.evader_headings)
-    t0 = time.perf_counter()
     t, cfg, prm, dtype = kernel_setup(geom, tensors, run_spec)
-    field_s = time.perf_counter() - t0 if args.geodesic == "field" else 0.0
     s0 = K.initial_state(E0.astype(dtype), P0.astype(dtype), np.zeros(args.n, dtype))
     keys = jax.random.split(jax.random.key(args.seed), args.n)
     t0 = time.perf_counter()
@@ -491,7 +496,7 @@ def cmd_bench(args) -> int:
     out = {
         "map": spec.name, "n": args.n, "steps": args.steps, "evader": args.evader, "pursuer": "s_set",
         "geodesic": args.geodesic, "headings": args.headings, "evader_headings": args.evader_headings,
-        "field_build_s": field_s, "pe_jax_version": pe_jax.__version__,
+        "tensors_s": tensors_s, "pe_jax_version": pe_jax.__version__,
         "dtype": str(dtype), "device": jax.devices()[0].device_kind,
         "updates_per_s": updates, "run_s": run_s, "compile_s": max(first - run_s, 0.0),
         "reference_updates_per_s": ref_updates, "ratio": updates / ref_updates,

@@ -369,7 +369,8 @@ def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, 
         region_ok, slack = judge(cfg, prm, t, ctx, X)
         return jnp.where(region_ok, slack, -jnp.inf).max()
 
-    value = jnp.where(option_ok, jax.vmap(reply_value)(options), jnp.inf)
+    # a loop over the options (batched inside) keeps (B, C, T) arrays, not (B, O, C, T) ones
+    value = jnp.where(option_ok, jax.lax.map(reply_value, options), jnp.inf)
     best = options[jnp.argmax(value <= value.min() + prm.tol)]  # ties within tol: the lowest option
     return jnp.where(t_e < t_pe - time_tol(prm), dashes[slot_of], best)
 

@@ -7,8 +7,12 @@ results into NumPy columns and a JSON-ready summary.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
 from collections.abc import Callable
+from pathlib import Path
 from dataclasses import dataclass
 
 import jax
@@ -70,6 +74,47 @@ def map_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoi
             "paths": paths if method == "thesis" else None, "spacing": res.legs.spacing,
             "empty_borders": len(res.empty_states()), "pe_jax_version": pe_jax.__version__}
     return build_tensors(geom, res), meta
+
+
+def cache_dir() -> Path:
+    """Where built tensors are kept: $PE_JAX_CACHE, else ~/.cache/pe-jax."""
+    return Path(os.environ.get("PE_JAX_CACHE") or Path.home() / ".cache" / "pe-jax")
+
+
+def cached_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoint", paths: str = "tree",
+                   spacing: float | None = None, field: bool = True,
+                   on_stage: Callable[[str], None] | None = None) -> tuple[MapTensors, dict]:
+    """:func:`map_tensors` (with the distance field if ``field``) through an on-disk cache keyed by
+    the map's SHA-256 and every parameter, so a sweep or a second run does not rebuild them. A
+    corrupt or stale cache file is rebuilt (and overwritten: it is the cache's, not the user's)."""
+    from precompute.tensors import FORMAT_VERSION, ArtifactError, load_tensors, save_tensors
+
+    x64 = bool(jax.config.jax_enable_x64)
+    key = {"map_sha256": geom.spec.sha256, "vp": float(vp), "ve": float(ve), "method": method,
+           "paths": paths if method == "thesis" else None, "spacing_arg": spacing, "field": field, "x64": x64,
+           "pe_jax_version": pe_jax.__version__}
+    digest = hashlib.sha256(json.dumps([key, FORMAT_VERSION], sort_keys=True).encode()).hexdigest()[:20]
+    path = cache_dir() / f"{geom.spec.name}-{digest}.npz"
+    if path.exists():
+        try:
+            t, meta = load_tensors(path, {k: key[k] for k in ("map_sha256", "vp", "ve")})
+            if t.has_field or not field:
+                return t, meta
+        except ArtifactError:
+            pass
+    if on_stage:
+        on_stage("Ω-borders and tensors")
+    t, meta = map_tensors(geom, vp, ve, method, paths, spacing)
+    if field:
+        if on_stage:
+            on_stage("distance field")
+        t = with_field(geom, t)
+    meta = {**meta, **key}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    save_tensors(tmp, t, meta)
+    os.replace(tmp, path)  # atomic: concurrent runs never see half a file
+    return t, meta
 
 
 def with_field(geom: MapGeometry, tensors: MapTensors, on_progress: Callable[[int, int], None] | None = None) -> MapTensors:

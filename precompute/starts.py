@@ -479,7 +479,9 @@ def _escapes(geom, table, E, P, mE, mP, escapable, vp, ve) -> np.ndarray:
 
 def eq31_starts(geom, n: int, vp, ve, rng=None, max_tries: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``n`` start pairs (E, P), each point uniform in W, such that surveillance holds
-    (``geom.surveillance_holds_many``) and the evader cannot escape at once (not :func:`escapes_at_once`).
+    (``geom.surveillance_holds_many``: some region containing P is MVG-adjacent to some region containing
+    E; computed here in one matrix product) and the evader cannot escape at once (not
+    :func:`escapes_at_once`).
 
     Points are drawn uniformly from W's bounding box and kept when ``shapely.contains_xy(W, ·)``; the
     pairs are independent draws conditioned on the two tests (rejection sampling), in acceptance order.
@@ -496,6 +498,7 @@ def eq31_starts(geom, n: int, vp, ve, rng=None, max_tries: int | None = None) ->
     if max_tries is None:
         max_tries = max(100_000, 1000 * n)
     max_tries = int(max_tries)
+    table = _table(geom)
     W = geom.spec.polygon
     lo = np.array(W.bounds[:2], dtype=np.float64)
     hi = np.array(W.bounds[2:], dtype=np.float64)
@@ -514,12 +517,14 @@ def eq31_starts(geom, n: int, vp, ve, rng=None, max_tries: int | None = None) ->
         inside_pairs += len(E)
         if not len(E):
             continue
-        seen = geom.surveillance_holds_many(E, P)
-        E, P = E[seen], P[seen]
+        mE, mP = _membership(geom, E), _membership(geom, P)
+        seen_P = _bool_product(mP, table.mvg_f)  # regions seen by a region containing P
+        seen = (seen_P & mE).any(axis=1)  # = geom.surveillance_holds_many(E, P), vectorised
+        E, P, mE, mP, seen_P = E[seen], P[seen], mE[seen], mP[seen], seen_P[seen]
         watched += len(E)
         if not len(E):
             continue
-        keep = ~escapes_at_once(geom, E, P, vp, ve)
+        keep = ~_escapes(geom, table, E, P, mE, mP, ~seen_P, vp, ve)
         E_out.append(E[keep])
         P_out.append(P[keep])
         found += int(keep.sum())

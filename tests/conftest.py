@@ -7,6 +7,10 @@ select it for every hypothesis test with ``HYPOTHESIS_PROFILE=slow``.
 """
 
 import os
+import tempfile
+
+# built tensors are cached on disk (pe_jax.simulate.cached_tensors): keep the tests' cache apart
+os.environ.setdefault("PE_JAX_CACHE", tempfile.mkdtemp(prefix="pe-jax-test-cache-"))
 
 from hypothesis import HealthCheck, settings
 
