@@ -517,6 +517,36 @@ def cmd_bench(args) -> int:
 # ----------------------------------------------------------------------------------------------
 
 
+def cmd_reproduce(args) -> int:
+    from sims import reproduce as R
+
+    if args.list or not args.name:
+        for name, title in R.TITLES.items():
+            print(f"{name:12s} {title}")
+        return 0
+    names = list(R.REPRODUCTIONS) if args.name == "all" else [args.name]
+    if args.name != "all" and args.name not in R.REPRODUCTIONS:
+        raise PeJaxError(f"unknown reproduction '{args.name}' (known: {', '.join(R.REPRODUCTIONS)}, all)")
+    root = Path(args.output)
+    for name in names:
+        out = root / name if args.name == "all" or args.output == DEFAULT_REPRODUCE_DIR else root
+        if (out / "report.md").exists() and not args.force:
+            raise PeJaxError(f"{out / 'report.md'} exists; pass --force to overwrite it")
+        console = _console()
+        with console.status(f"reproducing {name}", spinner="dots") if console.is_terminal and not args.json \
+                else _nullcontext():
+            data = R.run(name, out, quick=args.quick)
+        if args.json:
+            json.dump(data, sys.stdout, default=R._json_default)
+            sys.stdout.write("\n")
+        else:
+            print(f"{name}: wrote {out / 'report.md'} ({data['wall_s']:.1f} s)")
+    return 0
+
+
+DEFAULT_REPRODUCE_DIR = "out/reproduce"
+
+
 def build_parser() -> argparse.ArgumentParser:
     from pe_jax import __version__
 
@@ -659,6 +689,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("reproduce", help="run a named reproduction of the thesis and write its report "
+                                         "(Markdown + PNGs); --list shows them")
+    p.add_argument("name", nargs="?", metavar="NAME", help="table-4.1, prop-4.2, fig-5.4, fig-6.1, table-6.1, fig-6.5 or all")
+    p.add_argument("-o", "--output", default=DEFAULT_REPRODUCE_DIR, metavar="DIR",
+                   help=f"where the report goes (default {DEFAULT_REPRODUCE_DIR}/NAME)")
+    p.add_argument("--list", action="store_true", help="list the reproductions")
+    p.add_argument("--quick", action="store_true", help="small sample sizes (a smoke test)")
+    p.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    p.add_argument("--force", action="store_true", help="overwrite an existing report")
+    p.set_defaults(func=cmd_reproduce)
     return ap
 
 

@@ -38,10 +38,14 @@ grazes a reflex vertex w — and then d(p, w) + d(w, R) is no longer. Hence
     d(p, R) = min( |p x0| if p sees x0,  min_w d(p, w) + d(w, R) ),
 
 and the same formula with d(p, w) replaced by the reflex-to-reflex geodesic D gives d(w, R) (the path
-from w leaves from its last bend w'). Visibility tests are skipped where the MVG already answers them
-(a point of R_i sees every point of R when (R_i, R) ∈ MVG) and where the bent route is no longer than
-|p x0| (a lower bound). ``Geodesic.to_segments`` on the regions' edges gives the same numbers and is
-what the tests compare against.
+from w leaves from its last bend w'); it is enough to take as d(p, w) the straight |p w| over the w that
+p sees. Visibility tests are skipped where the MVG already answers them (a point of R_i sees every point
+of R when (R_i, R) ∈ MVG) and where the bent route is no longer than |p x0| (a lower bound), so each
+distance starts as a pair of bounds |p x0| ≤ d ≤ bent route, and :func:`escapes_at_once` decides most
+pairs from the bounds, testing visibility only where a decision needs it. ``Geodesic.to_segments`` on
+the regions' edges gives the same numbers (the tests compare them).
+
+Only NumPy and shapely are used (never JAX); per-map tables are built once and cached per MapGeometry.
 """
 
 from __future__ import annotations
@@ -57,6 +61,8 @@ from precompute.errors import PeJaxError
 
 #: Points processed per block in the (points × regions × edges) and (points × reflex × regions) arrays.
 _CHUNK = 512
+#: (E, P) pairs decided together by :func:`escapes_at_once` (its working arrays are pairs × regions).
+_PAIR_BLOCK = 8192
 
 
 class StartSamplingError(PeJaxError):
@@ -96,7 +102,11 @@ def _table(geom) -> _RegionTable:
     if hit is not None and hit[0]() is geom:
         return hit[1]
     table = _build_table(geom)
-    _TABLES[key] = (weakref.ref(geom, lambda _ref, key=key: _TABLES.pop(key, None)), table)
+    try:
+        ref = weakref.ref(geom, lambda _ref, key=key: _TABLES.pop(key, None))
+    except TypeError:  # not weak-referenceable: no caching
+        return table
+    _TABLES[key] = (ref, table)
     return table
 
 
@@ -251,11 +261,17 @@ class _Bounds:
         self.todo[pi, ri] = False
 
 
-def _bounds(geom, pts: np.ndarray, member: np.ndarray, table: _RegionTable) -> _Bounds:
-    n, nreg = len(pts), geom.num_regions
-    sees = _bool_product(member, table.mvg_f)  # p sees every point of R
+def _lower(pts: np.ndarray, member: np.ndarray, table: _RegionTable) -> np.ndarray:
+    """The lower bound |p x0| of d(p, R) (0 inside R). (n, 2) → (n, num_regions)."""
     eu = _euclid_to_regions(pts, table)
     eu[member] = 0.0
+    return eu
+
+
+def _bounds(geom, pts: np.ndarray, member: np.ndarray, table: _RegionTable, eu: np.ndarray | None = None) -> _Bounds:
+    n, nreg = len(pts), geom.num_regions
+    sees = _bool_product(member, table.mvg_f)  # p sees every point of R
+    eu = _lower(pts, member, table) if eu is None else eu.copy()
     via = np.full((n, nreg), np.inf)
     xy = geom.geodesic.xy
     if len(xy):
@@ -432,12 +448,18 @@ def _first_success(cand: np.ndarray, score: np.ndarray, test, rows: np.ndarray) 
 
 def _escapes(geom, table, E, P, mE, mP, escapable, vp, ve) -> np.ndarray:
     n = len(E)
+    if n > _PAIR_BLOCK:  # bound the (pairs × regions) working arrays
+        return np.concatenate([
+            _escapes(geom, table, E[s : s + _PAIR_BLOCK], P[s : s + _PAIR_BLOCK], mE[s : s + _PAIR_BLOCK],
+                     mP[s : s + _PAIR_BLOCK], escapable[s : s + _PAIR_BLOCK], vp, ve)
+            for s in range(0, n, _PAIR_BLOCK)
+        ])
     out = np.zeros(n, dtype=bool)
     if not n:
         return out
     tol = table.tol
     bE = _bounds(geom, E, mE, table)
-    bP = _bounds(geom, P, mP, table)
+    lbP = _lower(P, mP, table)  # enough for step 1; the full bounds of P only for the rows left
 
     def t_e(d):
         return (d + tol) / ve
@@ -447,14 +469,20 @@ def _escapes(geom, table, E, P, mE, mP, escapable, vp, ve) -> np.ndarray:
 
     # 1. certain escapes: the evader's longest possible time beats the pursuer's shortest possible one
     #    (R itself is one of its prevention regions, so t_pe(lb d(P, R)) bounds the test from above)
-    cand = escapable & (t_e(bE.ub) < t_pe(bP.lb))
-    score = t_pe(bP.lb) - t_e(bE.ub)
+    cand = escapable & (t_e(bE.ub) < t_pe(lbP))
+    score = t_pe(lbP) - t_e(bE.ub)
 
     def sure(k, r):
-        return t_e(bE.ub[k, r]) < t_pe(_prevention_min_pairs(table, bP.lb, k, r))
+        return t_e(bE.ub[k, r]) < t_pe(_prevention_min_pairs(table, lbP, k, r))
 
     out[:] = _first_success(cand, score, sure, np.arange(n))
+    rest = np.flatnonzero(~out)
+    if not len(rest):
+        return out
     # 2. the rest, exactly, over the regions that an escape might go to
+    bP = _bounds(geom, P[rest], mP[rest], table, eu=lbP[rest])
+    bE = _Bounds(E[rest], mE[rest], bE.lb[rest], bE.ub[rest], bE.todo[rest])
+    escapable = escapable[rest]
     cand = escapable & (t_e(bE.lb) < t_pe(bP.ub))
     score = t_pe(bP.ub) - t_e(bE.lb)
 
@@ -468,8 +496,7 @@ def _escapes(geom, table, E, P, mE, mP, escapable, vp, ve) -> np.ndarray:
         ok[maybe] = t_e(bE.ub[k, r]) < t_pe(_prevention_min_pairs(table, bP.ub, k, r))
         return ok
 
-    rest = np.flatnonzero(~out)
-    out[rest] = _first_success(cand, score, exact, rest)
+    out[rest] = _first_success(cand, score, exact, np.arange(len(rest)))
     return out
 
 

@@ -141,7 +141,8 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
             r = geom.prevention_ray(v, d)
             ray[v, d] = [r.start, r.end]
             segs_list[(v, d)] = omega.segments((v, d))
-    S = max([len(s) for s in segs_list.values()] + [1])
+    # padded to a power of two so that most speed ratios give the same shapes (no recompilation in sweeps)
+    S = 1 << (max([len(s) for s in segs_list.values()] + [1]) - 1).bit_length()
     segs = np.zeros((R, 2, S, 2, 2))
     seg_valid = np.zeros((R, 2, S), dtype=bool)
     for (v, d), lst in segs_list.items():

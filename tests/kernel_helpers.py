@@ -58,3 +58,80 @@ def run_kernel(name, pursuer, E0, P0, z, dt, evader="random_walk", heading0=None
     h0 = np.zeros(len(E0)) if heading0 is None else heading0
     final, _ = K.simulate_batch_with_noise(cfg, prm, t, K.initial_state(E0, P0, h0), z)
     return final
+
+
+# ----------------------------------------------------------------------------------------------
+# policies against the reference (tests/test_policies.py): more of the kernel's knobs, the same
+# run of the reference, and a diagnosis of where a kernel and a reference trajectory part ways
+
+
+def run_kernel_traced(name, pursuer, E0, P0, z, dt, evader="random_walk", heading0=None, *, w=None,
+                      waypoints=None, n_headings=32, evader_headings=16, turn_sigma=0.3, trace_stride=0):
+    """As :func:`run_kernel` with the other knobs of SimConfig/SimParams, returning (final, trace)
+    (trace None when trace_stride = 0). ``w`` (B, steps) are rvg_tour's uniforms (zeros if None)."""
+    g, res, t = setup(name)
+    ratio = RATIO.get(name, 1.0)
+    cfg = K.config_for(t, steps=z.shape[1], pursuer=pursuer, evader=evader, n_headings=n_headings,
+                       evader_headings=evader_headings, trace_stride=trace_stride)
+    prm = K.make_params(ratio, 1.0, dt, turn_sigma, g.spec.tol.scale, dtype=np.float64, waypoints=waypoints)
+    h0 = np.zeros(len(E0)) if heading0 is None else heading0
+    ww = np.zeros_like(z) if w is None else w
+    return K.simulate_batch_with_noise(cfg, prm, t, K.initial_state(E0, P0, h0), z, ww)
+
+
+def run_reference(name, pursuer, E0, P0, z, dt, evader="random_walk", heading0=None, *, w=None, waypoints=None,
+                  n_headings=32, evader_headings=16, turn_sigma=0.3, trace_stride=0, vp=None):
+    """sims.reference on each trajectory of the batch, with the same knobs as :func:`run_kernel_traced`.
+    → list of Reference.run dicts"""
+    from sims.reference import Reference, ReferenceConfig
+
+    g, res, _ = setup(name)
+    wp = () if waypoints is None else tuple(tuple(float(c) for c in p) for p in np.asarray(waypoints).reshape(-1, 2))
+    cfg = ReferenceConfig(vp=RATIO.get(name, 1.0) if vp is None else vp, ve=1.0, dt=dt, steps=z.shape[1],
+                          n_headings=n_headings, evader=evader, pursuer=pursuer, turn_sigma=turn_sigma,
+                          evader_headings=evader_headings, waypoints=wp)
+    ref = Reference(g, res, cfg)
+    h0 = np.zeros(len(E0)) if heading0 is None else heading0
+    return [ref.run(E0[i], P0[i], float(h0[i]), z[i], None if w is None else w[i], trace_stride)
+            for i in range(len(E0))]
+
+
+def first_divergence(path, E_trace, P_trace, E0, P0, atol):
+    """The first step t where a reference ``path`` [(E_t, P_t), t = 0..T] and the kernel's stride-1
+    trace (E_trace, P_trace: (T, 2), the states after steps 1..T) differ by more than ``atol``.
+    → (t, |ΔE_t|, |ΔP_t|) or None if they never do."""
+    E_k = np.concatenate([np.asarray(E0, dtype=np.float64)[None], np.asarray(E_trace)], axis=0)
+    P_k = np.concatenate([np.asarray(P0, dtype=np.float64)[None], np.asarray(P_trace)], axis=0)
+    E_r = np.array([e for e, _ in path])
+    P_r = np.array([p for _, p in path])
+    n = min(len(E_r), len(E_k))
+    dE = np.linalg.norm(E_r[:n] - E_k[:n], axis=1)
+    dP = np.linalg.norm(P_r[:n] - P_k[:n], axis=1)
+    bad = np.flatnonzero((dE > atol) | (dP > atol))
+    if not len(bad):
+        return None
+    t = int(bad[0])
+    return t, float(dE[t]), float(dP[t])
+
+
+def describe_disagreements(label, idx, k_steps, refs, E0, P0, trace, atol):
+    """One line per disagreeing trajectory: both escape steps, the first divergent step and the
+    positions there (``trace``: the kernel's stride-1 Trace of the whole batch). → list of lines"""
+    lines = []
+    E_tr, P_tr = np.asarray(trace.E), np.asarray(trace.P)
+    for i in idx:
+        r = refs[i]
+        line = (f"{label} trajectory {i}: kernel escape step {int(k_steps[i])}, reference {r['escape_step']}; "
+                f"start E={E0[i].tolist()}, P={P0[i].tolist()}")
+        div = first_divergence(r["path"], E_tr[i], P_tr[i], E0[i], P0[i], atol)
+        if div is None:
+            line += "; positions never differ by more than %.1e" % atol
+        else:
+            t, dE, dP = div
+            E_k = E0[i] if t == 0 else E_tr[i, t - 1]
+            P_k = P0[i] if t == 0 else P_tr[i, t - 1]
+            choice = r["evader_choice"][t - 1] if 0 < t <= len(r["evader_choice"]) else None
+            line += (f"; first divergent step {t}: |ΔE|={dE:.3e}, |ΔP|={dP:.3e}; reference E={r['path'][t][0].tolist()}, "
+                     f"P={r['path'][t][1].tolist()} (evader choice {choice}); kernel E={E_k.tolist()}, P={P_k.tolist()}")
+        lines.append(line)
+    return lines

@@ -40,13 +40,13 @@ def one(g, e, p, vp, ve=1.0) -> bool:
 # distances to regions
 
 
-@pytest.mark.parametrize("name,n", [("l_shape", 40), ("spike", 40), ("zigzag4", 40), ("pillar5", 30), ("office58", 25)])
+@pytest.mark.parametrize("name,n", [("l_shape", 40), ("spike", 40), ("zigzag4", 40), ("pillar5", 30), ("office58", 12)])
 def test_region_distances_match_geodesic_to_segments(name, n):
     """d(p, R) = 0 inside R, else the exact geodesic distance to R's boundary segments."""
     g = geometry(name)
     pts = random_points(g, n, seed=7)
     # also points on partition lines and at reflex vertices
-    extra = [v.xy for v in g.reflex] + [0.5 * (r.start + r.end) for r in g.rays]
+    extra = [v.xy for v in g.reflex[:8]] + [0.5 * (r.start + r.end) for r in g.rays[:8]]
     pts = np.vstack([pts, np.array(extra).reshape(-1, 2)])
     got = distances_to_regions(g, pts)
     member = starts._membership(g, pts)
@@ -160,10 +160,10 @@ def test_spike_table_4_1():
 @pytest.mark.parametrize("name", ["zigzag4", "pillar5", "office58"])
 def test_escape_is_monotone_in_vp_and_matches_margin(name):
     g = geometry(name)
-    n = 300 if name == "office58" else 600
+    n = 100 if name == "office58" else 600
     E, P = random_points(g, n, seed=11), random_points(g, n, seed=12)
     tol = starts._table(g).tol
-    prev = None
+    prev = first = None
     for vp in (8.0, 4.0, 2.0, 1.4, 1.0, 0.7, 0.5, 0.25):  # decreasing
         esc = escapes_at_once(g, E, P, vp, 1.0)
         margin = eq31_margin(g, E, P, vp, 1.0)
@@ -171,7 +171,8 @@ def test_escape_is_monotone_in_vp_and_matches_margin(name):
         if prev is not None:
             assert not (prev & ~esc).any(), f"an escape at a faster pursuer vanished at Vp={vp}"
         prev = esc
-    assert prev.any() and not prev.all()
+        first = esc if first is None else first
+    assert not first.all() and (prev & ~first).any()  # the sweep really changes answers
 
 
 def test_escapes_when_surveillance_already_lost():

@@ -1,0 +1,304 @@
+"""Every pursuer and evader policy of the kernel (geodesic="exact", float64) against the plain
+reference (sims/reference.py), both written from docs/step.md.
+
+The default run keeps a small subset; the full grid (every pursuer × random_walk/adversary × every
+bundled fixture, 64 trajectories × 300 steps) is ``@pytest.mark.slow``. Compiling a configuration
+costs ~3–10 s on CPU while running 64 trajectories costs ~1 s, so each default-run configuration is
+compiled once, run on 64 trajectories (cached below) and compared with the reference on the first
+few (the reference takes ~20 ms per adversary step); the float32 comparison reuses those runs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+from kernel_helpers import RATIO, describe_disagreements, run_kernel_traced, run_reference, setup, surveilled_starts
+
+import jax
+
+import pe_jax.kernel as K
+from sims.reference import Reference, ReferenceConfig
+
+FIXTURES = ["l_shape", "spike", "zigzag4", "pillar5", "office58"]
+PURSUERS = ("s_set", "classic", "follow", "static")
+DT = 0.05
+N_KERNEL = 64  # trajectories per cached kernel run
+#: zigzag4's corridor corners, start to end: the waypoints evader's route
+ZIGZAG_ROUTE = ((5.5, 0.5), (5.5, 5.5), (10.5, 5.5), (10.5, 10.5), (14.5, 10.5))
+
+
+@lru_cache(maxsize=None)
+def _inputs(name: str, steps: int, n: int = N_KERNEL):
+    """Surveilled starts, start headings, normals z and uniforms w. Starts: seed 3, as test_kernel."""
+    g, _, _ = setup(name)
+    E0, P0 = surveilled_starts(g, n, seed=3)
+    rng = np.random.default_rng(4)
+    z = rng.standard_normal((n, steps))
+    h0 = rng.uniform(0, 2 * np.pi, n)
+    w = rng.uniform(size=(n, steps))
+    return E0, P0, h0, z, w
+
+
+def _knobs(evader: str) -> dict:
+    return {"waypoints": np.array(ZIGZAG_ROUTE)} if evader == "waypoints" else {}
+
+
+@lru_cache(maxsize=None)
+def _kernel(name: str, pursuer: str, evader: str, steps: int, trace_stride: int = 0, n: int = N_KERNEL):
+    """The kernel on the n trajectories of :func:`_inputs`, as NumPy. → (final, trace or None)"""
+    E0, P0, h0, z, w = _inputs(name, steps, n)
+    final, trace = run_kernel_traced(name, pursuer, E0, P0, z, DT, evader, h0, w=w, trace_stride=trace_stride,
+                                     **_knobs(evader))
+    return jax.device_get(final), (None if trace is None else jax.device_get(trace))
+
+
+def _reference(name, pursuer, evader, steps, idx, trace_stride=0):
+    E0, P0, h0, z, w = _inputs(name, steps)
+    idx = np.asarray(idx)
+    return run_reference(name, pursuer, E0[idx], P0[idx], z[idx], DT, evader, h0[idx], w=w[idx],
+                         trace_stride=trace_stride, **_knobs(evader))
+
+
+def _atol(name: str) -> float:
+    """Positions agree to rounding; 1e-7·scale tells a real divergence from float noise."""
+    return 1e-7 * setup(name)[0].spec.tol.scale
+
+
+def _agreement(name, pursuer, evader, n, steps, n_kernel=N_KERNEL, trace_stride=0):
+    """Escape-step agreement on the first n trajectories; every disagreement is printed with the first
+    step where the positions part (from a stride-1 trace of the kernel). → (rate, final, refs)"""
+    final, _ = _kernel(name, pursuer, evader, steps, trace_stride, n_kernel)
+    refs = _reference(name, pursuer, evader, steps, np.arange(n), trace_stride)
+    k_steps = np.asarray(final.escape_step)[:n]
+    r_steps = np.array([r["escape_step"] for r in refs])
+    bad = np.flatnonzero(k_steps != r_steps)
+    label = f"{name}/{pursuer}/{evader}"
+    if len(bad):
+        _, traced = _kernel(name, pursuer, evader, steps, 1, n_kernel)
+        E0, P0 = _inputs(name, steps, n_kernel)[:2]
+        for line in describe_disagreements(label, bad, k_steps, refs, E0, P0, traced, _atol(name)):
+            print(line)
+    rate = 1 - len(bad) / n
+    print(f"{label}: {n - len(bad)}/{n} escape steps agree ({(k_steps > 0).sum()} kernel escapes)")
+    return rate, final, refs
+
+
+# ----------------------------------------------------------------------------------------------
+# escape-step agreement, random walk and adversary
+
+
+AGREEMENT = [  # (map, pursuer, evader, trajectories compared, steps): ~6 s of reference each at most
+    ("spike", "s_set", "adversary", 3, 100),
+    ("spike", "classic", "adversary", 3, 100),
+    ("zigzag4", "s_set", "adversary", 8, 100),
+    ("zigzag4", "classic", "random_walk", 8, 100),
+]
+
+
+@pytest.mark.parametrize("name,pursuer,evader,n,steps", AGREEMENT)
+def test_escape_steps_agree(name, pursuer, evader, n, steps):
+    rate, _, _ = _agreement(name, pursuer, evader, n, steps)
+    # ≥ 99 % as the issue asks; a CI subset of n < 100 trajectories may differ on at most one
+    assert rate >= min(0.99, 1 - 1 / n)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", FIXTURES)
+@pytest.mark.parametrize("evader", ["random_walk", "adversary"])
+@pytest.mark.parametrize("pursuer", PURSUERS)
+def test_escape_steps_agree_full(name, pursuer, evader):
+    rate, _, _ = _agreement(name, pursuer, evader, 64, 300)
+    assert rate >= 0.99
+
+
+# ----------------------------------------------------------------------------------------------
+# the planning evaders
+
+
+PLANNERS = [  # (map, pursuer, evader, trajectories, steps, trace stride)
+    ("zigzag4", "classic", "shortest_escape", 8, 100, 0),
+    ("zigzag4", "follow", "waypoints", 8, 100, 0),
+    ("zigzag4", "follow", "rvg_tour", 8, 100, 7),  # also the trace test below
+]
+
+
+@pytest.mark.parametrize("name,pursuer,evader,n,steps,stride", PLANNERS)
+def test_planning_evaders_agree(name, pursuer, evader, n, steps, stride):
+    rate, final, refs = _agreement(name, pursuer, evader, n, steps, trace_stride=stride)
+    assert rate >= min(0.99, 1 - 1 / n)
+    # deterministic policies: the final positions agree too, not just the escape steps
+    E_ok = [np.linalg.norm(np.asarray(final.E)[i] - r["final_E"]) <= _atol(name) for i, r in enumerate(refs)]
+    print(f"{name}/{pursuer}/{evader}: {sum(E_ok)}/{n} final evader positions agree")
+    assert np.mean(E_ok) >= min(0.99, 1 - 1 / n)
+    if evader == "waypoints":  # the route is walked: some evader gets past the first corner
+        assert (np.asarray(final.E)[:, 1] > 1.0).any()
+
+
+def test_traces():
+    name, pursuer, evader, n, steps, stride = PLANNERS[2]
+    final, trace = _kernel(name, pursuer, evader, steps, stride)
+    rows = steps // stride
+    for f in ("E", "P", "threat", "t_e", "t_pe"):
+        shape = np.asarray(getattr(trace, f)).shape
+        assert shape[:2] == (N_KERNEL, rows), (f, shape)
+    assert np.asarray(trace.E).shape[2:] == np.asarray(trace.P).shape[2:] == (2,)
+    assert np.asarray(trace.threat).dtype.kind == "i"
+    # one trajectory that escapes within the trace (rows after the escape repeat the frozen state)
+    # and one that does not, row by row against the reference's trace
+    esc = np.asarray(final.escape_step)[:n]
+    picks = sorted({int(np.argmax((esc > 0) & (esc < steps - stride))), int(np.argmax(esc < 0))})
+    refs = _reference(name, pursuer, evader, steps, picks, trace_stride=stride)
+    scale = setup(name)[0].spec.tol.scale
+    for i, r in zip(picks, refs):
+        tr = r["trace"]
+        assert r["escape_step"] == esc[i]
+        np.testing.assert_allclose(np.asarray(trace.E)[i], tr["E"], atol=1e-9 * scale, rtol=0)
+        np.testing.assert_allclose(np.asarray(trace.P)[i], tr["P"], atol=1e-9 * scale, rtol=0)
+        np.testing.assert_array_equal(np.asarray(trace.threat)[i], tr["threat"])
+        for f in ("t_e", "t_pe"):
+            k, ref = np.asarray(getattr(trace, f))[i], tr[f]
+            assert (np.isinf(k) == np.isinf(ref)).all(), f
+            fin = np.isfinite(ref)
+            np.testing.assert_allclose(k[fin], ref[fin], atol=1e-9, rtol=0)
+        assert np.isfinite(tr["t_e"]).any()  # some row has a threat: the times are compared
+        if esc[i] > 0:
+            after = slice(esc[i] // stride, rows)
+            assert (np.asarray(trace.E)[i, after] == np.asarray(final.E)[i]).all()
+
+
+def test_most_urgent_matches_the_reference():
+    # the trace's threat and times at t = 0 of the spike scenario (thesis Table 4.1: threat (b, ccw)
+    # = 0, t_e = t_pe = 2) and at random surveilled states, against Reference.most_urgent
+    g, res, t = setup("spike")
+    sc = g.spec.scenario("slower_evader")
+    prm = K.make_params(sc.vp, sc.ve, DT, 0.3, g.spec.tol.scale, dtype=np.float64)
+    cfg = K.config_for(t, steps=1)
+    E, P = surveilled_starts(g, 31, seed=11)
+    E, P = np.vstack([sc.evader, E]), np.vstack([sc.pursuer, P])
+    idx, t_e, t_pe = jax.device_get(jax.jit(jax.vmap(lambda e, p: K.most_urgent(cfg, prm, t, e, p)))(E, P))
+    assert (int(idx[0]), float(t_e[0]), float(t_pe[0])) == (0, pytest.approx(2.0, abs=1e-9), pytest.approx(2.0, abs=1e-9))
+    ref = Reference(g, res, ReferenceConfig(vp=sc.vp, ve=sc.ve, dt=DT, steps=1))
+    for i in range(len(E)):
+        r_idx, r_te, r_tpe = ref.most_urgent(E[i], P[i])
+        assert int(idx[i]) == r_idx, i
+        for k, r in ((t_e[i], r_te), (t_pe[i], r_tpe)):
+            assert (math.isinf(k) and math.isinf(r)) or abs(k - r) <= 1e-9, (i, k, r)
+    assert (idx >= 0).sum() > 1  # not vacuous
+
+
+# ----------------------------------------------------------------------------------------------
+# thesis Prop. 4.2 and the L-shape
+
+
+def _spike_scenario_run(pursuer: str, steps: int):
+    """The spike scenario (Ve = 1, Vp = 5√2/4, dt = 0.05), adversary evader, tiled over the batch so
+    that it shares the compiled configuration of the agreement runs. → (kernel final, reference run)"""
+    g, _, _ = setup("spike")
+    sc = g.spec.scenario("slower_evader")
+    assert math.isclose(sc.vp, 5 * math.sqrt(2) / 4) and sc.ve == 1.0 and math.isclose(RATIO["spike"], sc.vp)
+    E0, P0 = np.tile(sc.evader, (N_KERNEL, 1)), np.tile(sc.pursuer, (N_KERNEL, 1))
+    z = np.zeros((N_KERNEL, steps))
+    final, _ = run_kernel_traced("spike", pursuer, E0, P0, z, DT, "adversary", np.zeros(N_KERNEL), w=z)
+    ref = run_reference("spike", pursuer, E0[:1], P0[:1], z[:1], DT, "adversary", vp=sc.vp)[0]
+    return jax.device_get(final), ref
+
+
+@pytest.mark.parametrize("steps", [100, pytest.param(300, marks=pytest.mark.slow)])
+def test_prop_4_2_adversary_escapes_the_classic_pursuer(steps):
+    final, ref = _spike_scenario_run("classic", steps)
+    esc = np.asarray(final.escape_step)
+    print(f"adversary vs classic on spike: kernel escape step {esc[0]}, reference {ref['escape_step']}")
+    assert (esc == esc[0]).all()
+    assert esc[0] > 0 and esc[0] == ref["escape_step"]  # 46 at dt = 0.05
+
+
+@pytest.mark.parametrize("steps", [100, pytest.param(300, marks=pytest.mark.slow)])
+def test_prop_4_2_adversary_against_the_s_set_pursuer(steps):
+    # recorded, not promised by the design: on both the kernel and the reference the adversary does
+    # not escape the S-set pursuer within 300 steps, although S is empty on most steps (reference:
+    # 69 of 100, 169 of 300; min slack −0.0743): asserted as "kernel = reference"
+    final, ref = _spike_scenario_run("s_set", steps)
+    print(f"adversary vs s_set on spike, {steps} steps: kernel escape step {int(final.escape_step[0])}, "
+          f"S-empty steps {int(final.s_empty_steps[0])}, min slack {float(final.min_slack[0]):.6g}; reference "
+          f"escape step {ref['escape_step']}, S-empty steps {ref['s_empty_steps']}, min slack {ref['min_slack']:.6g}")
+    assert int(final.escape_step[0]) == ref["escape_step"]
+    assert int(final.s_empty_steps[0]) == ref["s_empty_steps"]
+    assert float(final.min_slack[0]) == pytest.approx(ref["min_slack"], abs=1e-9)
+
+
+def test_l_shape_static_pursuer_at_the_reflex_vertex_never_loses_the_adversary():
+    g, _, _ = setup("l_shape")
+    E0, _ = surveilled_starts(g, 32, seed=9)
+    P0 = np.tile([1.0, 1.0], (32, 1))
+    z = np.zeros((32, 300))
+    final, _ = run_kernel_traced("l_shape", "static", E0, P0, z, DT, "adversary")
+    assert not np.asarray(final.escaped).any()
+    assert (np.asarray(final.P) == [1.0, 1.0]).all()
+    # the adversary is not idle: it moves (to the pursuer's vertex, as the reference's does)
+    assert (np.linalg.norm(np.asarray(final.E) - E0, axis=1) > 0.5).any()
+
+
+# ----------------------------------------------------------------------------------------------
+# float32 (x64 off, in a fresh process: kernel_helpers switches this one to x64)
+
+
+F32_CASES = [("spike", "classic", "adversary", 100), ("zigzag4", "s_set", "adversary", 100)]
+
+_F32_SCRIPT = textwrap.dedent("""
+    import json, sys
+    import numpy as np
+    import jax
+    assert not jax.config.jax_enable_x64
+    sys.path.insert(0, "tests")
+    from helpers import geometry
+    import pe_jax.kernel as K, pe_jax.tensors as PT
+    from precompute import omega as O, tensors as T
+    job = json.loads(sys.argv[1])
+    out = {}
+    for case in job["cases"]:
+        d = np.load(case["npz"])
+        g = geometry(case["name"])
+        t = PT.to_device(T.build_tensors(g, O.compute_omega(g, case["ratio"])))
+        cfg = K.config_for(t, steps=d["z"].shape[1], pursuer=case["pursuer"], evader=case["evader"])
+        prm = K.make_params(case["ratio"], 1.0, case["dt"], 0.3, g.spec.tol.scale, dtype=np.float32)
+        f32 = lambda x: np.asarray(x, np.float32)
+        s0 = K.initial_state(f32(d["E0"]), f32(d["P0"]), f32(d["h0"]))
+        final, _ = K.simulate_batch_with_noise(cfg, prm, t, s0, f32(d["z"]), f32(d["w"]))
+        assert final.E.dtype == np.float32
+        out[case["name"]] = np.asarray(final.escape_step).tolist()
+    print(json.dumps(out))
+""")
+
+
+def test_float32_escape_flags_agree_with_float64(tmp_path):
+    # measured (64 trajectories × 100 steps): spike classic/adversary 64/64, zigzag4 s_set/adversary 64/64
+    cases = []
+    for name, pursuer, evader, steps in F32_CASES:
+        E0, P0, h0, z, w = _inputs(name, steps)
+        npz = tmp_path / f"{name}.npz"
+        np.savez(npz, E0=E0, P0=P0, h0=h0, z=z, w=w)
+        cases.append({"name": name, "pursuer": pursuer, "evader": evader, "ratio": RATIO[name], "dt": DT,
+                      "npz": str(npz)})
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    root = Path(__file__).resolve().parent.parent
+    done = subprocess.run([sys.executable, "-c", _F32_SCRIPT, json.dumps({"cases": cases})], capture_output=True,
+                          text=True, env=env, cwd=root, timeout=600)
+    assert done.returncode == 0, done.stderr
+    f32 = json.loads(done.stdout.strip().splitlines()[-1])
+    for name, pursuer, evader, steps in F32_CASES:
+        final, _ = _kernel(name, pursuer, evader, steps)
+        e64 = np.asarray(final.escape_step) > 0
+        e32 = np.asarray(f32[name]) > 0
+        rate = (e64 == e32).mean()
+        print(f"float32 vs float64, {name}/{pursuer}/{evader}: escape flags agree on {rate:.1%} "
+              f"({e64.sum()} / {e32.sum()} escapes of {len(e64)})")
+        assert rate >= 0.9
