@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,8 @@ FIG_STYLE = {
 
 #: Grid points along the map's longer side for the S-set shading.
 S_GRID = 300
+#: An S set of fewer grid points than this is also drawn point by point (contours miss thin sets).
+THIN_S_POINTS = 400
 #: Grid points are evaluated in chunks of this many (a fixed size, so the jitted core compiles once).
 S_CHUNK = 8192
 
@@ -193,15 +196,14 @@ def plot_threat_times(traces: dict, dt: float, out_path: str | Path, *, trajecto
         lo_q, hi_q = quantiles
         ok = live & np.isfinite(t_e) & np.isfinite(t_pe)
         stats = {}
-        for name, arr in (("t_e", t_e), ("t_pe", t_pe), ("gap", t_e - t_pe)):
+        cnt = ok.sum(axis=0)
+        with np.errstate(invalid="ignore"):
+            gap = np.where(ok, t_e - t_pe, np.nan)
+        for name, arr in (("t_e", t_e), ("t_pe", t_pe), ("gap", gap)):
             a = np.where(ok, arr, np.nan)
-            cnt = ok.sum(axis=0)
-            with np.errstate(all="ignore"):
-                import warnings
-
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    q = np.nanquantile(a, [lo_q, 0.5, hi_q], axis=0)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns (everyone escaped)
+                q = np.nanquantile(a, [lo_q, 0.5, hi_q], axis=0)
             q[:, cnt == 0] = np.nan
             stats[name] = q
         band = f"{int(round(100 * lo_q))}–{int(round(100 * hi_q))} %"
@@ -225,7 +227,8 @@ def plot_threat_times(traces: dict, dt: float, out_path: str | Path, *, trajecto
         tes = esc[esc >= 0] * _dt_of(times, steps, dt)
         if len(tes):
             _mark_escapes(ax, ax_gap, ax_low, tes, handles, one=False, total=n)
-        head = f"median over {n} trajectories (band {band}; escaped rows and times without a threat left out)"
+        head = (f"median over {n} trajectories, band {band}\n"
+                "(rows after a trajectory's escape and times without a threat left out)")
     ax.set_ylabel("time to the threat", fontsize=9)
     ax_gap.set_ylabel("$t_e - t_{pe}$", fontsize=9)
     ax_gap.axhline(0.0, color="black", lw=0.7)
@@ -234,7 +237,7 @@ def plot_threat_times(traces: dict, dt: float, out_path: str | Path, *, trajecto
         a.tick_params(labelsize=8)
         a.grid(True, lw=0.4, alpha=0.5)
     h0, _ = ax.get_legend_handles_labels()
-    ax.legend(handles=h0 + handles, fontsize=8, loc="upper right", frameon=True, framealpha=0.85)
+    fig.legend(handles=h0 + handles, fontsize=8, loc="outside upper center", ncol=2, frameon=False)
     ax_gap.text(0.995, 0.04, "below 0: the evader reaches v before the pursuer reaches ρ",
                 transform=ax_gap.transAxes, ha="right", va="bottom", fontsize=7, color="#7f0000")
     ax.set_xlim(min(0.0, float(times[0])), float(times[-1]))
@@ -418,6 +421,20 @@ class _Scene:
     def mask(self, E, P) -> np.ndarray:
         return s_set_mask(self.t, self.cfg, self.prm, E, P, self.X, self.Y, polygon=self.W)
 
+    def point(self, E, P, p) -> tuple[bool, float]:
+        """Whether p is in S(E, P), and its min slack (+inf: unconstrained)."""
+        _, ok, slack = s_set_values(self.t, self.cfg, self.prm, E, P, np.array([p[0]]), np.array([p[1]]),
+                                    polygon=self.W)
+        return bool(ok[0] and slack[0] >= -float(self.prm.tol)), float(slack[0])
+
+    def note(self, E_path, P_path, k: int) -> str:
+        """How P_k relates to the S set it was chosen from (nothing at k = 0)."""
+        if k == 0:
+            return ""
+        inside, slack = self.point(*self.s_pair(E_path, P_path, k), P_path[k])
+        sl = "unconstrained" if math.isinf(slack) else f"min slack {slack:+.3g}"
+        return (f"P$_{{{k}}}$ ∈ S ({sl})" if inside else f"S-empty step: P$_{{{k}}}$ ∉ S ({sl})")
+
     def s_pair(self, E_path, P_path, k: int):
         """(E, P) of the S set at step k: S(E_k, P_{k−1}), or S(E_0, P_0) at k = 0."""
         return E_path[k], P_path[max(k - 1, 0)]
@@ -432,7 +449,10 @@ class _Scene:
         cl = ax.contour(self.X, self.Y, f, levels=[0.5], colors=[FIG_STYLE["s_edge"]], linewidths=0.9, zorder=1.6)
         cs.set_clip_path(clip)
         cl.set_clip_path(clip)
-        return [cs, cl]
+        arts = [cs, cl]
+        if mask.sum() < THIN_S_POINTS:  # a set thinner than the grid (e.g. a stretch of an Ω-border): dots
+            arts.append(ax.scatter(self.X[mask], self.Y[mask], s=4, color=FIG_STYLE["s_edge"], lw=0, zorder=1.7))
+        return arts
 
 
 def _draw_paths(ax: Axes, E_path, P_path, k: int, ms: float = 9.0) -> list:
@@ -464,8 +484,23 @@ def _legend_handles(s_empty_any: bool) -> list:
         Line2D([], [], ls="", marker="o", ms=6, mfc="white", mec="#333333", mew=1.4, label="start"),
     ]
     if s_empty_any:
-        h.append(Patch(facecolor="none", edgecolor=FIG_STYLE["s_empty"], lw=1.5, label="S set empty at this step"))
+        h.append(Patch(facecolor="none", edgecolor=FIG_STYLE["s_empty"], lw=1.5,
+                       label="S-empty step: no candidate of the pursuer was in S"))
     return h
+
+
+def _panel_columns(k: int, aspect: float) -> int:
+    """Columns for k panels of a map of width/height ``aspect``: a whole figure near 1.5 : 1 with
+    few empty cells (at most 4 columns; wide maps stack)."""
+    if aspect > 2.2:
+        return 1
+    best = None
+    for c in range(1, min(k, 4) + 1):
+        r = math.ceil(k / c)
+        score = abs(math.log(c * aspect / r / 1.5)) + 0.35 * (r * c - k)
+        if best is None or score < best[0]:
+            best = (score, c)
+    return best[1]
 
 
 def draw_snapshots(geom: MapGeometry, tensors, run_spec, E_path, P_path, steps, out_path: str | Path, *,
@@ -490,11 +525,11 @@ def draw_snapshots(geom: MapGeometry, tensors, run_spec, E_path, P_path, steps, 
     w, h = figure_size(geom)
     k_n = len(steps)
     if cols is None:
-        cols = 1 if w > 2.2 * h else min(k_n, 3 if w <= 1.3 * h else 2)
+        cols = _panel_columns(k_n, w / h)
     rows = math.ceil(k_n / cols)
     scale = min(0.55, 13.0 / (cols * w))
     pw, ph = w * scale, h * scale
-    fig = Figure(figsize=(cols * pw, rows * (ph + 0.45) + 1.1), dpi=DPI, layout="constrained")
+    fig = Figure(figsize=(cols * pw, rows * (ph + 0.6) + 1.1), dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)
     axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
     any_empty = False
@@ -507,16 +542,17 @@ def draw_snapshots(geom: MapGeometry, tensors, run_spec, E_path, P_path, steps, 
         omega_h = plot_omega(ax, scene.omega, state_labels=False)
         scene.shade(ax, mask)
         _draw_paths(ax, E_path, P_path, k, ms=9.0 if pw > 3.5 else 7.0)
-        frac = mask.sum() / max(int(scene.inside.sum()), 1)
-        label = (f"step {k}, t = {k * run_spec.dt:.3g}" + _status(results, which, k, run_spec.dt)
-                 + ("\nS(E$_0$, P$_0$)" if k == 0 else f"\nS(E$_{{{k}}}$, P$_{{{k - 1}}}$)")
-                 + (f": {100 * frac:.0f} % of W" if mask.any() else ": empty"))
-        ax.set_title(label, fontsize=8.5)
-        if not mask.any():
+        frac = 100.0 * mask.sum() / max(int(scene.inside.sum()), 1)
+        size = (f"{frac:.0f} % of W" if frac >= 1 else f"{frac:.2g} % of W" if mask.any() else "no grid point")
+        pair = "S(E$_0$, P$_0$)" if k == 0 else f"S(E$_{{{k}}}$, P$_{{{k - 1}}}$)"
+        note = scene.note(E_path, P_path, k)
+        ax.set_title(f"step {k}, t = {k * run_spec.dt:.3g}{_status(results, which, k, run_spec.dt)}\n"
+                     f"{pair}: {size}" + (f"; {note}" if note else ""), fontsize=8)
+        if note.startswith("S-empty"):
             any_empty = True
-            for s in ax.spines.values():
-                s.set_edgecolor(FIG_STYLE["s_empty"])
-                s.set_linewidth(2.0)
+            for sp in ax.spines.values():
+                sp.set_edgecolor(FIG_STYLE["s_empty"])
+                sp.set_linewidth(2.0)
     for ax in axes[k_n:]:
         ax.set_visible(False)
     handles = _legend_handles(any_empty) + omega_h
@@ -569,8 +605,9 @@ def animate(geom: MapGeometry, tensors, run_spec, E_path, P_path, out_path: str 
                 a.remove()
             E, P = scene.s_pair(E_path, P_path, k)
             mask = scene.mask(E, P)
-            arts = scene.shade(ax, mask) + _draw_paths(ax, E_path, P_path, k, ms=7.0)
-            note = f" — escaped at step {esc}" if 0 <= esc <= k else (" — S set empty" if not mask.any() else "")
+            arts = scene.shade(ax, mask) + _draw_paths(ax, E_path, P_path, k, ms=8.0)
+            note = f" — escaped at step {esc}" if 0 <= esc <= k else (
+                " — S-empty step" if scene.note(E_path, P_path, k).startswith("S-empty") else "")
             ax.set_title(f"{geom.spec.name}, Vp/Ve = {run_spec.vp / run_spec.ve:.3g}: step {k}, "
                          f"t = {k * run_spec.dt:.3g}{note}", fontsize=8)
             writer.grab_frame()

@@ -1,0 +1,231 @@
+"""`pe-jax sweep` (sims/sweep.py): ratio parsing, Kaplan–Meier, outputs, resuming, refusal, determinism.
+
+Every kernel run here is spike, adversary vs s_set (one test adds random_walk vs static), N = 128, T = 60, so
+the jitted batch compiles once per pair for the whole file; most tests copy one module-level sweep
+instead of simulating again.
+"""
+
+import argparse
+import csv
+import json
+import shutil
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+import pe_jax.simulate as S
+from precompute.errors import PeJaxError
+from sims.sweep import (SUMMARY_COLUMNS, add_parser, kaplan_meier, km_quantile, parse_ratios, run_sweep,
+                        table_path)
+
+N, T = 128, 60
+ADV = ("adversary", "s_set")
+RW = ("random_walk", "s_set")
+CHEAP = ("random_walk", "static")  # compiles in a third of the adversary's time: the pair added on resume
+
+
+def _sweep(out, ratios=(1.0, 2.5), pairs=(ADV,), **kw):
+    kw = {"n": N, "steps": T, "progress": False, "plots": False, **kw}
+    n, steps = kw.pop("n"), kw.pop("steps")
+    return run_sweep("spike", list(ratios), list(pairs), n, steps, out, **kw)
+
+
+def _csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    """One finished sweep: spike, Vp/Ve ∈ {1.0, 2.5}, adversary vs s_set."""
+    out = tmp_path_factory.mktemp("sweep") / "base"
+    rows = _sweep(out)
+    return out, rows
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """Counts the kernel runs of pe_jax.simulate.run (the sweep calls it through the module)."""
+    calls = []
+    real = S.run
+
+    def run(geom, tensors, spec, **kw):
+        calls.append((spec.vp / spec.ve, spec.evader, spec.pursuer))
+        return real(geom, tensors, spec, **kw)
+
+    monkeypatch.setattr(S, "run", run)
+    return calls
+
+
+# ----------------------------------------------------------------------------------------------
+# pure functions
+
+
+def test_parse_ratios_range_and_list():
+    r = parse_ratios("1.0:2.0:0.05")
+    assert len(r) == 21 and r[0] == 1.0 and r[-1] == 2.0 and r[3] == 1.15  # stop included, no float noise
+    assert parse_ratios("1:2:0.3") == [1.0, 1.3, 1.6, 1.9]
+    assert parse_ratios("1:1:0.5") == [1.0]
+    assert parse_ratios("2.5, 1,1.5") == [1.0, 1.5, 2.5]
+
+
+@pytest.mark.parametrize("text, why", [
+    ("", "empty"), ("1:2", "three parts"), ("1:2:0", "STEP must be positive"), ("1:2:-0.1", "STEP must be positive"),
+    ("2:1:0.5", "below START"), ("a,b", "not a number"), ("1,,2", "empty item"), ("0,1", "positive"),
+    ("-1:2:0.5", "positive"), ("1,1.0", "twice"), ("nan", "finite"), ("1:inf:1", "finite"),
+    ("1:1e9:1e-3", "is STEP right"), ("1:2:0.5,3", "mixes"),
+])
+def test_bad_ratios(text, why):
+    with pytest.raises(PeJaxError, match=why) as e:
+        parse_ratios(text)
+    assert "--ratios" in str(e.value) and "START:STOP:STEP" in str(e.value)
+
+
+def test_kaplan_meier_hand_case():
+    # times 1 2 2+ 3 4+ 5 (+ censored). At risk / events: t=1 6/1, t=2 5/1 (the one censored at 2 is
+    # still at risk), t=3 3/1, t=5 1/1 → S = 5/6, 5/6·4/5 = 2/3, 2/3·2/3 = 4/9, 0.
+    t, s, at_risk = kaplan_meier([1, 2, 2, 3, 4, 5], [1, 1, 0, 1, 0, 1])
+    assert t.tolist() == [0, 1, 2, 3, 5]
+    np.testing.assert_allclose(s, [1, 5 / 6, 2 / 3, 4 / 9, 0])
+    assert at_risk.tolist() == [6, 6, 5, 3, 1]
+    assert km_quantile(t, s, 0.5) == 3.0 and km_quantile(t, s, 0.1) == 1.0
+    # ties of events; everything censored at one horizon: S is 1 − the empirical CDF
+    t, s, _ = kaplan_meier([0.5, 0.5, 1.0, 3.0, 3.0], [1, 1, 1, 0, 0])
+    np.testing.assert_allclose(s, [1, 0.6, 0.4])
+    assert km_quantile(t, s, 0.5) == 1.0 and km_quantile(t, s, 0.9) is None
+    t, s, _ = kaplan_meier([3.0, 3.0], [0, 0])  # no events
+    assert t.tolist() == [0.0] and s.tolist() == [1.0]
+
+
+# ----------------------------------------------------------------------------------------------
+# sweeps
+
+
+def test_summary_columns_and_outputs(base):
+    out, rows = base
+    table = _csv(out / "summary.csv")
+    assert tuple(table[0]) == SUMMARY_COLUMNS
+    for c in ("ratio", "evader", "pursuer", "n", "escape_prob", "ci_low", "ci_high", "median_escape_time",
+              "q10_escape_time", "q25_escape_time", "q75_escape_time", "q90_escape_time", "s_empty_rate", "seed",
+              "steps", "dt"):
+        assert c in SUMMARY_COLUMNS
+    assert [(float(r["ratio"]), r["evader"], r["pursuer"]) for r in table] == [(1.0, *ADV), (2.5, *ADV)]
+    for r, row in zip(table, rows):
+        assert int(r["n"]) == N and int(r["steps"]) == T and float(r["dt"]) == 0.05 and int(r["seed"]) == 0
+        assert float(r["ci_low"]) <= float(r["escape_prob"]) <= float(r["ci_high"])
+        assert float(r["vp"]) == float(r["ratio"]) * float(r["ve"])
+        assert row["escape_prob"] == float(r["escape_prob"])
+        runs = pq.read_table(out / table_path(float(r["ratio"]), *ADV)).to_pydict()
+        assert len(runs["escaped"]) == N and sum(runs["escaped"]) == int(r["escaped"])
+    m = json.loads((out / "manifest.json").read_text())
+    for k in ("map", "map_sha256", "n", "steps", "dt", "seed", "ve", "geodesic", "starts", "scenario", "n_headings",
+              "evader_headings", "pe_jax_version", "jax_version"):
+        assert k in m["params"]
+    assert m["ratios"] == ["1.0", "2.5"] and m["pairs"] == [list(ADV)]
+    assert all(p["wall_s"] > 0 for p in m["points"].values()) and len(m["points"]) == 2
+    assert m["critical_ratio"]["ratio"] == pytest.approx(1.0, abs=2e-3)
+
+
+def test_resume_skips_finished_points_and_adds_ratios_and_pairs(base, tmp_path, counted):
+    out = tmp_path / "s"
+    shutil.copytree(base[0], out)
+    old = {r: (out / table_path(r, *ADV)).stat().st_mtime_ns for r in (1.0, 2.5)}
+    rows = _sweep(out)  # same request: nothing runs, the rows come back bit for bit
+    assert counted == [] and rows == base[1]
+    rows = _sweep(out, ratios=(1.0, 1.5, 2.5))  # one ratio more: only it runs
+    assert counted == [(1.5, *ADV)]
+    assert [rows[0], rows[2]] == base[1]
+    assert {r: (out / table_path(r, *ADV)).stat().st_mtime_ns for r in (1.0, 2.5)} == old
+    counted.clear()
+    rows = _sweep(out, ratios=(1.0, 1.5, 2.5), pairs=(ADV, CHEAP))  # one pair more: only its points run
+    assert sorted(counted) == [(1.0, *CHEAP), (1.5, *CHEAP), (2.5, *CHEAP)]
+    assert [(r["ratio"], r["evader"]) for r in rows] == [(x, e) for x in (1.0, 1.5, 2.5) for e in ("adversary", "random_walk")]
+    assert len(_csv(out / "summary.csv")) == 6
+    counted.clear()
+    rows = _sweep(out, ratios=(2.5,))  # a subset: summary shows the request, the manifest keeps everything
+    assert counted == [] and rows == [base[1][1]] and len(_csv(out / "summary.csv")) == 1
+    assert len(json.loads((out / "manifest.json").read_text())["points"]) == 6
+
+
+def test_same_seed_gives_identical_summary(base, tmp_path):
+    out = tmp_path / "again"
+    _sweep(out)
+    assert (out / "summary.csv").read_text() == (base[0] / "summary.csv").read_text()
+    for r in (1.0, 2.5):
+        assert pq.read_table(out / table_path(r, *ADV)).equals(pq.read_table(base[0] / table_path(r, *ADV)))
+
+
+def test_changed_parameter_refused_without_force(base, tmp_path, counted):
+    out = tmp_path / "s"
+    shutil.copytree(base[0], out)
+    before = (out / "manifest.json").read_text()
+    for kw, name in (({"seed": 1}, "seed"), ({"n": 64}, "n"), ({"dt": 0.1}, "dt"), ({"ve": 2.0}, "ve"),
+                     ({"geodesic": "exact"}, "geodesic"), ({"starts": "eq31"}, "starts")):
+        with pytest.raises(PeJaxError, match=f"{name}: .*--force"):
+            _sweep(out, **kw)
+    assert counted == [] and (out / "manifest.json").read_text() == before
+    rows = _sweep(out, seed=1, ratios=(1.0,), force=True)  # --force: start over with the new parameters
+    assert counted == [(1.0, *ADV)] and rows[0]["seed"] == 1
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["params"]["seed"] == 1 and list(m["points"]) == ["1.0|adversary|s_set"]
+    assert not (out / table_path(2.5, *ADV)).exists()
+    # a directory with sweep outputs but no manifest is not overwritten either
+    (out / "manifest.json").unlink()
+    with pytest.raises(PeJaxError, match="no manifest"):
+        _sweep(out, seed=1, ratios=(1.0,))
+
+
+def test_escape_probability_non_increasing_in_ratio(base, tmp_path):
+    out = tmp_path / "s"
+    shutil.copytree(base[0], out)
+    rows = _sweep(out, ratios=(1.0, 1.5, 2.5))
+    _check_non_increasing(rows)
+    assert rows[0]["escaped"] > 0  # the test has teeth: escapes happen at the lowest ratio
+
+
+def _check_non_increasing(rows):
+    by_pair = {}
+    for r in rows:
+        by_pair.setdefault((r["evader"], r["pursuer"]), []).append(r)
+    for pts in by_pair.values():
+        pts.sort(key=lambda r: r["ratio"])
+        for i, a in enumerate(pts):
+            for b in pts[i + 1:]:
+                assert b["escape_prob"] <= a["ci_high"], (a, b)
+
+
+@pytest.mark.slow
+def test_escape_probability_non_increasing_in_ratio_big(tmp_path):
+    rows = _sweep(tmp_path / "big", ratios=np.arange(1.0, 3.01, 0.25), pairs=(ADV, RW), n=1024, steps=200)
+    _check_non_increasing(rows)
+
+
+def _cli(argv):
+    ap = argparse.ArgumentParser(prog="pe-jax")
+    add_parser(ap.add_subparsers(dest="command", required=True), "a map")
+    args = ap.parse_args(argv)
+    return args.func(args)
+
+
+def test_cli_plots_and_bad_input(base, tmp_path, capsys):
+    out = tmp_path / "s"
+    shutil.copytree(base[0], out)
+    argv = ["sweep", "spike", "--ratios", "1.0,2.5", "--evader", "adversary", "--pursuer", "s_set", "-n", str(N),
+            "--steps", str(T), "-o", str(out)]
+    assert _cli(argv) == 0  # every point reused: only the summary and the plots are written
+    text = capsys.readouterr().out
+    assert "0 computed, 2 reused" in text and "adversary" in text
+    for name in ("escape_probability.png", "survival.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(PeJaxError, match="--ratios '1:2': a range has three parts"):
+        _cli(argv[:3] + ["1:2"] + argv[4:])
+    with pytest.raises(PeJaxError, match="unknown scenario"):
+        _cli(argv[:2] + ["--scenario", "nope"] + argv[2:-1] + [str(tmp_path / "x")])
+
+
+def test_scenario_starts(tmp_path):
+    rows = _sweep(tmp_path / "sc", ratios=(1.25,), scenario="slower_evader")
+    m = json.loads((tmp_path / "sc" / "manifest.json").read_text())
+    assert m["params"]["scenario"] == "slower_evader" and m["params"]["starts"] is None
+    assert rows[0]["ve"] == 1.0 and rows[0]["vp"] == 1.25
