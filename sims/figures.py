@@ -47,8 +47,6 @@ FIG_STYLE = {
 
 #: Grid points along the map's longer side for the S-set shading.
 S_GRID = 300
-#: An S set of fewer grid points than this is also drawn point by point (contours miss thin sets).
-THIN_S_POINTS = 400
 #: Grid points are evaluated in chunks of this many (a fixed size, so the jitted core compiles once).
 S_CHUNK = 8192
 
@@ -237,7 +235,7 @@ def plot_threat_times(traces: dict, dt: float, out_path: str | Path, *, trajecto
         a.tick_params(labelsize=8)
         a.grid(True, lw=0.4, alpha=0.5)
     h0, _ = ax.get_legend_handles_labels()
-    fig.legend(handles=h0 + handles, fontsize=8, loc="outside upper center", ncol=2, frameon=False)
+    fig.legend(handles=h0 + handles, fontsize=8, loc="outside lower center", ncol=2, frameon=False)
     ax_gap.text(0.995, 0.04, "below 0: the evader reaches v before the pursuer reaches ρ",
                 transform=ax_gap.transAxes, ha="right", va="bottom", fontsize=7, color="#7f0000")
     ax.set_xlim(min(0.0, float(times[0])), float(times[-1]))
@@ -450,9 +448,16 @@ class _Scene:
         cs.set_clip_path(clip)
         cl.set_clip_path(clip)
         arts = [cs, cl]
-        if mask.sum() < THIN_S_POINTS:  # a set thinner than the grid (e.g. a stretch of an Ω-border): dots
+        if _thin(mask):  # a set about one grid cell thin (e.g. a stretch of an Ω-border): contours miss it
             arts.append(ax.scatter(self.X[mask], self.Y[mask], s=4, color=FIG_STYLE["s_edge"], lw=0, zorder=1.7))
         return arts
+
+
+def _thin(mask: np.ndarray) -> bool:
+    """Whether fewer than a quarter of the set's grid points have all four neighbours in it."""
+    m = np.pad(mask, 1)
+    interior = mask & m[:-2, 1:-1] & m[2:, 1:-1] & m[1:-1, :-2] & m[1:-1, 2:]
+    return interior.sum() < 0.25 * mask.sum()
 
 
 def _draw_paths(ax: Axes, E_path, P_path, k: int, ms: float = 9.0) -> list:
