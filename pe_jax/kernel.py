@@ -214,11 +214,15 @@ def ray_distances(cfg: SimConfig, t: MapTensors, c, slots: Slots, tol):
 
 
 def min_slacks(prm: SimParams, view: EvaderView, d_omega, slots: Slots):
-    """min over the active constraints of d(E, v)·vp/ve − d(c, Ω) for each candidate: d_omega (C, T)
-    → (C,), +inf where nothing is constrained."""
-    active = slots.valid & view.adm
-    slack = view.dist * (prm.vp / prm.ve) - d_omega
-    return jnp.where(active, slack, jnp.inf).min(axis=-1)
+    """min over the active constraints of d(E, v)·vp/ve − d(c, Ω) for each evader position and
+    candidate: view fields (O, T), d_omega (C, T) → (O, C), +inf where nothing is constrained."""
+    bound = jnp.where(slots.valid & view.adm, view.dist * (prm.vp / prm.ve), jnp.inf)  # (O, T)
+    # an unrolled min over the T slots of (O, C) planes: batched, this is elementwise work on whole
+    # planes instead of short reductions along the last axis (measured 6× faster on office58)
+    acc = jnp.full((bound.shape[0], d_omega.shape[0]), jnp.inf, d_omega.dtype)
+    for j in range(d_omega.shape[1]):
+        acc = jnp.minimum(acc, bound[:, j : j + 1] - d_omega[None, :, j])
+    return acc
 
 
 def time_tol(prm: SimParams):
@@ -268,9 +272,15 @@ def reply_context(cfg: SimConfig, prm: SimParams, t: MapTensors, P) -> Reply:
 
 def judge(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, X):
     """Each candidate against the evader at X: region_ok (C,) and min slack (C,)."""
-    ids_X, ok_X = G.regions_of(X, t, prm.tol)
-    region_ok = (ctx.mvg_rows[:, jnp.maximum(ids_X, 0)] & ok_X[None, :]).any(axis=1)
-    view = evader_view(cfg, t, X, ctx.slots, prm.tol)
+    region_ok, slack = judge_many(cfg, prm, t, ctx, X[None])
+    return region_ok[0], slack[0]
+
+
+def judge_many(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
+    """Each candidate against each evader position of Xs (O, 2): region_ok (O, C), min slack (O, C)."""
+    ids, ok = jax.vmap(lambda X: G.regions_of(X, t, prm.tol))(Xs)  # (O, Cr)
+    region_ok = (ctx.mvg_rows[:, jnp.maximum(ids, 0)] & ok[None]).any(axis=-1).T
+    view = jax.vmap(lambda X: evader_view(cfg, t, X, ctx.slots, prm.tol))(Xs)
     return region_ok, min_slacks(prm, view, ctx.d_omega, ctx.slots)
 
 
@@ -365,12 +375,8 @@ def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, 
     view_E = evader_view(cfg, t, s.E, slots, prm.tol)
     option_ok = jnp.concatenate([jnp.ones(1 + cfg.evader_headings, bool), slots.valid & view_E.adm])
 
-    def reply_value(X):
-        region_ok, slack = judge(cfg, prm, t, ctx, X)
-        return jnp.where(region_ok, slack, -jnp.inf).max()
-
-    # a loop over the options (batched inside) keeps (B, C, T) arrays, not (B, O, C, T) ones
-    value = jnp.where(option_ok, jax.lax.map(reply_value, options), jnp.inf)
+    region_ok, slack = judge_many(cfg, prm, t, ctx, options)  # (O, C) each
+    value = jnp.where(option_ok, jnp.where(region_ok, slack, -jnp.inf).max(axis=1), jnp.inf)
     best = options[jnp.argmax(value <= value.min() + prm.tol)]  # ties within tol: the lowest option
     return jnp.where(t_e < t_pe - time_tol(prm), dashes[slot_of], best)
 

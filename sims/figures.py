@@ -47,8 +47,10 @@ FIG_STYLE = {
 
 #: Grid points along the map's longer side for the S-set shading.
 S_GRID = 300
-#: Grid points are evaluated in chunks of this many (a fixed size, so the jitted core compiles once).
+#: Grid points are evaluated in chunks of this many, and fewer points padded up to the first of
+#: S_BUCKETS that holds them: a few fixed sizes, so the jitted core compiles a few times at most.
 S_CHUNK = 8192
+S_BUCKETS = (64, 1024)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -298,7 +300,10 @@ def _s_core(t, cfg, prm, E, P, pts):
                 return G.mvg_adjacent(ids, ok, ids_E, ok_E, t), K.omega_distances(cfg, t, p, slots, prm.tol)
 
             region_ok, d_omega = jax.vmap(one)(pts)
-            return region_ok, K.min_slacks(prm, view, d_omega, slots)
+            # one evader position: a leading axis of 1 fits min_slacks' (O, T) view → (O, C) form
+            # and broadcasts the same in a (T,) → (C,) form
+            view1 = jax.tree_util.tree_map(lambda x: x[None], view)
+            return region_ok, K.min_slacks(prm, view1, d_omega, slots).reshape(-1)
 
         _S_CORE = jax.jit(core, static_argnums=1)
     return _S_CORE(t, cfg, prm, E, P, pts)
@@ -327,7 +332,7 @@ def s_set_values(tensors_device, cfg, prm, E, P, X, Y, *, polygon=None):
     E = np.asarray(E, dtype=dtype).reshape(2)
     P = np.asarray(P, dtype=dtype).reshape(2)
     n = len(pts)
-    chunk = min(S_CHUNK, max(n, 1))
+    chunk = next(b for b in S_BUCKETS + (S_CHUNK,) if b >= n or b == S_CHUNK)
     region_ok = np.zeros(n, dtype=bool)
     slack = np.full(n, -np.inf)
     for a in range(0, n, chunk):
@@ -449,7 +454,7 @@ class _Scene:
         cl.set_clip_path(clip)
         arts = [cs, cl]
         if _thin(mask):  # a set about one grid cell thin (e.g. a stretch of an Ω-border): contours miss it
-            arts.append(ax.scatter(self.X[mask], self.Y[mask], s=4, color=FIG_STYLE["s_edge"], lw=0, zorder=1.7))
+            arts.append(ax.scatter(self.X[mask], self.Y[mask], s=5, color=FIG_STYLE["s_edge"], lw=0, zorder=6.8))
         return arts
 
 

@@ -135,3 +135,16 @@ def describe_disagreements(label, idx, k_steps, refs, E0, P0, trace, atol):
                      f"P={r['path'][t][1].tolist()} (evader choice {choice}); kernel E={E_k.tolist()}, P={P_k.tolist()}")
         lines.append(line)
     return lines
+
+
+@lru_cache(maxsize=None)
+def trajectory_inputs(name: str, steps: int, n: int = 64):
+    """The policy tests' batch: n surveilled starts (seed 3, as test_kernel's), start headings,
+    normals z (n, steps) and uniforms w (n, steps). → (E0, P0, heading0, z, w)"""
+    g, _, _ = setup(name)
+    E0, P0 = surveilled_starts(g, n, seed=3)
+    rng = np.random.default_rng(4)
+    z = rng.standard_normal((n, steps))
+    h0 = rng.uniform(0, 2 * np.pi, n)
+    w = rng.uniform(size=(n, steps))
+    return E0, P0, h0, z, w

@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from kernel_helpers import RATIO, describe_disagreements, run_kernel_traced, run_reference, setup, surveilled_starts
+from kernel_helpers import (RATIO, describe_disagreements, run_kernel_traced, run_reference, setup, surveilled_starts,
+                            trajectory_inputs)
 
 import jax
 
@@ -36,16 +37,8 @@ N_KERNEL = 64  # trajectories per cached kernel run
 ZIGZAG_ROUTE = ((5.5, 0.5), (5.5, 5.5), (10.5, 5.5), (10.5, 10.5), (14.5, 10.5))
 
 
-@lru_cache(maxsize=None)
 def _inputs(name: str, steps: int, n: int = N_KERNEL):
-    """Surveilled starts, start headings, normals z and uniforms w. Starts: seed 3, as test_kernel."""
-    g, _, _ = setup(name)
-    E0, P0 = surveilled_starts(g, n, seed=3)
-    rng = np.random.default_rng(4)
-    z = rng.standard_normal((n, steps))
-    h0 = rng.uniform(0, 2 * np.pi, n)
-    w = rng.uniform(size=(n, steps))
-    return E0, P0, h0, z, w
+    return trajectory_inputs(name, steps, n)
 
 
 def _knobs(evader: str) -> dict:

@@ -140,7 +140,8 @@ def test_resume_skips_finished_points_and_adds_ratios_and_pairs(base, tmp_path, 
     counted.clear()
     rows = _sweep(out, ratios=(1.0, 1.5, 2.5), pairs=(ADV, CHEAP))  # one pair more: only its points run
     assert sorted(counted) == [(1.0, *CHEAP), (1.5, *CHEAP), (2.5, *CHEAP)]
-    assert [(r["ratio"], r["evader"]) for r in rows] == [(x, e) for x in (1.0, 1.5, 2.5) for e in ("adversary", "random_walk")]
+    expect = [(x, e) for x in (1.0, 1.5, 2.5) for e in ("adversary", "random_walk")]
+    assert [(r["ratio"], r["evader"]) for r in rows] == expect
     assert len(_csv(out / "summary.csv")) == 6
     counted.clear()
     rows = _sweep(out, ratios=(2.5,))  # a subset: summary shows the request, the manifest keeps everything

@@ -1,0 +1,140 @@
+"""The distance field (pe_jax/fields.py, geodesic="field") against the exact geodesics it samples.
+
+Fields are built once per fixture (functools.lru_cache) at the default grid (about 65536 nodes);
+office58's takes minutes on two cores (58 reflex vertices, 290 columns), so its cases are
+``@pytest.mark.slow``.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+import pytest
+from kernel_helpers import random_points, run_kernel_traced, setup, surveilled_starts, trajectory_inputs
+
+import jax
+import jax.numpy as jnp
+
+import pe_jax.fields as F
+import pe_jax.kernel as K
+import pe_jax.tensors as PT
+from precompute import tensors as T
+
+FAST = ["l_shape", "spike", "zigzag4", "pillar5"]
+FIXTURES = FAST + [pytest.param("office58", marks=pytest.mark.slow)]
+DT = 0.05
+
+
+@lru_cache(maxsize=None)
+def field_tensors(name: str):
+    """(geometry, float64 device tensors with the field filled, tol)."""
+    g, res, _ = setup(name)
+    tol = 1e-9 * g.spec.tol.scale
+    return g, PT.to_device(F.with_field(T.build_tensors(g, res), tol), dtype=np.float64), tol
+
+
+def _params(name: str):
+    from kernel_helpers import RATIO
+
+    g, _, _ = setup(name)
+    return K.make_params(RATIO.get(name, 1.0), 1.0, DT, 0.3, g.spec.tol.scale, dtype=np.float64)
+
+
+# ----------------------------------------------------------------------------------------------
+# values at random points
+
+
+@jax.jit
+def _field_and_exact(xs, t, tol):
+    R = t.reflex_xy.shape[0]
+
+    def one(x):
+        c = F.corners(x, t, tol)
+        exact, bits = F._node_values(x, t, tol)
+        adm = F.admissible(c, jnp.arange(R), t)
+        exact_adm = jnp.stack([(bits & F.ADM_CCW) > 0, (bits & F.ADM_CW) > 0], axis=-1)
+        return F.interpolate(c, jnp.arange(5 * R), t), exact, c.w.sum(), (adm == exact_adm).all(-1)
+
+    return jax.vmap(one)(xs)
+
+
+@pytest.mark.parametrize("name", FIXTURES)
+def test_field_values_within_the_error_bound(name):
+    g, t, tol = field_tensors(name)
+    if not g.num_reflex:
+        pytest.skip("no reflex vertices: nothing is stored")
+    pts = random_points(g, 10_000, np.random.default_rng(12))
+    out = [jax.device_get(_field_and_exact(pts[i:i + 2500], t, tol)) for i in range(0, len(pts), 2500)]
+    field, exact, weight, adm_same = (np.concatenate(x) for x in zip(*out))
+    bound = F.error_bound(t)
+    assert (weight > 0).all(), f"{(weight <= 0).sum()} points see no corner of their cell"
+    assert (np.isinf(field) == np.isinf(exact)).all()  # empty Ω: inf at every node and point
+    fin = np.isfinite(exact)
+    err = np.abs(field - exact)[fin]
+    print(f"{name}: h = {np.asarray(t.field_frame)[2]:.4g}, bound √2·h = {bound:.4g}; |field − exact| over "
+          f"{err.size} values: max {err.max():.4g} ({err.max() / bound:.1%} of the bound), p99 "
+          f"{np.quantile(err, 0.99):.4g}, mean {err.mean():.4g}; admissible directions agree at "
+          f"{adm_same.mean():.2%} of (point, vertex) pairs")
+    assert err.max() <= bound + 1e-9 * g.spec.tol.scale
+
+
+# ----------------------------------------------------------------------------------------------
+# S-set membership
+
+
+def _in_s(name: str, mode: str, E, P):
+    g, t, tol = field_tensors(name)
+    prm = _params(name)
+    cfg = K.config_for(t, prm, steps=1, geodesic=mode)
+
+    @jax.jit
+    def run(E, P):
+        def one(e, p):
+            ctx = K.reply_context(cfg, prm, t, p)
+            region_ok, slack = K.judge(cfg, prm, t, ctx, e)
+            return region_ok & (slack >= -prm.tol), jnp.isfinite(slack)
+
+        return jax.vmap(one)(E, P)
+
+    return jax.device_get(run(E, P))
+
+
+@pytest.mark.parametrize("name", FIXTURES)
+def test_s_membership_field_agrees_with_exact(name):
+    g, _, _ = field_tensors(name)
+    E, P = surveilled_starts(g, 600, seed=13)
+    in_exact, constrained = _in_s(name, "exact", E, P)
+    in_field, _ = _in_s(name, "field", E, P)
+    same = in_exact == in_field  # (pairs, C): every candidate of every (E, P) pair
+    rate = same.mean()
+    on_constrained = same[constrained].mean() if constrained.any() else 1.0
+    print(f"{name}: S membership agrees on {rate:.3%} of {same.size} (E, P, candidate) triples "
+          f"({on_constrained:.3%} of the {constrained.sum()} with a finite min slack); in S: exact "
+          f"{in_exact.mean():.1%}, field {in_field.mean():.1%}")
+    assert rate >= 0.995
+
+
+# ----------------------------------------------------------------------------------------------
+# a whole rollout
+
+
+@pytest.mark.parametrize("name", ["spike", "zigzag4"])
+def test_field_rollout_escape_rate_close_to_exact(name):
+    g, t, _ = field_tensors(name)
+    prm = _params(name)
+    steps = 100
+    E0, P0, h0, z, w = trajectory_inputs(name, steps)
+    n = len(E0)
+    cfg = K.config_for(t, prm, steps=steps, pursuer="s_set", evader="adversary", geodesic="field")
+    keys = jax.random.split(jax.random.key(0), n)  # unused by the adversary (deterministic)
+    field, _ = K.simulate_batch(cfg, prm, t, K.initial_state(E0, P0, h0), keys)
+    # the exact run of tests/test_policies.py (same inputs and configuration: shared compilation)
+    exact, _ = run_kernel_traced(name, "s_set", E0, P0, z, DT, "adversary", h0, w=w)
+    e_f, e_x = np.asarray(field.escaped), np.asarray(exact.escaped)
+    print(f"{name} s_set/adversary, {n} trajectories × {steps} steps: escapes field {e_f.sum()}, exact {e_x.sum()}; "
+          f"{(e_f == e_x).sum()} flags and {(np.asarray(field.escape_step) == np.asarray(exact.escape_step)).sum()} "
+          f"escape steps the same; local moves {cfg.local_moves}")
+    assert cfg.geodesic == "field"
+    assert abs(int(e_f.sum()) - int(e_x.sum())) <= 4
+    assert np.isfinite(np.asarray(field.E)).all()
