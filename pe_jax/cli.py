@@ -690,6 +690,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 
+    from sims.sweep import add_parser as add_sweep
+
+    add_sweep(sub, map_help)
+
     p = sub.add_parser("reproduce", help="run a named reproduction of the thesis and write its report "
                                          "(Markdown + PNGs); --list shows them")
     p.add_argument("name", nargs="?", metavar="NAME", help="table-4.1, prop-4.2, fig-5.4, fig-6.1, table-6.1, fig-6.5 or all")

@@ -1,10 +1,13 @@
-"""``make demo``: the geometry of every bundled map, drawn and summarised.
+"""``make demo``: the main job on a bundled map, plus the geometry of every bundled map.
 
-For each bundled map: build its geometry (reflex vertices, inflection rays, bitangents, convex
-partition, AG, MVG, RVG), draw it to ``OUT/maps/NAME.png`` (region and reflex-vertex numbers on the
-small maps, the RVG drawn), and collect ``MapGeometry.summary()`` into ``OUT/maps_summary.csv``
-with the build time, the map's sha256 and the pe-jax version. Creates OUT; deletes nothing.
-Simulation results join this once the kernel exists.
+1. A Monte Carlo sweep over Vp/Ve on the spike map (the thesis' §4 example): 8 ratios × 2 policy
+   pairs (the adversary and a random walk against the S-set pursuer) × 1024 trajectories from eq. 3.1
+   starts, written to ``OUT/sweep/`` (``summary.csv``, per-trajectory Parquet tables, manifest,
+   ``escape_probability.png``, ``survival.png``). Rerunning resumes: finished points are reused.
+2. ``pe-jax reproduce table-4.1`` into ``OUT/table-4.1/`` (Table 4.1 and Fig. 4.3, thesis beside ours).
+3. Every bundled map's geometry drawn to ``OUT/maps/NAME.png`` and summarised in
+   ``OUT/maps_summary.csv`` (counts, build time, map sha256, pe-jax version).
+Creates OUT; deletes nothing it did not write.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
+import time
 from pathlib import Path
 
 from rich import box
@@ -29,8 +33,31 @@ LABEL_MAX_REGIONS = 60  # label regions and reflex vertices only where the numbe
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (created)")
+    ap.add_argument("-n", type=int, default=1024, help="trajectories per ratio and pair")
+    ap.add_argument("--steps", type=int, default=200)
     args = ap.parse_args(argv)
     console = Console(highlight=False)
+    t0 = time.perf_counter()
+
+    from sims import reproduce
+    from sims.sweep import run_sweep
+
+    points = run_sweep("spike", "1.0:2.4:0.2", [("adversary", "s_set"), ("random_walk", "s_set")], args.n, args.steps,
+                     args.out / "sweep", starts="eq31", seed=0)
+    table = Table(title=f"spike: escape probability by t = {args.steps * 0.05:g} (N = {args.n} per point, eq. 3.1 "
+                        "starts)", box=box.SIMPLE_HEAD)
+    for col in ("Vp/Ve", "evader", "pursuer", "P(escape)", "95 % interval", "median escape time"):
+        table.add_column(col, justify="right")
+    for r in points:
+        med = r["median_escape_time"]
+        table.add_row(f"{r['ratio']:g}", r["evader"], r["pursuer"], f"{r['escape_prob']:.3f}",
+                      f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}]", "" if med is None or med != med else f"{med:.2f}")
+    console.print(table)
+    rep = reproduce.run("table-4.1", args.out / "table-4.1")
+    console.print(f"table-4.1: largest |error| at t = 0, 0.5, 1.0: "
+                  f"{max(max(r['abs_err_t_e'], r['abs_err_t_pe']) for r in rep['rows'][:3]):.1e}; "
+                  f"wrote {args.out / 'table-4.1' / 'report.md'}")
+
     maps_dir = args.out / "maps"
     maps_dir.mkdir(parents=True, exist_ok=True)
 
@@ -72,6 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         table.add_row(*c)
     console.print(table)
     console.print(f"wrote {csv_path} and {len(rows)} pictures in {maps_dir}")
+    console.print(f"demo done in {time.perf_counter() - t0:.0f} s; results in {args.out}/")
     return 0
 
 

@@ -487,8 +487,9 @@ def _status(results, which: int, k: int, dt: float) -> str:
 def _legend_handles(s_empty_any: bool) -> list:
     h = [
         Patch(facecolor=FIG_STYLE["s_set"], alpha=0.6, edgecolor=FIG_STYLE["s_edge"],
-              label="S set: where the pursuer keeps every admissible threat covered"),
-        Line2D([], [], color=STYLE["evader"], lw=1.6, marker="o", ms=6, mfc=STYLE["evader"], label="evader E, its path"),
+              label="S set: where the pursuer keeps every admissible threat covered (dots: thinner than the grid)"),
+        Line2D([], [], color=STYLE["evader"], lw=1.6, marker="o", ms=6, mfc=STYLE["evader"],
+               label="evader E, its path"),
         Line2D([], [], color=STYLE["pursuer"], lw=1.6, marker="o", ms=6, mfc=STYLE["pursuer"],
                label="pursuer P, its path"),
         Line2D([], [], ls="", marker="o", ms=6, mfc="white", mec="#333333", mew=1.4, label="start"),

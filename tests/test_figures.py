@@ -45,6 +45,10 @@ def test_run_one_paths_follow_the_run(zz):
     np.testing.assert_array_equal(zz["E_all"][0], zz["E"])
     np.testing.assert_allclose(zz["E_all"][:, -1], np.stack([res["E_x"], res["E_y"]], -1), atol=1e-6)
     np.testing.assert_allclose(zz["P_all"][:, -1], np.stack([res["P_x"], res["P_y"]], -1), atol=1e-6)
+    # the starts are the run's own: the first step moves each player by at most its speed · Δt
+    tol = 1e-5
+    assert (np.linalg.norm(zz["E_all"][:, 1] - zz["E_all"][:, 0], axis=-1) <= spec.ve * spec.dt + tol).all()
+    assert (np.linalg.norm(zz["P_all"][:, 1] - zz["P_all"][:, 0], axis=-1) <= spec.vp * spec.dt + tol).all()
     W = zz["geom"].spec.polygon
     assert shapely.intersects_xy(W, *zz["E"].T).all() and shapely.intersects_xy(W, *zz["P"].T).all()
 
