@@ -27,7 +27,7 @@ from precompute.omega import compute_omega
 from precompute.tensors import MapTensors, build_tensors
 
 RESULT_COLUMNS = ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps",
-                  "min_slack", "E_x", "E_y", "P_x", "P_y")
+                  "min_slack", "E_x", "E_y", "P_x", "P_y", "E0_x", "E0_y", "P0_x", "P0_y")
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,7 @@ class RunSpec:
     evader_headings: int = 16
     waypoints: tuple = ()  # ((x, y), ...) for the waypoints evader
     trace_stride: int = 0
+    start: tuple | None = None  # ((Ex, Ey), (Px, Py)): every trajectory starts there (instead of a scenario)
 
     def validate(self) -> None:
         for name in ("vp", "ve", "dt"):
@@ -157,6 +158,11 @@ def random_starts(geom: MapGeometry, n: int, rng: np.random.Generator) -> tuple[
 
 def start_states(geom: MapGeometry, spec: RunSpec, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """The (E, P) start of every trajectory: the scenario's, or drawn as ``spec.starts`` says."""
+    if spec.start is not None:
+        E, P = (np.asarray(x, dtype=np.float64) for x in spec.start)
+        geom.spec.require_inside(E, "the evader's start")
+        geom.spec.require_inside(P, "the pursuer's start")
+        return np.tile(E, (spec.n, 1)), np.tile(P, (spec.n, 1))
     if spec.scenario is not None:
         sc = geom.spec.scenario(spec.scenario)
         return np.tile(sc.evader, (spec.n, 1)), np.tile(sc.pursuer, (spec.n, 1))
@@ -217,6 +223,8 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
         out["E_y"].append(final.E[:, 1])
         out["P_x"].append(final.P[:, 0])
         out["P_y"].append(final.P[:, 1])
+        for c, arr in (("E0_x", E0[idx, 0]), ("E0_y", E0[idx, 1]), ("P0_x", P0[idx, 0]), ("P0_y", P0[idx, 1])):
+            out[c].append(arr)
         if on_progress is not None:
             on_progress(int(idx[-1]) + 1, spec.n)
     if traces is not None and spec.trace_stride:

@@ -331,6 +331,8 @@ def s_set_values(tensors_device, cfg, prm, E, P, X, Y, *, polygon=None):
     pts = np.stack([X.reshape(-1), Y.reshape(-1)], axis=-1).astype(dtype)
     E = np.asarray(E, dtype=dtype).reshape(2)
     P = np.asarray(P, dtype=dtype).reshape(2)
+    # steps and the trace stride do not enter the S set: one compiled core serves every run length
+    cfg = dataclasses.replace(cfg, steps=1, trace_stride=0)
     n = len(pts)
     chunk = next(b for b in S_BUCKETS + (S_CHUNK,) if b >= n or b == S_CHUNK)
     region_ok = np.zeros(n, dtype=bool)

@@ -361,3 +361,43 @@ def prop_4_2(out: Path, quick: bool) -> dict:
     _write_report(out, TITLES["prop-4.2"], lines)
     return {"ratio": ratio0, "dt": dt, "steps": steps, "rows": rows, "sweep": sweep,
             "s_set_holds_from": least, "s_set_escapes_at": below, "holds": holds, "map_sha256": geom.spec.sha256}
+
+
+# ----------------------------------------------------------------------------------------------
+# Fig. 6.1: a waypoint evader on zigzag4 against the S-set pursuer
+
+
+#: zigzag4's corridor runs from (0, 0.5) to (15, 10.5); "down" is towards its start, "up" towards its end.
+FIG_6_1_START = ((8.0, 5.5), (5.5, 5.5))
+FIG_6_1_WAYPOINTS = ((5.5, 1.5), (12.5, 10.5), (5.5, 1.5))
+
+
+@register("fig-6.1", "Fig. 6.1: zigzag4, Vp = Ve, an evader going down, up and down again against the S-set pursuer")
+def fig_6_1(out: Path, quick: bool) -> dict:
+    from pe_jax.simulate import RunSpec, cached_tensors
+    from sims.figures import draw_snapshots, plot_threat_times, run_one
+
+    geom = _geom("zigzag4")
+    dt = 0.05
+    steps = 120 if quick else 900
+    spec = RunSpec(vp=1.0, ve=1.0, dt=dt, steps=steps, n=1, seed=0, evader="waypoints", pursuer="s_set",
+                   waypoints=FIG_6_1_WAYPOINTS, start=FIG_6_1_START)
+    tensors, meta = cached_tensors(geom, 1.0, 1.0)
+    results, E_path, P_path, traces = run_one(geom, tensors, spec)
+    escaped = bool(results["escaped"][0])
+    last = int(results["escape_step"][0]) if escaped else steps
+    shots = sorted({0, *np.linspace(0, last, 6 if quick else 8).round().astype(int).tolist()})
+    draw_snapshots(geom, tensors, spec, E_path, P_path, shots, out / "snapshots.png", results=results)
+    plot_threat_times(traces, dt, out / "threat-times.png", trajectory=0, escape_step=results["escape_step"])
+    lines = [f"zigzag4, Vp = Ve = 1, dt = {dt}, {steps} steps; the evader starts at {FIG_6_1_START[0]} and visits "
+             f"the waypoints {', '.join(map(str, FIG_6_1_WAYPOINTS))} (down the corridor, up to its far end, down "
+             f"again) along geodesics; the S-set pursuer starts at {FIG_6_1_START[1]}.", "",
+             f"Escaped: {escaped}" + (f" at t = {results['escape_step'][0] * dt:g}" if escaped else "") +
+             f"; S-empty steps: {int(results['s_empty_steps'][0])}; least min-slack: {float(results['min_slack'][0]):.4g}.",
+             "", "The thesis' Fig. 6.1 shows the S-set pursuer keeping this evader in view; its S sets shrink as the "
+             "evader nears a reflex vertex and flip to the other side when it turns back.", "",
+             "![S-set snapshots](snapshots.png)", "", "![most urgent threat's t_e, t_pe](threat-times.png)"]
+    _write_report(out, TITLES["fig-6.1"], lines)
+    return {"escaped": escaped, "escape_step": int(results["escape_step"][0]),
+            "s_empty_steps": int(results["s_empty_steps"][0]), "min_slack": float(results["min_slack"][0]),
+            "snapshot_steps": shots, "map_sha256": geom.spec.sha256, "tensors": meta}

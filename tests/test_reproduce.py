@@ -49,3 +49,9 @@ def test_prop_4_2_adversary_escapes_the_classic_pursuer(tmp_path):
 def test_table_6_1_runs(tmp_path):
     d = R.run("table-6.1", tmp_path, quick=True)
     assert [r["map"] for r in d["rows"]] == ["zigzag4", "office58_tree"]
+
+
+def test_fig_6_1_waypoint_evader_snapshots(tmp_path):
+    d = R.run("fig-6.1", tmp_path, quick=True)
+    assert not d["escaped"]  # the S-set pursuer keeps the waypoint evader in view at Vp = Ve
+    assert (tmp_path / "snapshots.png").stat().st_size > 20_000 and (tmp_path / "threat-times.png").exists()
