@@ -333,7 +333,20 @@ def _run_spec(args, spec):
                    pursuer=args.pursuer, n_headings=args.headings, turn_sigma=args.turn_sigma,
                    scenario=args.scenario, starts=args.starts, geodesic=args.geodesic,
                    evader_headings=args.evader_headings, waypoints=_waypoints(args.waypoints),
-                   trace_stride=getattr(args, "trace_stride", 0))
+                   trace_stride=getattr(args, "trace_stride", 0), start=_start(getattr(args, "start", None)))
+
+
+def _start(text: str | None):
+    """'EX,EY,PX,PY' → ((EX, EY), (PX, PY))."""
+    if not text:
+        return None
+    try:
+        v = [float(x) for x in text.split(",")]
+        if len(v) != 4 or not all(math.isfinite(x) for x in v):
+            raise ValueError
+    except ValueError:
+        raise PeJaxError(f"--start: '{text}' is not four finite numbers EX,EY,PX,PY") from None
+    return ((v[0], v[1]), (v[2], v[3]))
 
 
 def _waypoints(text: str | None) -> tuple:
@@ -517,6 +530,63 @@ def cmd_bench(args) -> int:
 # ----------------------------------------------------------------------------------------------
 
 
+def cmd_figures(args) -> int:
+    """Pictures of a `pe-jax simulate` run directory: Fig. 4.3-style threat times, S-set snapshots, a GIF."""
+    import numpy as np
+
+    from pe_jax.simulate import RunSpec, cached_tensors
+    from sims import figures as FG
+
+    run_dir = Path(args.run_dir)
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+        params = dict(summary["parameters"])
+    except (OSError, ValueError, KeyError):
+        raise PeJaxError(f"{run_dir} has no readable summary.json: is it an output directory of pe-jax simulate?") from None
+    for key in ("waypoints", "start"):
+        if params.get(key) is not None:
+            params[key] = tuple(tuple(x) for x in params[key])
+    spec_run = RunSpec(**params)
+    table = next((run_dir / f for f in ("trajectories.parquet", "trajectories.csv") if (run_dir / f).exists()), None)
+    traces_file = next((run_dir / f for f in ("traces.parquet", "traces.csv") if (run_dir / f).exists()), None)
+    if traces_file is None or table is None:
+        raise PeJaxError(f"{run_dir} has no traces: rerun pe-jax simulate with --trace-stride K")
+    traces = FG.load_traces(traces_file)
+    escape = FG.load_escape_steps(table)
+    outs = [run_dir / "threat_times.png"]
+    if args.snapshots:
+        outs.append(run_dir / f"snapshots_{args.trajectory or 0}.png")
+    if args.gif:
+        outs.append(run_dir / f"run_{args.trajectory or 0}.gif")
+    for o in outs:
+        _refuse_overwrite(o, args.force)
+    FG.plot_threat_times(traces, spec_run.dt, outs[0], trajectory=args.trajectory, escape_step=escape,
+                         stride=spec_run.trace_stride)
+    if args.snapshots or args.gif:
+        if spec_run.trace_stride != 1:
+            raise PeJaxError("snapshots and GIFs need every step: rerun pe-jax simulate with --trace-stride 1")
+        cols = FG._read_table(table)
+        k = args.trajectory or 0
+        if not 0 <= k < len(escape):
+            raise PeJaxError(f"--trajectory {k}: the run has trajectories 0..{len(escape) - 1}")
+        order = np.argsort(np.asarray(cols["trajectory"]), kind="stable")
+        E0 = np.stack([np.asarray(cols["E0_x"])[order], np.asarray(cols["E0_y"])[order]], axis=-1)
+        P0 = np.stack([np.asarray(cols["P0_x"])[order], np.asarray(cols["P0_y"])[order]], axis=-1)
+        E_path, P_path = FG.paths_from_traces(traces, E0, P0)
+        geom = _build(_load(summary["map"]))
+        if geom.spec.sha256 != summary["map_sha256"]:
+            raise PeJaxError(f"the map '{summary['map']}' has changed since this run (its SHA-256 differs)")
+        tensors, _ = cached_tensors(geom, spec_run.vp, spec_run.ve)
+        results = {c: np.asarray(cols[c])[order] for c in ("escaped", "escape_step", "s_empty_steps", "min_slack")}
+        if args.snapshots:
+            steps = [int(x) for x in args.snapshots.split(",")]
+            FG.draw_snapshots(geom, tensors, spec_run, E_path[k], P_path[k], steps, outs[1], results=results, which=k)
+        if args.gif:
+            FG.animate(geom, tensors, spec_run, E_path[k], P_path[k], outs[-1], results=results, which=k)
+    print("wrote " + ", ".join(str(o) for o in outs))
+    return 0
+
+
 def cmd_reproduce(args) -> int:
     from sims import reproduce as R
 
@@ -653,6 +723,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="field: S-set geodesics from the distance field (error ≤ √2·h, fast; default); "
                             "exact: visibility against every edge (docs/step.md to the letter, slow)")
         p.add_argument("--waypoints", default=None, metavar="'X,Y X,Y ...'", help="the waypoints evader's route")
+        p.add_argument("--start", default=None, metavar="EX,EY,PX,PY",
+                       help="start every trajectory at these evader and pursuer positions")
         p.add_argument("--starts", choices=["random", "eq31"], default="random",
                        help="without --scenario: random starts with surveillance holding, or also with eq. "
                             "3.1's condition that the evader cannot escape at once")
@@ -689,6 +761,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("figures", help="pictures of a simulate run with traces: t_e/t_pe of the most urgent "
+                                       "threat (Fig. 4.3), S-set snapshots (Fig. 6.1), an animated GIF")
+    p.add_argument("run_dir", metavar="DIR", help="an output directory of pe-jax simulate --trace-stride K")
+    p.add_argument("--trajectory", type=int, default=None,
+                   help="one trajectory (default: the median and 10-90 %% band over all)")
+    p.add_argument("--snapshots", default=None, metavar="STEPS", help="comma-separated steps, e.g. 0,50,100 "
+                   "(needs --trace-stride 1)")
+    p.add_argument("--gif", action="store_true", help="also an animated GIF of the trajectory")
+    p.add_argument("--force", action="store_true", help="overwrite existing pictures")
+    p.set_defaults(func=cmd_figures)
 
     from sims.sweep import add_parser as add_sweep
 
