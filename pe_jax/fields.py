@@ -11,8 +11,9 @@ weights renormalised over them.
 Error bound: a geodesic distance f is 1-Lipschitz along any segment inside W, so |f(x) − f(c)| ≤
 |x − c| for every corner c that x sees; the weighted mean over those corners is therefore within
 max |x − c| ≤ √2·h of f(x) (:func:`error_bound`), plus float rounding at the nodes. The
-admissible directions are those of the visible corner with the largest weight; they can differ from
-x's own near a sector boundary or a ridge of the shortest-path map. A point that sees none of its
+admissible directions are those of the visible corner with the largest weight (the kernel classifies
+x's own direction instead where x sees the vertex); they can differ from x's own near a ridge of the
+shortest-path map. A point that sees none of its
 cell's corners (possible only in a gap of W narrower than h) gets inf; ``tests/test_fields.py``
 measures that this does not happen at random points of the bundled maps.
 """
@@ -37,6 +38,11 @@ ADM_CCW, ADM_CW = 1, 2
 def error_bound(t: MapTensors) -> float:
     """The interpolation error bound √2·h (a length)."""
     return float(np.sqrt(2.0) * np.asarray(t.field_frame)[2])
+
+
+def error_bound_of(t: MapTensors):
+    """:func:`error_bound` inside jit (a traced scalar)."""
+    return jnp.sqrt(2.0) * t.field_frame[2]
 
 
 def _node_values(x, t: MapTensors, tol):

@@ -178,10 +178,17 @@ def geodesic_to_reflex(p, direct, t: MapTensors, tol):
     return jnp.minimum(dist, direct), q
 
 
-def rounding_directions(v_idx, q, t: MapTensors, tol, ang_tol=1e-9):
+def angle_tol(x):
+    """The angle tolerance of sector tests for x's float type: 1e-9 rad (precompute's) in float64,
+    100 ulps of 1 in float32, where 1e-9 rad is below the rounding of a direction."""
+    return max(1e-9, 100 * float(jnp.finfo(jnp.result_type(x)).eps))
+
+
+def rounding_directions(v_idx, q, t: MapTensors, tol, ang_tol=None):
     """Admissible rounding directions (DESIGN §5) at reflex vertices v_idx (T,) for an evader whose
     geodesic arrives from q (T, 2): φ = v → q in sector A → ccw only, B → cw only, M → both.
     → (T, 2) bool [ccw, cw]."""
+    ang_tol = angle_tol(q) if ang_tol is None else ang_tol
     v = t.reflex_xy[v_idx]
     phi = q - v
     th = _angle_ccw(t.reflex_e_a[v_idx], phi)
@@ -193,6 +200,21 @@ def rounding_directions(v_idx, q, t: MapTensors, tol, ang_tol=1e-9):
     ccw = ~in_b | at_v
     cw = ~in_a | at_v
     return jnp.stack([ccw, cw], axis=-1)
+
+
+def rounding_directions_by_cross(v_idx, q, t: MapTensors, tol, ang_tol=None):
+    """:func:`rounding_directions` with cross products instead of angles (no arctan2: the field mode
+    classifies thousands of directions per step). Sector A is the convex wedge e_a → −e_b, B the
+    convex wedge −e_a → e_b open at −e_a; the tolerances agree to O(ang_tol³). → (T, 2) bool"""
+    ang_tol = angle_tol(q) if ang_tol is None else ang_tol
+    phi = q - t.reflex_xy[v_idx]
+    norm = jnp.sqrt((phi * phi).sum(-1))
+    u = phi / jnp.maximum(norm, _tiny(phi))[..., None]
+    ea, eb = t.reflex_e_a[v_idx], t.reflex_e_b[v_idx]
+    in_a = (cross(ea, u) >= -ang_tol) & (cross(u, -eb) >= -ang_tol)
+    in_b = (cross(-ea, u) > ang_tol) & (cross(u, eb) >= -ang_tol)
+    at_v = norm <= tol
+    return jnp.stack([~in_b | at_v, ~in_a | at_v], axis=-1)
 
 
 def distance_to_segments(p, direct, segs, ok, from_reflex, t: MapTensors, tol):

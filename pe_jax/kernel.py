@@ -191,7 +191,12 @@ def evader_view(cfg: SimConfig, t: MapTensors, X, slots: Slots, tol) -> EvaderVi
     if cfg.geodesic == "field":
         c = F.corners(X, t, tol)
         dist = F.interpolate(c, slots.v, t)
-        adm = F.admissible(c, slots.v, t)
+        # where X sees v (within the field's error) the geodesic's last leg is X → v itself: classify
+        # φ = v → X exactly, as the exact mode does. A corner's class can lie across a sector
+        # boundary that X sits on, and every rounding step lands on one.
+        sees = dist <= jnp.sqrt(((X - t.reflex_xy[slots.v]) ** 2).sum(-1)) + F.error_bound_of(t)
+        own = G.rounding_directions_by_cross(slots.v, jnp.broadcast_to(X, (slots.v.shape[0], 2)), t, tol)
+        adm = jnp.where(sees[:, None], own, F.admissible(c, slots.v, t))
     else:
         dist_all, q = G.geodesic_to_reflex(X, G.reflex_direct(X, t, tol), t, tol)
         dist = dist_all[slots.v]

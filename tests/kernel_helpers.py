@@ -79,18 +79,25 @@ def run_kernel_traced(name, pursuer, E0, P0, z, dt, evader="random_walk", headin
     return K.simulate_batch_with_noise(cfg, prm, t, K.initial_state(E0, P0, h0), z, ww)
 
 
-def run_reference(name, pursuer, E0, P0, z, dt, evader="random_walk", heading0=None, *, w=None, waypoints=None,
-                  n_headings=32, evader_headings=16, turn_sigma=0.3, trace_stride=0, vp=None):
-    """sims.reference on each trajectory of the batch, with the same knobs as :func:`run_kernel_traced`.
-    → list of Reference.run dicts"""
+def make_reference(name, pursuer, steps, dt, evader="random_walk", *, waypoints=None, n_headings=32,
+                   evader_headings=16, turn_sigma=0.3, vp=None):
+    """A sims.reference.Reference for the fixture at RATIO (Ve = 1) with the kernel tests' knobs."""
     from sims.reference import Reference, ReferenceConfig
 
     g, res, _ = setup(name)
     wp = () if waypoints is None else tuple(tuple(float(c) for c in p) for p in np.asarray(waypoints).reshape(-1, 2))
-    cfg = ReferenceConfig(vp=RATIO.get(name, 1.0) if vp is None else vp, ve=1.0, dt=dt, steps=z.shape[1],
+    cfg = ReferenceConfig(vp=RATIO.get(name, 1.0) if vp is None else vp, ve=1.0, dt=dt, steps=steps,
                           n_headings=n_headings, evader=evader, pursuer=pursuer, turn_sigma=turn_sigma,
                           evader_headings=evader_headings, waypoints=wp)
-    ref = Reference(g, res, cfg)
+    return Reference(g, res, cfg)
+
+
+def run_reference(name, pursuer, E0, P0, z, dt, evader="random_walk", heading0=None, *, w=None, waypoints=None,
+                  n_headings=32, evader_headings=16, turn_sigma=0.3, trace_stride=0, vp=None):
+    """sims.reference on each trajectory of the batch, with the same knobs as :func:`run_kernel_traced`.
+    → list of Reference.run dicts"""
+    ref = make_reference(name, pursuer, z.shape[1], dt, evader, waypoints=waypoints, n_headings=n_headings,
+                         evader_headings=evader_headings, turn_sigma=turn_sigma, vp=vp)
     h0 = np.zeros(len(E0)) if heading0 is None else heading0
     return [ref.run(E0[i], P0[i], float(h0[i]), z[i], None if w is None else w[i], trace_stride)
             for i in range(len(E0))]
@@ -114,9 +121,12 @@ def first_divergence(path, E_trace, P_trace, E0, P0, atol):
     return t, float(dE[t]), float(dP[t])
 
 
-def describe_disagreements(label, idx, k_steps, refs, E0, P0, trace, atol):
+def describe_disagreements(label, idx, k_steps, refs, E0, P0, trace, atol, reference=None):
     """One line per disagreeing trajectory: both escape steps, the first divergent step and the
-    positions there (``trace``: the kernel's stride-1 Trace of the whole batch). → list of lines"""
+    positions there (``trace``: the kernel's stride-1 Trace of the whole batch). With ``reference``
+    (the Reference that made ``refs``), a pursuer that parts first also gets the reference's S-set
+    view of that step: its chosen candidate, the candidates whose min slack ties with it within
+    1e-9·scale, and the candidate the kernel moved to. → list of lines"""
     lines = []
     E_tr, P_tr = np.asarray(trace.E), np.asarray(trace.P)
     for i in idx:
@@ -131,10 +141,28 @@ def describe_disagreements(label, idx, k_steps, refs, E0, P0, trace, atol):
             E_k = E0[i] if t == 0 else E_tr[i, t - 1]
             P_k = P0[i] if t == 0 else P_tr[i, t - 1]
             choice = r["evader_choice"][t - 1] if 0 < t <= len(r["evader_choice"]) else None
-            line += (f"; first divergent step {t}: |ΔE|={dE:.3e}, |ΔP|={dP:.3e}; reference E={r['path'][t][0].tolist()}, "
-                     f"P={r['path'][t][1].tolist()} (evader choice {choice}); kernel E={E_k.tolist()}, P={P_k.tolist()}")
+            E_r, P_r = r["path"][t]
+            line += (f"; first divergent step {t}: |ΔE|={dE:.3e}, |ΔP|={dP:.3e}; reference E={E_r.tolist()}, "
+                     f"P={P_r.tolist()} (evader choice {choice}); kernel E={E_k.tolist()}, P={P_k.tolist()}")
+            if reference is not None and t > 0 and dE <= atol:
+                line += "; " + _pursuer_view(reference, E_r, r["path"][t - 1][1], P_k, atol)
         lines.append(line)
     return lines
+
+
+def _pursuer_view(reference, E_new, P_prev, P_kernel, atol) -> str:
+    """The reference's pursuer decision for (E_{t+1}, P_t), for a divergence report."""
+    _, _, _, det = reference.pursuer_step(E_new, P_prev)
+    cands, slack = det["candidates"], det["min_slack"]
+    score = np.where(det["in_s"], slack, -np.inf) if det["in_s"].any() else slack
+    best = int(np.argmax(score))
+    ties = np.flatnonzero(np.abs(score - score[best]) <= 1e-9 * reference.geom.spec.tol.scale).tolist()
+    near = np.linalg.norm(cands - np.asarray(P_kernel), axis=1)
+    k = int(np.argmin(near))
+    kernel_cand = k if near[k] <= atol else None
+    return (f"reference S set: {int(det['in_s'].sum())}/{len(cands)} candidates in S, chose {det.get('chosen', best)} "
+            f"(min slack {float(slack[best])!r}), ties within 1e-9·scale: {ties}; kernel moved to candidate {kernel_cand}"
+            + ("" if kernel_cand is None else f" (reference min slack {float(slack[kernel_cand])!r})"))
 
 
 @lru_cache(maxsize=None)

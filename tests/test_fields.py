@@ -119,17 +119,12 @@ def test_s_membership_field_agrees_with_exact(name):
 # a whole rollout
 
 
-_LOOP = ("pe_jax.fields.admissible takes the rounding directions of the heaviest visible corner; the adversary's "
-         "rounding step lands exactly on the sector boundary (e.g. (11, 10.05) above zigzag4's vertex (11, 10)), "
-         "where that corner can lie in the other sector: the field evader then sees (v, cw) admissible and urgent, "
-         "dashes back to v, rounds again, and loops (13 escapes of 64 against the exact mode's 35). Remove this "
-         "mark once field mode classifies such points as the exact mode does.")
-
-
-@pytest.mark.parametrize("name", ["spike", pytest.param("zigzag4", marks=pytest.mark.xfail(reason=_LOOP, strict=True))])
+@pytest.mark.parametrize("name", ["spike", "zigzag4"])
 def test_field_rollout_escape_rate_close_to_exact(name):
-    # measured (pe_jax as of this writing): spike 11 escapes in both modes (64/64 flags, 63/64 escape
-    # steps the same); zigzag4 13 (field) against 35 (exact), see _LOOP
+    # measured: spike 11 escapes in both modes (64/64 flags, 63/64 escape steps the same); zigzag4 36
+    # (field) against 35 (exact), 63/64 flags the same. Before the kernel classified points that see v
+    # by their own direction, the adversary's rounding steps (which land on sector boundaries) read the
+    # other sector from a corner and looped: 13 against 35.
     g, t, _ = field_tensors(name)
     prm = _params(name)
     steps = 100

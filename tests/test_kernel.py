@@ -151,3 +151,26 @@ def test_l_shape_static_pursuer_at_the_reflex_vertex_never_loses_the_evader():
     z = np.random.default_rng(10).standard_normal((32, 300))
     final = run_kernel("l_shape", "static", E0, P0, z, 0.05)
     assert not np.asarray(final.escaped).any()
+
+
+@pytest.mark.parametrize("name", ["spike", "zigzag4", "office58"])
+def test_rounding_directions_by_cross_products_agree_with_angles(name):
+    """The field mode's arctan-free sector test against the angle one, at random points and exactly
+    on the sector boundaries (along ±e_a, ±e_b and the rounding normals)."""
+    import jax.numpy as jnp
+
+    import pe_jax.geometry as G
+    from kernel_helpers import random_points
+
+    g, _, t = setup(name)
+    R = t.reflex_xy.shape[0]
+    tol = 1e-9 * g.spec.tol.scale
+    v, ea, eb = (np.asarray(x) for x in (t.reflex_xy, t.reflex_e_a, t.reflex_e_b))
+    on_borders = np.concatenate([v + 0.01 * d for d in (ea, -eb, -ea, eb, np.stack([-ea[:, 1], ea[:, 0]], 1),
+                                                          np.stack([eb[:, 1], -eb[:, 0]], 1))])
+    pts = random_points(g, 500, np.random.default_rng(1))
+    q = np.concatenate([np.repeat(pts, R, axis=0), on_borders])
+    idx = np.concatenate([np.tile(np.arange(R), len(pts)), np.tile(np.arange(R), 6)])
+    by_angle = G.rounding_directions(jnp.asarray(idx), jnp.asarray(q), t, tol)
+    by_cross = G.rounding_directions_by_cross(jnp.asarray(idx), jnp.asarray(q), t, tol)
+    np.testing.assert_array_equal(np.asarray(by_angle), np.asarray(by_cross))

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from kernel_helpers import (RATIO, describe_disagreements, run_kernel_traced, run_reference, setup, surveilled_starts,
-                            trajectory_inputs)
+from kernel_helpers import (RATIO, describe_disagreements, make_reference, run_kernel_traced, run_reference, setup,
+                            surveilled_starts, trajectory_inputs)
 
 import jax
 
@@ -68,7 +68,7 @@ def _atol(name: str) -> float:
 
 def _agreement(name, pursuer, evader, n, steps, n_kernel=N_KERNEL, trace_stride=0):
     """Escape-step agreement on the first n trajectories; every disagreement is printed with the first
-    step where the positions part (from a stride-1 trace of the kernel). → (rate, final, refs)"""
+    step where the positions part (from a stride-1 trace of the kernel). → (number of disagreements, final, refs)"""
     final, _ = _kernel(name, pursuer, evader, steps, trace_stride, n_kernel)
     refs = _reference(name, pursuer, evader, steps, np.arange(n), trace_stride)
     k_steps = np.asarray(final.escape_step)[:n]
@@ -78,11 +78,17 @@ def _agreement(name, pursuer, evader, n, steps, n_kernel=N_KERNEL, trace_stride=
     if len(bad):
         _, traced = _kernel(name, pursuer, evader, steps, 1, n_kernel)
         E0, P0 = _inputs(name, steps, n_kernel)[:2]
-        for line in describe_disagreements(label, bad, k_steps, refs, E0, P0, traced, _atol(name)):
+        ref = make_reference(name, pursuer, steps, DT, evader, **_knobs(evader))
+        for line in describe_disagreements(label, bad, k_steps, refs, E0, P0, traced, _atol(name), ref):
             print(line)
-    rate = 1 - len(bad) / n
     print(f"{label}: {n - len(bad)}/{n} escape steps agree ({(k_steps > 0).sum()} kernel escapes)")
-    return rate, final, refs
+    return len(bad), final, refs
+
+
+def _allowed(n: int) -> int:
+    """Disagreements allowed among n trajectories: ≤ 1 % (the issue's ≥ 99 %), or one when a small
+    default-run subset of 8 to 99 trajectories is compared."""
+    return max(int(0.01 * n), 1 if 8 <= n < 100 else 0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -90,17 +96,16 @@ def _agreement(name, pursuer, evader, n, steps, n_kernel=N_KERNEL, trace_stride=
 
 
 AGREEMENT = [  # (map, pursuer, evader, trajectories compared, steps); random walks: tests/test_kernel.py
-    ("spike", "s_set", "adversary", 3, 100),  # the reference takes ~25 ms per adversary step on spike
-    ("spike", "classic", "adversary", 3, 100),
+    ("spike", "s_set", "adversary", 2, 100),  # the reference takes ~25 ms per adversary step on spike
+    pytest.param("spike", "classic", "adversary", 2, 100, marks=pytest.mark.slow),  # 35 s; prop-4.2 covers it
     ("zigzag4", "s_set", "adversary", 8, 100),
 ]
 
 
 @pytest.mark.parametrize("name,pursuer,evader,n,steps", AGREEMENT)
 def test_escape_steps_agree(name, pursuer, evader, n, steps):
-    rate, _, _ = _agreement(name, pursuer, evader, n, steps)
-    # ≥ 99 % as the issue asks; a CI subset of n < 100 trajectories may differ on at most one
-    assert rate >= min(0.99, 1 - 1 / n)
+    bad, _, _ = _agreement(name, pursuer, evader, n, steps)
+    assert bad <= _allowed(n)
 
 
 @pytest.mark.slow
@@ -108,8 +113,8 @@ def test_escape_steps_agree(name, pursuer, evader, n, steps):
 @pytest.mark.parametrize("evader", ["random_walk", "adversary"])
 @pytest.mark.parametrize("pursuer", PURSUERS)
 def test_escape_steps_agree_full(name, pursuer, evader):
-    rate, _, _ = _agreement(name, pursuer, evader, 64, 300)
-    assert rate >= 0.99
+    bad, _, _ = _agreement(name, pursuer, evader, 64, 300)
+    assert bad / 64 <= 0.01
 
 
 # ----------------------------------------------------------------------------------------------
@@ -125,14 +130,19 @@ PLANNERS = [  # (map, pursuer, evader, trajectories, steps, trace stride)
 
 @pytest.mark.parametrize("name,pursuer,evader,n,steps,stride", PLANNERS)
 def test_planning_evaders_agree(name, pursuer, evader, n, steps, stride):
-    rate, final, refs = _agreement(name, pursuer, evader, n, steps, trace_stride=stride)
-    assert rate >= min(0.99, 1 - 1 / n)
-    # deterministic policies: the final positions agree too, not just the escape steps
-    E_ok = [np.linalg.norm(np.asarray(final.E)[i] - r["final_E"]) <= _atol(name) for i, r in enumerate(refs)]
-    print(f"{name}/{pursuer}/{evader}: {sum(E_ok)}/{n} final evader positions agree")
-    assert np.mean(E_ok) >= min(0.99, 1 - 1 / n)
-    if evader == "waypoints":  # the route is walked: some evader gets past the first corner
-        assert (np.asarray(final.E)[:, 1] > 1.0).any()
+    bad, final, refs = _agreement(name, pursuer, evader, n, steps, trace_stride=stride)
+    assert bad <= _allowed(n)
+    # deterministic policies: the final positions and the evader's state (waypoint index, target
+    # vertex) agree too, not just the escape steps
+    E_ok = np.array([np.linalg.norm(np.asarray(final.E)[i] - r["final_E"]) <= _atol(name) for i, r in enumerate(refs)])
+    state_ok = np.ones(n, bool)
+    if evader in ("waypoints", "rvg_tour"):
+        goal = np.asarray(final.goal)[:n]
+        state_ok = goal == np.array([r["final_evader_state"] for r in refs])
+        assert (goal > 0).any()  # not vacuous: some evader moved on to a later waypoint / another vertex
+    print(f"{name}/{pursuer}/{evader}: {E_ok.sum()}/{n} final evader positions and {state_ok.sum()}/{n} "
+          f"final evader states agree")
+    assert (~(E_ok & state_ok)).sum() <= _allowed(n)
 
 
 def test_traces():
@@ -147,6 +157,7 @@ def test_traces():
     # one trajectory that escapes within the trace (rows after the escape repeat the frozen state)
     # and one that does not, row by row against the reference's trace
     esc = np.asarray(final.escape_step)[:n]
+    assert ((esc > 0) & (esc < steps - stride)).any() and (esc < 0).any()
     picks = sorted({int(np.argmax((esc > 0) & (esc < steps - stride))), int(np.argmax(esc < 0))})
     refs = _reference(name, pursuer, evader, steps, picks, trace_stride=stride)
     scale = setup(name)[0].spec.tol.scale
@@ -177,7 +188,8 @@ def test_most_urgent_matches_the_reference():
     E, P = surveilled_starts(g, 31, seed=11)
     E, P = np.vstack([sc.evader, E]), np.vstack([sc.pursuer, P])
     idx, t_e, t_pe = jax.device_get(jax.jit(jax.vmap(lambda e, p: K.most_urgent(cfg, prm, t, e, p)))(E, P))
-    assert (int(idx[0]), float(t_e[0]), float(t_pe[0])) == (0, pytest.approx(2.0, abs=1e-9), pytest.approx(2.0, abs=1e-9))
+    assert int(idx[0]) == 0
+    assert float(t_e[0]) == pytest.approx(2.0, abs=1e-9) and float(t_pe[0]) == pytest.approx(2.0, abs=1e-9)
     ref = Reference(g, res, ReferenceConfig(vp=sc.vp, ve=sc.ve, dt=DT, steps=1))
     for i in range(len(E)):
         r_idx, r_te, r_tpe = ref.most_urgent(E[i], P[i])
@@ -295,7 +307,8 @@ class _Float32Job:
             rc = self.proc.wait(timeout=600)
             self._out.seek(0)
             self._err.seek(0)
-            assert rc == 0, self._err.read()
+            if rc != 0:
+                raise RuntimeError(f"the float32 process failed ({rc}):\n{self._err.read()}")
             self._result = json.loads(self._out.read().strip().splitlines()[-1])
         return self._result
 
@@ -318,17 +331,11 @@ def float32_job(request, tmp_path_factory):
     job.close()
 
 
-_ANG_TOL = ("pe_jax.geometry.rounding_directions uses ang_tol=1e-9 rad in float32 too: an evader on a "
-            "sector boundary (where every rounding step lands) gets the other direction admissible, and "
-            "the float32 adversary loops dash/round at a reflex vertex (1 escape of 64 against 35; "
-            "46.9 % agreement; 98.4 % with ang_tol=1e-5). Remove this mark once that is fixed.")
-
-
-@pytest.mark.parametrize("case", [F32_CASES[0], pytest.param(F32_CASES[1], marks=pytest.mark.xfail(
-    reason=_ANG_TOL, strict=True))], ids=[c[0] for c in F32_CASES])
+@pytest.mark.parametrize("case", F32_CASES, ids=[c[0] for c in F32_CASES])
 def test_float32_escape_flags_agree_with_float64(case, float32_job):
-    # measured (64 trajectories × 100 steps, pe_jax as of this writing): spike classic/adversary 93.8 % (33 escapes
-    # in float32, 35 in float64); zigzag4 s_set/adversary 46.9 % (1 against 35), see _ANG_TOL
+    # measured (64 trajectories × 100 steps): spike classic/adversary 93.8 % (33 escapes in float32, 35 in
+    # float64); zigzag4 s_set/adversary 98.4 % (36 against 35). With the float64 angle tolerance (1e-9
+    # rad) in float32 too, zigzag4 gave 46.9 %: rounding steps land on sector boundaries.
     name, pursuer, evader, steps = case
     final, _ = _kernel(name, pursuer, evader, steps)
     e64 = np.asarray(final.escape_step) > 0

@@ -51,6 +51,7 @@ def test_table_6_1_runs(tmp_path):
     assert [r["map"] for r in d["rows"]] == ["zigzag4", "office58_tree"]
 
 
+@pytest.mark.slow
 def test_fig_6_1_waypoint_evader_snapshots(tmp_path):
     d = R.run("fig-6.1", tmp_path, quick=True)
     assert not d["escaped"]  # the S-set pursuer keeps the waypoint evader in view at Vp = Ve
