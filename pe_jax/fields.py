@@ -59,7 +59,7 @@ def _node_values(x, t: MapTensors, tol):
     return jnp.concatenate([dist, omega, ray]), bits
 
 
-@partial(jax.jit, static_argnums=())
+@jax.jit
 def _values_chunk(xs, t: MapTensors, tol):
     return jax.vmap(lambda x: _node_values(x, t, tol))(xs)
 
@@ -142,10 +142,6 @@ def admissible(c: Corners, v_idx, t: MapTensors):
     bits = t.field_admissible[c.i[k], c.j[k], v_idx]
     none = c.w[k] <= 0
     return jnp.stack([((bits & ADM_CCW) > 0) | none, ((bits & ADM_CW) > 0) | none], axis=-1)
-
-
-def reflex_columns(v_idx):
-    return v_idx
 
 
 def omega_columns(v_idx, d_idx, R: int):

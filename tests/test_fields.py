@@ -119,7 +119,7 @@ def test_s_membership_field_agrees_with_exact(name):
 # a whole rollout
 
 
-@pytest.mark.parametrize("name", ["spike", "zigzag4"])
+@pytest.mark.parametrize("name", [pytest.param("spike", marks=pytest.mark.slow), "zigzag4"])
 def test_field_rollout_escape_rate_close_to_exact(name):
     # measured: spike 11 escapes in both modes (64/64 flags, 63/64 escape steps the same); zigzag4 36
     # (field) against 35 (exact), 63/64 flags the same. Before the kernel classified points that see v
