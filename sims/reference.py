@@ -346,9 +346,10 @@ class Reference:
                   "constraints": cons}
         policy = self.cfg.pursuer
         if policy == "s_set":
-            # the member of S with the largest min slack, or any candidate's if S is empty; np.argmax
-            # returns the lowest index among equal maxima (members have slack ≥ −tol > −inf)
-            k = int(np.argmax(slack if s_empty else np.where(in_s, slack, -np.inf)))
+            # the member of S with the largest min slack, or any candidate's if S is empty; ties within
+            # tol go to the lowest index (mirror-image candidates tie up to rounding)
+            score = slack if s_empty else np.where(in_s, slack, -np.inf)
+            k = int(np.flatnonzero(score >= score.max() - self.tol)[0])
             detail["chosen"] = k
             return cands[k], s_empty, float(slack[k]), detail
         if policy == "static":
