@@ -320,7 +320,7 @@ def _nullcontext():
 
 
 def _run_spec(args, spec):
-    from pe_jax.simulate import RunSpec
+    from pe_jax.simulate import RunSpec, parse_waypoints
 
     vp, ve = args.vp, args.ve
     if args.scenario is not None or (vp is None and ve is None and spec.scenarios):
@@ -332,7 +332,7 @@ def _run_spec(args, spec):
     return RunSpec(vp=vp, ve=ve, dt=args.dt, steps=args.steps, n=args.n, seed=args.seed, evader=args.evader,
                    pursuer=args.pursuer, n_headings=args.headings, turn_sigma=args.turn_sigma,
                    scenario=args.scenario, starts=args.starts, geodesic=args.geodesic,
-                   evader_headings=args.evader_headings, waypoints=_waypoints(args.waypoints),
+                   evader_headings=args.evader_headings, waypoints=parse_waypoints(args.waypoints),
                    trace_stride=getattr(args, "trace_stride", 0), start=_start(getattr(args, "start", None)))
 
 
@@ -347,25 +347,6 @@ def _start(text: str | None):
     except ValueError:
         raise PeJaxError(f"--start: '{text}' is not four finite numbers EX,EY,PX,PY") from None
     return ((v[0], v[1]), (v[2], v[3]))
-
-
-def _waypoints(text: str | None) -> tuple:
-    """'x,y x,y ...' (or ';'-separated) → ((x, y), ...)."""
-    if not text:
-        return ()
-    out = []
-    for item in text.replace(";", " ").split():
-        parts = item.split(",")
-        try:
-            if len(parts) != 2:
-                raise ValueError
-            x, y = float(parts[0]), float(parts[1])
-        except ValueError:
-            raise PeJaxError(f"--waypoints: '{item}' is not a point x,y") from None
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise PeJaxError(f"--waypoints: '{item}' is not a finite point")
-        out.append((x, y))
-    return tuple(out)
 
 
 def _tensors_for(args, geom, run):

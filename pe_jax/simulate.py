@@ -77,6 +77,25 @@ def map_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoi
     return build_tensors(geom, res), meta
 
 
+def parse_waypoints(text: str | None) -> tuple:
+    """The command line's 'x,y x,y ...' (or ';'-separated) → ((x, y), ...)."""
+    if not text:
+        return ()
+    out = []
+    for item in text.replace(";", " ").split():
+        parts = item.split(",")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            x, y = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise PeJaxError(f"--waypoints: '{item}' is not a point x,y") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise PeJaxError(f"--waypoints: '{item}' is not a finite point")
+        out.append((x, y))
+    return tuple(out)
+
+
 def cache_dir() -> Path:
     """Where built tensors are kept: $PE_JAX_CACHE, else ~/.cache/pe-jax."""
     return Path(os.environ.get("PE_JAX_CACHE") or Path.home() / ".cache" / "pe-jax")

@@ -687,25 +687,9 @@ def add_parser(sub, map_help: str):
     return p
 
 
-def _parse_waypoints(text: str | None) -> tuple:
-    if not text:
-        return ()
-    out = []
-    for item in text.replace(";", " ").split():
-        parts = item.split(",")
-        try:
-            if len(parts) != 2:
-                raise ValueError
-            x, y = float(parts[0]), float(parts[1])
-        except ValueError:
-            raise PeJaxError(f"--waypoints: '{item}' is not a point x,y") from None
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise PeJaxError(f"--waypoints: '{item}' is not a finite point")
-        out.append((x, y))
-    return tuple(out)
-
-
 def cmd_sweep(args) -> int:
+    from pe_jax.simulate import parse_waypoints
+
     ratios = parse_ratios(args.ratios)  # before anything slow: a typo fails at once
     evaders = list(dict.fromkeys(args.evader or ["random_walk"]))
     pursuers = list(dict.fromkeys(args.pursuer or ["s_set"]))
@@ -714,7 +698,7 @@ def cmd_sweep(args) -> int:
     rows = run_sweep(args.map, ratios, pairs, args.n, args.steps, args.output, dt=args.dt, ve=args.ve,
                      seed=args.seed, scenario=args.scenario, starts=args.starts or "random",
                      geodesic=args.geodesic, n_headings=args.headings, evader_headings=args.evader_headings,
-                     turn_sigma=args.turn_sigma, waypoints=_parse_waypoints(args.waypoints), force=args.force,
+                     turn_sigma=args.turn_sigma, waypoints=parse_waypoints(args.waypoints), force=args.force,
                      progress=True)
     wall = time.perf_counter() - t0
     out = Path(args.output)
