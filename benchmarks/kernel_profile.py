@@ -4,11 +4,20 @@ vmapped over a batch on its own, in µs per trajectory (median of 3 after compil
     .venv/bin/python benchmarks/kernel_profile.py [MAP] [--n 4096]
 
 The pieces overlap (the step contains the others); compare them with the whole step in the same run.
+Then XLA's cost analysis of the compiled step (flops and bytes per trajectory, and the rate the
+measured step time implies) and, with ``--fusions K``, the K fusions that took longest in a profiler
+trace of the step (their output shapes say which part of the step they are).
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import glob
+import gzip
+import json
+import re
+import tempfile
 import time
 
 import pe_jax  # noqa: F401  (sets the XLA flags before JAX starts)
@@ -27,6 +36,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("map", nargs="?", default="office58")
     ap.add_argument("--n", type=int, default=4096)
+    ap.add_argument("--fusions", type=int, default=0, metavar="K", help="list the K slowest fusions of the step")
     args = ap.parse_args()
     geom = build_geometry(resolve_map(args.map))
     tensors, _ = cached_tensors(geom, 1.1, 1.0)
@@ -55,6 +65,7 @@ def main() -> None:
     }
     print(f"{args.map}, batch {args.n}, {cfg.n_headings} pursuer headings, {cfg.evader_headings} adversary "
           f"headings, {cfg.max_threats} threat slots ({jax.devices()[0].device_kind})")
+    medians = {}
     for name, (fn, xs) in pieces.items():
         f = jax.jit(fn)
         jax.block_until_ready(f(*xs))
@@ -63,7 +74,37 @@ def main() -> None:
             t0 = time.perf_counter()
             jax.block_until_ready(f(*xs))
             runs.append(time.perf_counter() - t0)
-        print(f"  {name:38s} {np.median(runs) / args.n * 1e6:8.2f} µs per trajectory")
+        medians[name] = np.median(runs) / args.n
+        print(f"  {name:38s} {medians[name] * 1e6:8.2f} µs per trajectory")
+
+    step_fn, step_args = pieces["whole step"]
+    compiled = jax.jit(step_fn).lower(*step_args).compile()
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    flops, moved = cost.get("flops", 0.0) / args.n, cost.get("bytes accessed", 0.0) / args.n
+    per_s = 1 / medians["whole step"]
+    print(f"XLA cost of one step: {flops / 1e3:.0f} kflop and {moved / 1e3:.0f} kB per trajectory; at "
+          f"{per_s:,.0f} steps/s that is {flops * per_s / 1e9:.1f} GFLOP/s and {moved * per_s / 1e9:.1f} GB/s")
+    if args.fusions:
+        step_jit = jax.jit(step_fn)
+        jax.block_until_ready(step_jit(*step_args))
+        with tempfile.TemporaryDirectory() as trace_dir:
+            with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
+                jax.block_until_ready(step_jit(*step_args))
+            (path,) = glob.glob(f"{trace_dir}/**/perfetto_trace.json.gz", recursive=True)
+            events = json.load(gzip.open(path))["traceEvents"]
+        shapes = {}
+        for line in compiled.as_text().splitlines():  # "%name = f32[4096,53,33]{2,1,0} fusion(...)"
+            name, eq, rest = line.strip().partition(" = ")
+            if eq and " fusion(" in rest:
+                shapes[name.lstrip("%")] = re.sub(r"\{[^}]*\}", "", rest.split(" fusion(")[0])
+        spent = collections.Counter()
+        for e in events:
+            if e.get("ph") == "X" and e["name"] in shapes:
+                spent[e["name"]] += e.get("dur", 0)
+        print("slowest fusions of the step (µs per trajectory, output shape):")
+        for name, us in spent.most_common(args.fusions):
+            print(f"  {name:34s} {us / args.n:8.2f}  {shapes[name]}")
 
 
 if __name__ == "__main__":
