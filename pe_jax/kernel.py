@@ -230,6 +230,11 @@ def min_slacks(prm: SimParams, view: EvaderView, d_omega, slots: Slots):
     return acc
 
 
+def _lowest_within(x, tol):
+    """The lowest index i with x[i] ≤ min(x) + tol (ties within tol: mirror images tie up to rounding)."""
+    return jnp.argmax(x <= x.min() + tol)
+
+
 def time_tol(prm: SimParams):
     """The tolerance of comparisons between times: tol over the slower speed."""
     return prm.tol / jnp.minimum(prm.ve, prm.vp)
@@ -243,7 +248,7 @@ def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
     t_pe = ray_distances(cfg, t, P, slots, prm.tol) / prm.vp
     active = slots.valid & view.adm
     gap = jnp.where(active, t_e - t_pe, jnp.inf)
-    j = jnp.argmax(gap <= gap.min() + time_tol(prm))  # ties within a time tolerance: the lowest index
+    j = _lowest_within(gap, time_tol(prm))  # ties within a time tolerance
     some = active.any()
     inf = jnp.asarray(jnp.inf, E.dtype)
     return (jnp.where(some, 2 * slots.v[j] + slots.d[j], -1).astype(jnp.int32), jnp.where(some, t_e[j], inf),
@@ -382,7 +387,7 @@ def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, 
 
     region_ok, slack = judge_many(cfg, prm, t, ctx, options)  # (O, C) each
     value = jnp.where(option_ok, jnp.where(region_ok, slack, -jnp.inf).max(axis=1), jnp.inf)
-    best = options[jnp.argmax(value <= value.min() + prm.tol)]  # ties within tol: the lowest option
+    best = options[_lowest_within(value, prm.tol)]
     return jnp.where(t_e < t_pe - time_tol(prm), dashes[slot_of], best)
 
 
@@ -437,10 +442,11 @@ def pursuer_move(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_
     slots = threat_slots(cfg, t, s.P, prm.tol)
     view = evader_view(cfg, t, E_new, slots, prm.tol)
     active = slots.valid & view.adm
-    j = jnp.argmin(jnp.where(active, view.dist, jnp.inf))
+    d_threat = jnp.where(active, view.dist, jnp.inf)
+    j = _lowest_within(d_threat, prm.tol)
     first = Slots(v=slots.v[j][None], d=slots.d[j][None], valid=jnp.ones(1, bool))
     dist = jax.vmap(lambda c: ray_distances(cfg, t, c, first, prm.tol)[0])(cands)
-    k = jnp.where(active.any(), jnp.argmin(dist), 0)
+    k = jnp.where(active.any(), _lowest_within(dist, prm.tol), 0)
     return cands[k], jnp.asarray(False), inf
 
 

@@ -385,10 +385,12 @@ class Reference:
         threats = self._admissible_threats(E_new, P)
         if not threats:
             return P.copy(), 0
-        v, d, _ = min(threats, key=lambda t: t[2])  # min() keeps the first of equal distances
+        # ties within tol go to the lowest index, for the threat and for the candidate (docs/step.md)
+        d_threat = np.array([t[2] for t in threats])
+        v, d, _ = threats[int(np.flatnonzero(d_threat <= d_threat.min() + self.tol)[0])]
         ray = self.geom.prevention_ray(v, d)
         dist, _ = self.geom.geodesic.to_segments(cands, ray.start[None], ray.end[None])
-        k = int(np.argmin(dist[:, 0]))
+        k = int(np.flatnonzero(dist[:, 0] <= dist[:, 0].min() + self.tol)[0])
         return cands[k], k
 
     def evader_step(self, E, heading, z):
