@@ -45,28 +45,43 @@ def segment_clear(p, q, t: MapTensors, tol):
     return segment_clear_among(p, q, t.edges, t.edge_wedge, jnp.ones(t.edges.shape[0], bool), tol)
 
 
-def segment_clear_among(p, q, edges, edge_wedge, valid, tol):
-    """segment_clear against the edges (E, 2, 2) with wedges (E, 2, 2) where ``valid`` (E,).
+def _edge_blocks(p, q, d, ld, u, a, b, wedge, tol):
+    """Whether the edge a → b (with its start vertex's free-space wedge) blocks the segment p → q
+    (d = q − p, ld = |d|, u = d / ld). Broadcasts: one segment against many edges, or many
+    segments against one edge.
 
-    It leaves W only by crossing an edge properly (both pairs of end points strictly apart) or by
-    passing through a boundary vertex in a direction that leaves that vertex's free-space wedge.
-    """
-    a, b = edges[:, 0], edges[:, 1]
-    d = q - p
+    The segment leaves W by crossing the edge properly (both pairs of end points strictly apart),
+    by passing through the vertex a in a direction that leaves its wedge, or by leaving an end point
+    that lies on the boundary into the obstacle: from a (the wedge), or from the edge's interior
+    (to its right; W is on the left). Without the last test a chord from a wall point through an
+    obstacle, which crosses no edge properly, would count as clear."""
     e = b - a
-    ld = jnp.sqrt((d * d).sum()) + _tiny(d)
     le = jnp.sqrt((e * e).sum(-1))
     s1, s2 = cross(d, a - p) / ld, cross(d, b - p) / ld  # signed distances of the edge ends from line pq
     s3, s4 = cross(e, p - a) / le, cross(e, q - a) / le  # of p and q from the edge's line
     apart = lambda x, y: ((x > tol) & (y < -tol)) | ((x < -tol) & (y > tol))  # noqa: E731
     proper = apart(s1, s2) & apart(s3, s4)
-    # vertices (edge starts) lying strictly inside the segment
+    # the vertex a strictly inside the segment, or at one of its ends
     along = ((a - p) * d).sum(-1) / (ld * ld)
     on_seg = (jnp.abs(s1) <= tol) & (along * ld > tol) & ((1 - along) * ld > tol)
-    u = d / ld
     ang_tol = tol / jnp.maximum(le, tol)
-    passes = _in_wedge(u, edge_wedge, ang_tol) & _in_wedge(-u, edge_wedge, ang_tol)
-    return ~((valid & (proper | (on_seg & ~passes))).any())
+    out_u, out_back = ~_in_wedge(u, wedge, ang_tol), ~_in_wedge(-u, wedge, ang_tol)
+    near = lambda x: ((x - a) ** 2).sum(-1) <= tol * tol  # noqa: E731
+    at_vertex = (near(p) & out_u) | (near(q) & out_back)
+    # an end point in the edge's interior, and the segment leaving it to the right of the edge
+    inside_edge = lambda x, s: (jnp.abs(s) <= tol) & (((x - a) * e).sum(-1) > tol * le) & (((b - x) * e).sum(-1) > tol * le)  # noqa: E731
+    turn = cross(e, u) / le
+    at_edge = (inside_edge(p, s3) & (turn < -ang_tol)) | (inside_edge(q, s4) & (turn > ang_tol))
+    return proper | (on_seg & (out_u | out_back)) | at_vertex | at_edge
+
+
+def segment_clear_among(p, q, edges, edge_wedge, valid, tol):
+    """segment_clear against the edges (E, 2, 2) with wedges (E, 2, 2) where ``valid`` (E,); the
+    tests are :func:`_edge_blocks`'."""
+    d = q - p
+    ld = jnp.sqrt((d * d).sum()) + _tiny(d)
+    blocks = _edge_blocks(p, q, d, ld, d / ld, edges[:, 0], edges[:, 1], edge_wedge, tol)
+    return ~((valid & blocks).any())
 
 
 def free_length(p, u, max_len, t: MapTensors, tol):
@@ -132,7 +147,7 @@ def mvg_adjacent(ids_a, ok_a, ids_b, ok_b, t: MapTensors):
 def segments_clear_from(p, Q, t: MapTensors, tol):
     """segment_clear(p, q) for every row q of Q (R, 2). → (R,) bool
 
-    The same tests as :func:`segment_clear_among`, with a ``lax.scan`` over the edges that carries
+    The tests of :func:`_edge_blocks`, with a ``lax.scan`` over the edges that carries
     a blocked mask: batched, this keeps (B, R) arrays instead of materialising (B, R, E) ones, which
     was measured 4× faster (CALIBRATION.md)."""
     import jax
@@ -143,17 +158,7 @@ def segments_clear_from(p, Q, t: MapTensors, tol):
 
     def body(blocked, edge):
         (a, b), wedge = edge
-        e = b - a
-        le = jnp.sqrt((e * e).sum())
-        s1, s2 = cross(d, a - p) / ld, cross(d, b - p) / ld
-        s3, s4 = cross(e, p - a) / le, cross(e, Q - a) / le
-        apart = lambda x, y: ((x > tol) & (y < -tol)) | ((x < -tol) & (y > tol))  # noqa: E731
-        proper = apart(s1, s2) & apart(s3, s4)
-        along = ((a - p) * d).sum(-1) / (ld * ld)
-        on_seg = (jnp.abs(s1) <= tol) & (along * ld > tol) & ((1 - along) * ld > tol)
-        ang_tol = tol / jnp.maximum(le, tol)
-        passes = _in_wedge(u, wedge, ang_tol) & _in_wedge(-u, wedge, ang_tol)
-        return blocked | proper | (on_seg & ~passes), None
+        return blocked | _edge_blocks(p, Q, d, ld, u, a, b, wedge, tol), None
 
     blocked, _ = jax.lax.scan(body, jnp.zeros(Q.shape[0], bool), ((t.edges[:, 0], t.edges[:, 1]), t.edge_wedge))
     return ~blocked

@@ -22,7 +22,7 @@ from precompute.build import MapGeometry
 from precompute.errors import PeJaxError
 from precompute.omega import OmegaResult, state_ray_index
 
-FORMAT_VERSION = 5
+FORMAT_VERSION = 6  # 6: field values from the fixed segment test (chords from wall points)
 
 
 class ArtifactError(PeJaxError):

@@ -45,6 +45,55 @@ def test_geodesics_match_precompute(name):
     np.testing.assert_allclose(d_om[fin], ref[fin], atol=1e-6 * diam, rtol=0)
 
 
+def _boundary_points(g, rng, n):
+    """n points on W's boundary: edge interiors at uniform positions, and every vertex. → (m, 2)"""
+    edges = np.asarray(g.edges)
+    k = rng.integers(0, len(edges), n)
+    s = rng.uniform(0.05, 0.95, n)[:, None]
+    on_edges = edges[k, 0] + s * (edges[k, 1] - edges[k, 0])
+    return np.concatenate([on_edges, edges[:, 0]])
+
+
+@pytest.mark.parametrize("name", ["spike", "zigzag4", "pillar5"])
+def test_segment_tests_from_the_boundary_agree_with_shapely(name):
+    """Segments from wall points and vertices (to other wall points, vertices and interior points):
+    the kernel's segment tests against shapely's covers on W grown by tol. A chord from a wall point
+    through an obstacle crosses no edge properly and must still be blocked."""
+    from precompute.geometry import segments_inside
+
+    g, _, t = setup(name)
+    rng = np.random.default_rng(3)
+    tol = 1e-9 * g.spec.tol.scale
+    wall = _boundary_points(g, rng, 300)
+    inner = random_points(g, 100, rng)
+    starts = np.concatenate([wall, wall, inner])
+    ends = np.concatenate([wall[rng.permutation(len(wall))], inner[rng.integers(0, len(inner), len(wall))],
+                           wall[rng.integers(0, len(wall), len(inner))]])
+    expected = segments_inside(g.spec, starts, ends)
+    got = np.asarray(jax.jit(jax.vmap(lambda p, q: G.segment_clear(p, q, t, tol)))(starts, ends))
+    np.testing.assert_array_equal(got, expected)
+    # the batched form: each start against every reflex vertex
+    vis = np.asarray(jax.jit(jax.vmap(lambda p: G.segments_clear_from(p, t.reflex_xy, t, tol)))(wall))
+    R = len(g.reflex)
+    xy = np.asarray(t.reflex_xy)
+    exp = segments_inside(g.spec, np.repeat(wall, R, axis=0), np.tile(xy, (len(wall), 1))).reshape(len(wall), R)
+    np.testing.assert_array_equal(vis, exp)
+    assert (~expected).any() and expected.any()
+
+
+def test_a_chord_from_a_wall_point_through_the_pillar_is_blocked():
+    """pillar5's pentagon: from the middle of the edge v2 → v1, the vertex v3 across the pentagon is
+    hidden, while v2 and v1 (along the wall) are seen (the case the slow agreement grid found)."""
+    g, _, t = setup("pillar5")
+    tol = 1e-9 * g.spec.tol.scale
+    xy = np.asarray(t.reflex_xy)
+    wall = 0.5 * (xy[2] + xy[1])
+    seen = np.asarray(G.segments_clear_from(jnp.asarray(wall), t.reflex_xy, t, tol))
+    assert seen[1] and seen[2] and not seen[3]
+    assert not bool(G.segment_clear(jnp.asarray(wall), t.reflex_xy[3], t, tol))
+    assert not bool(G.segment_clear(t.reflex_xy[2], t.reflex_xy[0], t, tol))  # vertex to vertex across
+
+
 def _reference_runs(name, pursuer, E0, P0, z, dt):
     g, res, _ = setup(name)
     cfg = ReferenceConfig(vp=RATIO.get(name, 1.0), ve=1.0, dt=dt, steps=z.shape[1], pursuer=pursuer)
