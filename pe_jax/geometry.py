@@ -51,28 +51,29 @@ def _edge_blocks(p, q, d, ld, u, a, b, wedge, tol):
     segments against one edge.
 
     The segment leaves W by crossing the edge properly (both pairs of end points strictly apart),
-    by passing through the vertex a in a direction that leaves its wedge, or by leaving an end point
-    that lies on the boundary into the obstacle: from a (the wedge), or from the edge's interior
-    (to its right; W is on the left). Without the last test a chord from a wall point through an
-    obstacle, which crosses no edge properly, would count as clear."""
+    by passing through the vertex a in a direction that leaves its wedge, or by leaving p, when p
+    lies on the boundary, into the obstacle: out of a's wedge when p is a, or to the right of the
+    edge (W is on the left) when p is inside it. Without the last test a chord from a wall point
+    through an obstacle, which crosses no edge properly, would count as clear. The end q needs no
+    such test: a segment that reaches q from inside an obstacle entered it earlier, at p or by one
+    of the other tests."""
     e = b - a
     le = jnp.sqrt((e * e).sum(-1))
     s1, s2 = cross(d, a - p) / ld, cross(d, b - p) / ld  # signed distances of the edge ends from line pq
     s3, s4 = cross(e, p - a) / le, cross(e, q - a) / le  # of p and q from the edge's line
     apart = lambda x, y: ((x > tol) & (y < -tol)) | ((x < -tol) & (y > tol))  # noqa: E731
     proper = apart(s1, s2) & apart(s3, s4)
-    # the vertex a strictly inside the segment, or at one of its ends
+    # the vertex a strictly inside the segment
     along = ((a - p) * d).sum(-1) / (ld * ld)
     on_seg = (jnp.abs(s1) <= tol) & (along * ld > tol) & ((1 - along) * ld > tol)
     ang_tol = tol / jnp.maximum(le, tol)
-    out_u, out_back = ~_in_wedge(u, wedge, ang_tol), ~_in_wedge(-u, wedge, ang_tol)
-    near = lambda x: ((x - a) ** 2).sum(-1) <= tol * tol  # noqa: E731
-    at_vertex = (near(p) & out_u) | (near(q) & out_back)
-    # an end point in the edge's interior, and the segment leaving it to the right of the edge
-    inside_edge = lambda x, s: (jnp.abs(s) <= tol) & (((x - a) * e).sum(-1) > tol * le) & (((b - x) * e).sum(-1) > tol * le)  # noqa: E731
-    turn = cross(e, u) / le
-    at_edge = (inside_edge(p, s3) & (turn < -ang_tol)) | (inside_edge(q, s4) & (turn > ang_tol))
-    return proper | (on_seg & (out_u | out_back)) | at_vertex | at_edge
+    out_u = ~_in_wedge(u, wedge, ang_tol)
+    passes_out = on_seg & (out_u | ~_in_wedge(-u, wedge, ang_tol))
+    # p on the boundary: at a, or in the edge's interior with the segment leaving to its right
+    at_a = ((p - a) ** 2).sum(-1) <= tol * tol
+    in_edge = (jnp.abs(s3) <= tol) & (((p - a) * e).sum(-1) > tol * le) & (((b - p) * e).sum(-1) > tol * le)
+    leaves_p = (at_a & out_u) | (in_edge & (cross(e, u) < -ang_tol * le))
+    return proper | passes_out | leaves_p
 
 
 def segment_clear_among(p, q, edges, edge_wedge, valid, tol):
