@@ -1,8 +1,10 @@
 """High-level simulation: start states, one batched run, per-trajectory tables and a summary.
 
 Host-side glue around :mod:`pe_jax.kernel`: it builds or loads MapTensors, draws start states with
-precompute's exact geometry, runs the jitted batch in chunks (so memory stays flat), and turns the
-results into NumPy columns and a JSON-ready summary.
+precompute's exact geometry (in blocks of :data:`START_BLOCK`, so a trajectory's start depends on the
+seed and its index only), runs the jitted batch in chunks (so memory stays flat; with several devices
+each batch is sharded over them), and turns the results into NumPy columns and a JSON-ready summary.
+Any part [lo, hi) of a run can be simulated alone (:func:`run`): the sweep executors split runs so.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import hashlib
 import json
 import math
 import os
+import socket
 from collections.abc import Callable
 from pathlib import Path
 from dataclasses import dataclass
@@ -101,20 +104,33 @@ def cache_dir() -> Path:
     return Path(os.environ.get("PE_JAX_CACHE") or Path.home() / ".cache" / "pe-jax")
 
 
+def _cache_entry(geom: MapGeometry, vp, ve, method, paths, spacing, field) -> tuple[dict, Path]:
+    from precompute.tensors import FORMAT_VERSION
+
+    key = {"map_sha256": geom.spec.sha256, "vp": float(vp), "ve": float(ve), "method": method,
+           "paths": paths if method == "thesis" else None, "spacing_arg": spacing, "field": field,
+           "x64": bool(jax.config.jax_enable_x64), "pe_jax_version": pe_jax.__version__}
+    digest = hashlib.sha256(json.dumps([key, FORMAT_VERSION], sort_keys=True).encode()).hexdigest()[:20]
+    return key, cache_dir() / f"{geom.spec.name}-{digest}.npz"
+
+
+def tensors_cache_path(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoint", paths: str = "tree",
+                       spacing: float | None = None, field: bool = True) -> Path:
+    """The file :func:`cached_tensors` keeps these tensors in. Its name is the map's name and a hash of
+    the map's SHA-256 with every build parameter: the artifact's address, the same on every machine
+    with the same pe-jax version."""
+    return _cache_entry(geom, vp, ve, method, paths, spacing, field)[1]
+
+
 def cached_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoint", paths: str = "tree",
                    spacing: float | None = None, field: bool = True,
                    on_stage: Callable[[str], None] | None = None) -> tuple[MapTensors, dict]:
     """:func:`map_tensors` (with the distance field if ``field``) through an on-disk cache keyed by
     the map's SHA-256 and every parameter, so a sweep or a second run does not rebuild them. A
     corrupt or stale cache file is rebuilt (and overwritten: it is the cache's, not the user's)."""
-    from precompute.tensors import FORMAT_VERSION, ArtifactError, load_tensors, save_tensors
+    from precompute.tensors import ArtifactError, load_tensors, save_tensors
 
-    x64 = bool(jax.config.jax_enable_x64)
-    key = {"map_sha256": geom.spec.sha256, "vp": float(vp), "ve": float(ve), "method": method,
-           "paths": paths if method == "thesis" else None, "spacing_arg": spacing, "field": field, "x64": x64,
-           "pe_jax_version": pe_jax.__version__}
-    digest = hashlib.sha256(json.dumps([key, FORMAT_VERSION], sort_keys=True).encode()).hexdigest()[:20]
-    path = cache_dir() / f"{geom.spec.name}-{digest}.npz"
+    key, path = _cache_entry(geom, vp, ve, method, paths, spacing, field)
     if path.exists():
         try:
             t, meta = load_tensors(path, {k: key[k] for k in ("map_sha256", "vp", "ve")})
@@ -131,7 +147,7 @@ def cached_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixed
         t = with_field(geom, t)
     meta = {**meta, **key}
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    tmp = path.with_suffix(f".{socket.gethostname()}.{os.getpid()}.tmp")  # hosts may share the cache
     save_tensors(tmp, t, meta)
     os.replace(tmp, path)  # atomic: concurrent runs never see half a file
     return t, meta
@@ -175,21 +191,63 @@ def random_starts(geom: MapGeometry, n: int, rng: np.random.Generator) -> tuple[
     raise PeJaxError(f"could not draw {n} start states with surveillance holding in '{geom.spec.name}'")
 
 
-def start_states(geom: MapGeometry, spec: RunSpec, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """The (E, P) start of every trajectory: the scenario's, or drawn as ``spec.starts`` says."""
+#: Start states and initial headings are drawn in blocks of this many trajectories, block b from its
+#: own generator (:func:`block_rng`), always in full: a trajectory's start depends on the seed and its
+#: index alone, not on n nor on how a run is split into chunks, tasks or devices.
+START_BLOCK = 512
+
+
+def block_rng(seed: int, block: int) -> np.random.Generator:
+    """The generator of start block ``block``: SeedSequence(seed)'s child number ``block`` (as
+    ``SeedSequence(seed).spawn`` would make it, without making the ones before)."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(int(block),)))
+
+
+def _span(spec: RunSpec, lo: int, hi: int | None) -> tuple[int, int]:
+    hi = spec.n if hi is None else int(hi)
+    lo = int(lo)
+    if not 0 <= lo < hi <= spec.n:
+        raise PeJaxError(f"trajectories [{lo}, {hi}) are not a non-empty part of the run's 0..{spec.n - 1}")
+    return lo, hi
+
+
+def run_starts(geom: MapGeometry, spec: RunSpec, lo: int = 0, hi: int | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(E, P, heading) at t = 0 of trajectories [lo, hi) of the run, as :func:`run` draws them: the
+    scenario's or fixed start, or drawn as ``spec.starts`` says, block by block (:data:`START_BLOCK`).
+    → (m, 2), (m, 2), (m,) with m = hi − lo."""
+    lo, hi = _span(spec, lo, hi)
+    fixed = None
     if spec.start is not None:
         E, P = (np.asarray(x, dtype=np.float64) for x in spec.start)
         geom.spec.require_inside(E, "the evader's start")
         geom.spec.require_inside(P, "the pursuer's start")
-        return np.tile(E, (spec.n, 1)), np.tile(P, (spec.n, 1))
-    if spec.scenario is not None:
+        fixed = (E, P)
+    elif spec.scenario is not None:
         sc = geom.spec.scenario(spec.scenario)
-        return np.tile(sc.evader, (spec.n, 1)), np.tile(sc.pursuer, (spec.n, 1))
-    if spec.starts == "eq31":
-        from precompute.starts import eq31_starts
+        fixed = (np.asarray(sc.evader, dtype=np.float64), np.asarray(sc.pursuer, dtype=np.float64))
+    Es, Ps, hs = [], [], []
+    for b in range(lo // START_BLOCK, -(-hi // START_BLOCK)):
+        rng = block_rng(spec.seed, b)
+        if fixed is not None:
+            E, P = np.tile(fixed[0], (START_BLOCK, 1)), np.tile(fixed[1], (START_BLOCK, 1))
+        elif spec.starts == "eq31":
+            from precompute.starts import eq31_starts
 
-        return eq31_starts(geom, spec.n, spec.vp, spec.ve, rng)
-    return random_starts(geom, spec.n, rng)
+            E, P = eq31_starts(geom, START_BLOCK, spec.vp, spec.ve, rng)
+        else:
+            E, P = random_starts(geom, START_BLOCK, rng)
+        h = rng.uniform(0, 2 * np.pi, size=START_BLOCK)
+        a, z = max(lo - b * START_BLOCK, 0), min(hi - b * START_BLOCK, START_BLOCK)
+        Es.append(E[a:z])
+        Ps.append(P[a:z])
+        hs.append(h[a:z])
+    return np.concatenate(Es), np.concatenate(Ps), np.concatenate(hs)
+
+
+def start_states(geom: MapGeometry, spec: RunSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The (E, P) start of every trajectory of the run (:func:`run_starts`). → (n, 2), (n, 2)"""
+    return run_starts(geom, spec)[:2]
 
 
 def kernel_setup(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, on_field_progress=None):
@@ -211,41 +269,74 @@ def kernel_setup(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, on_field
 TRACE_COLUMNS = ("E_x", "E_y", "P_x", "P_y", "threat", "t_e", "t_pe")
 
 
+def batch_shardings(devices=None):
+    """(batch, replicated) NamedShardings over a 1-D mesh ('traj',) of ``devices`` (default
+    ``jax.devices()``), or None with fewer than two devices."""
+    devices = list(jax.devices() if devices is None else devices)
+    if len(devices) < 2:
+        return None
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.asarray(devices), ("traj",))
+    return NamedSharding(mesh, PartitionSpec("traj")), NamedSharding(mesh, PartitionSpec())
+
+
 def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096,
-        on_progress: Callable[[int, int], None] | None = None, traces: dict | None = None) -> dict[str, np.ndarray]:
-    """Simulate ``spec.n`` trajectories; returns the per-trajectory columns of RESULT_COLUMNS. With
-    ``spec.trace_stride`` the dict ``traces`` (if given) receives (n, steps // stride) arrays of
-    TRACE_COLUMNS."""
+        on_progress: Callable[[int, int], None] | None = None, traces: dict | None = None, *,
+        lo: int = 0, hi: int | None = None, pad_to: int | None = None, devices=None) -> dict[str, np.ndarray]:
+    """Simulate trajectories [lo, hi) (default: all ``spec.n``) in batches of ``chunk``; returns the
+    per-trajectory columns of RESULT_COLUMNS (hi − lo rows). With ``spec.trace_stride`` the dict
+    ``traces`` (if given) receives (hi − lo, steps // stride) arrays of TRACE_COLUMNS.
+
+    A trajectory's start (:func:`run_starts`) and key (``fold_in(key(seed), index)``) depend on its
+    index alone, so any split of [0, n) into parts gives, concatenated, the rows of the whole run.
+    ``pad_to``: a batch shorter than this is padded to it (copies of its last trajectory, dropped
+    afterwards), so every batch of a split run has one shape and compiles once. With several devices
+    (``devices``, default ``jax.devices()``) each batch is sharded over them along the trajectory axis
+    (a 1-D mesh; padded to a multiple of the device count); one device or many, the numbers are the same.
+    ``on_progress(done, total)`` counts trajectories of [lo, hi)."""
     spec.validate()
-    rng = np.random.default_rng(spec.seed)
-    E0, P0 = start_states(geom, spec, rng)
-    heading0 = rng.uniform(0, 2 * np.pi, size=spec.n)
+    lo, hi = _span(spec, lo, hi)
+    if chunk < 1:
+        raise PeJaxError(f"chunk must be at least 1, got {chunk}")
+    E0, P0, heading0 = run_starts(geom, spec, lo, hi)
     t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
+    shard = batch_shardings(devices)
+    ndev = 1
+    if shard is not None:
+        ndev = len(shard[0].mesh.devices.flat)
+        t, prm = jax.device_put((t, prm), shard[1])
     base = jax.random.key(spec.seed)
     out: dict[str, list] = {c: [] for c in RESULT_COLUMNS}
     tr: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
-    for start in range(0, spec.n, chunk):
-        idx = np.arange(start, min(start + chunk, spec.n))
+    for start in range(lo, hi, chunk):
+        idx = np.arange(start, min(start + chunk, hi))  # trajectory indices
+        m = len(idx)
+        size = -(-max(m, pad_to or 0) // ndev) * ndev
+        j = np.concatenate([idx - lo, np.full(size - m, idx[-1] - lo)])  # rows of E0, P0, heading0
         # per-trajectory keys from the trajectory index: chunking does not change the numbers
-        keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(idx)
-        s0 = K.initial_state(E0[idx].astype(dtype), P0[idx].astype(dtype), heading0[idx].astype(dtype))
+        keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(j + lo)
+        s0 = K.initial_state(E0[j].astype(dtype), P0[j].astype(dtype), heading0[j].astype(dtype))
+        if shard is not None:
+            s0, keys = jax.device_put((s0, keys), shard[0])
         final, trace = K.simulate_batch(cfg, prm, t, s0, keys)
-        final = jax.device_get(final)
+        final = jax.tree_util.tree_map(lambda x: np.asarray(x)[:m], jax.device_get(final))
         if trace is not None:
-            trace = jax.device_get(trace)
+            trace = jax.tree_util.tree_map(lambda x: np.asarray(x)[:m], jax.device_get(trace))
             for c, arr in zip(TRACE_COLUMNS, (trace.E[..., 0], trace.E[..., 1], trace.P[..., 0], trace.P[..., 1],
                                                trace.threat, trace.t_e, trace.t_pe)):
-                tr[c].append(np.asarray(arr))
+                tr[c].append(arr)
         for c in ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps", "min_slack"):
-            out[c].append(np.asarray(getattr(final, c)))
+            out[c].append(getattr(final, c))
         out["E_x"].append(final.E[:, 0])
         out["E_y"].append(final.E[:, 1])
         out["P_x"].append(final.P[:, 0])
         out["P_y"].append(final.P[:, 1])
-        for c, arr in (("E0_x", E0[idx, 0]), ("E0_y", E0[idx, 1]), ("P0_x", P0[idx, 0]), ("P0_y", P0[idx, 1])):
+        r = idx - lo
+        for c, arr in (("E0_x", E0[r, 0]), ("E0_y", E0[r, 1]), ("P0_x", P0[r, 0]), ("P0_y", P0[r, 1])):
             out[c].append(arr)
         if on_progress is not None:
-            on_progress(int(idx[-1]) + 1, spec.n)
+            on_progress(int(idx[-1]) + 1 - lo, hi - lo)
     if traces is not None and spec.trace_stride:
         traces.update({c: np.concatenate(v) for c, v in tr.items()})
     return {c: np.concatenate(v) for c, v in out.items()}

@@ -2,8 +2,8 @@
 
 For every ratio r of the sweep the pursuer speed is vp = r·ve; the map tensors for (vp, ve) come from
 :func:`pe_jax.simulate.cached_tensors` (one build per ratio, shared by every policy pair), then every
-(evader, pursuer) pair is simulated with :func:`pe_jax.simulate.run` and summarised with
-:func:`pe_jax.simulate.summarise`. Every point uses the same seed, so a point's numbers never depend on
+(evader, pursuer) pair is simulated with :func:`pe_jax.simulate.run` (whole, or chunk by chunk) and
+summarised with :func:`pe_jax.simulate.summarise`. Every point uses the same seed, so a point's numbers never depend on
 which other points are in the sweep (with random starts the start states are the same at every ratio:
 common random numbers, which also makes neighbouring ratios directly comparable).
 
@@ -17,6 +17,11 @@ What a sweep writes in its directory DIR:
   resumes where it stopped;
 - ``escape_probability.png`` and ``survival.png`` (see :func:`plot_escape_probability`,
   :func:`plot_survival`).
+
+Where it runs (:mod:`sims.executors`): in this process (``executor="local"``, the default) or as
+tasks of (ratio, pair, trajectory chunk) on a Dask cluster (``executor="dask"``); the tables are the
+same bit for bit, and the executor is recorded in the manifest's invocations, not in the parameters,
+so a sweep started on one resumes on the other.
 
 Resuming: a rerun with the same parameters skips the finished points (their rows are read back from the
 manifest, bit for bit). Adding ratios or pairs keeps the finished points; any other change refuses to
@@ -331,7 +336,8 @@ def _open_manifest(out: Path, params: dict, force: bool) -> dict:
 def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float = 0.05, ve: float | None = None,
               seed: int = 0, scenario: str | None = None, starts: str = "random", geodesic: str = "field",
               n_headings: int = 32, evader_headings: int = 16, turn_sigma: float = 0.3, waypoints=(),
-              force: bool = False, progress: bool = True, plots: bool = True) -> list[dict]:
+              force: bool = False, progress: bool = True, plots: bool = True, executor="local",
+              scheduler: str | None = None, workers: int | None = None, chunk: int | None = None) -> list[dict]:
     """Sweep Vp/Ve over ``ratios`` for every (evader, pursuer) in ``pairs``; write DIR as the module
     docstring says and return the summary rows (ratio-major, pairs in the given order).
 
@@ -339,13 +345,18 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
     of numbers or a ``--ratios`` string. ``ve``: the evader speed (None: the scenario's, else 1);
     vp = ratio·ve. ``scenario``: start every trajectory at that scenario's positions; otherwise
     ``starts`` is "random" (surveillance holds at t = 0) or "eq31" (and eq. 3.1: no immediate escape).
-    Raises PeJaxError on bad input and on a directory holding a sweep with other parameters (unless
-    ``force``, which starts that sweep over)."""
+    ``executor``: "local" (this process), "dask" (a Dask cluster: the one at ``scheduler``, else a
+    LocalCluster of ``workers`` processes started and closed here) or an executor object
+    (:mod:`sims.executors`). ``chunk``: trajectories per task and per kernel batch (default
+    :data:`sims.executors.DEFAULT_CHUNK`); neither changes the numbers, so a sweep may be resumed on
+    another executor. Raises PeJaxError on bad input and on a directory holding a sweep with other
+    parameters (unless ``force``, which starts that sweep over)."""
     import jax
 
     import pe_jax
     from pe_jax import simulate as S
     from pe_jax.kernel_names import GEODESIC_MODES
+    from sims import executors as X
 
     t_begin = time.perf_counter()
     ratios = parse_ratios(ratios) if isinstance(ratios, str) else normalise_ratios(ratios)
@@ -359,6 +370,11 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
     n, steps, seed = int(n), int(steps), int(seed)
     waypoints = tuple((float(x), float(y)) for x, y in waypoints)
     out = Path(out_dir)
+    chunk = X.DEFAULT_CHUNK if chunk is None else chunk
+    if int(chunk) != chunk or chunk < 1:
+        raise PeJaxError(f"--chunk must be a whole number of at least 1, got {chunk}")
+    chunk = int(chunk)
+    ex = X.make_executor(executor, scheduler, workers)
 
     display = _Display(progress, len(ratios) * len(pairs))
     with display:
@@ -371,69 +387,76 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
         if not (ve > 0 and math.isfinite(ve)):
             raise PeJaxError(f"--ve must be a positive number, got {ve}")
 
-        def spec_for(r: float, evader: str, pursuer: str) -> S.RunSpec:
-            return S.RunSpec(vp=r * ve, ve=ve, dt=float(dt), steps=steps, n=n, seed=seed, evader=evader,
-                             pursuer=pursuer, n_headings=int(n_headings), turn_sigma=float(turn_sigma),
-                             scenario=scenario, starts="random" if scenario is not None else starts,
-                             geodesic=geodesic, evader_headings=int(evader_headings), waypoints=waypoints)
+        job = X.SweepJob(
+            map_ref=X.map_reference(map_ref, geom) if ex.kind == "dask" else geom.spec.source,
+            map_name=geom.spec.name, map_sha256=geom.spec.sha256, n=n, steps=steps, dt=float(dt), seed=seed, ve=ve,
+            scenario=scenario, starts="random" if scenario is not None else starts, geodesic=geodesic,
+            n_headings=int(n_headings), evader_headings=int(evader_headings), turn_sigma=float(turn_sigma),
+            waypoints=waypoints, chunk=chunk, x64=bool(jax.config.jax_enable_x64), pe_jax_version=pe_jax.__version__,
+            jax_version=jax.__version__, source=X.source_fingerprint())
 
-        for e, p in pairs:  # every argument checked before anything is written or built
-            spec_for(ratios[0], e, p).validate()
+        for e, p in pairs:  # every argument checked before anything is written, built or started
+            job.spec(ratios[0], e, p).validate()
         for w in waypoints:
             geom.spec.require_inside(np.asarray(w), "waypoint")
 
-        params = {
-            "map": geom.spec.name, "map_sha256": geom.spec.sha256, "n": n, "steps": steps, "dt": float(dt),
-            "seed": seed, "ve": ve, "scenario": scenario, "starts": None if scenario is not None else starts,
-            "geodesic": geodesic, "n_headings": int(n_headings), "evader_headings": int(evader_headings),
-            "turn_sigma": float(turn_sigma), "waypoints": [list(w) for w in waypoints], "method": "fixedpoint",
-            "x64": bool(jax.config.jax_enable_x64), "backend": jax.default_backend(),
-            "pe_jax_version": pe_jax.__version__, "jax_version": jax.__version__,
-        }
-        manifest = _open_manifest(out, params, force)
-        out.mkdir(parents=True, exist_ok=True)
-        manifest["ratios"] = [ratio_key(r) for r in ratios]
-        manifest["pairs"] = [list(pr) for pr in pairs]
-        mpath = out / "manifest.json"
+        if ex.kind != "local":
+            display.status(f"starting the {ex.kind} executor")
+        with ex:
+            env = ex.environment()  # where the tasks run: its backend goes into the parameters
+            mine = {"pe_jax_version": job.pe_jax_version, "jax_version": job.jax_version, "x64": job.x64,
+                    "source": job.source}
+            bad = [f"{k} {env[k]!r} (here: {v!r})" for k, v in mine.items() if env[k] != v]
+            if bad:
+                raise PeJaxError(f"the {ex.kind} executor's workers have {', '.join(bad)}; they need the same "
+                                 "pe-jax source (source: a hash of pe_jax/ and precompute/, read when a process "
+                                 "first needs it) and version, JAX version and JAX_ENABLE_X64 as this process "
+                                 "(docs/cluster.md)")
+            params = {
+                "map": geom.spec.name, "map_sha256": geom.spec.sha256, "n": n, "steps": steps, "dt": float(dt),
+                "seed": seed, "ve": ve, "scenario": scenario, "starts": None if scenario is not None else starts,
+                "geodesic": geodesic, "n_headings": int(n_headings), "evader_headings": int(evader_headings),
+                "turn_sigma": float(turn_sigma), "waypoints": [list(w) for w in waypoints], "method": "fixedpoint",
+                "x64": job.x64, "backend": env["backend"], "pe_jax_version": pe_jax.__version__,
+                "jax_version": jax.__version__,
+            }
+            manifest = _open_manifest(out, params, force)
+            out.mkdir(parents=True, exist_ok=True)
+            manifest["ratios"] = [ratio_key(r) for r in ratios]
+            manifest["pairs"] = [list(pr) for pr in pairs]
+            mpath = out / "manifest.json"
 
-        if manifest.get("critical_ratio") is None:
-            display.status("critical ratio (environment only)")
-            from precompute.omega import DIR_NAMES, critical_ratio
+            if manifest.get("critical_ratio") is None:
+                display.status("critical ratio (environment only)")
+                from precompute.omega import DIR_NAMES, critical_ratio
 
-            t0 = time.perf_counter()
-            c = critical_ratio(geom)
-            manifest["critical_ratio"] = {
-                "ratio": c.ratio, "below": c.below, "resolution": c.resolution, "evaluations": c.evaluations,
-                "collapsing_below": [[int(v), DIR_NAMES[d]] for v, d in c.collapsing],
-                "seconds": time.perf_counter() - t0}
-
-        def finished(key: str) -> bool:
-            pt = manifest["points"].get(key)
-            return pt is not None and (out / pt["table"]).exists()
-
-        todo = [(r, e, p) for r in ratios for e, p in pairs if not finished(point_key(r, e, p))]
-        skipped = len(ratios) * len(pairs) - len(todo)
-        display.start(skipped)
-        computed_results: dict[str, dict] = {}
-        t_points = time.perf_counter()
-        for r in ratios:
-            mine = [(e, p) for rr, e, p in todo if rr == r]
-            if not mine:
-                continue
-            display.status(f"Vp/Ve = {ratio_key(r)}: Ω-borders and tensors", advance=0)
-            t0 = time.perf_counter()
-            tensors, meta = S.cached_tensors(geom, r * ve, ve, field=geodesic == "field",
-                                             on_stage=lambda s, r=r: display.status(f"Vp/Ve = {ratio_key(r)}: {s}"))
-            manifest["tensors"][ratio_key(r)] = {"seconds": time.perf_counter() - t0,
-                                                 "empty_borders": int(meta.get("empty_borders", 0)),
-                                                 "spacing": meta.get("spacing")}
-            for e, p in mine:
-                display.status(f"Vp/Ve = {ratio_key(r)}: {e} vs {p}")
-                spec = spec_for(r, e, p)
                 t0 = time.perf_counter()
-                results = S.run(geom, tensors, spec)
+                c = critical_ratio(geom)
+                manifest["critical_ratio"] = {
+                    "ratio": c.ratio, "below": c.below, "resolution": c.resolution, "evaluations": c.evaluations,
+                    "collapsing_below": [[int(v), DIR_NAMES[d]] for v, d in c.collapsing],
+                    "seconds": time.perf_counter() - t0}
+
+            def finished(key: str) -> bool:
+                pt = manifest["points"].get(key)
+                return pt is not None and (out / pt["table"]).exists()
+
+            todo = [(r, e, p) for r in ratios for e, p in pairs if not finished(point_key(r, e, p))]
+            skipped = len(ratios) * len(pairs) - len(todo)
+            display.start(skipped)
+            computed_results: dict[str, dict] = {}
+            t_points = time.perf_counter()
+            for ev in ex.execute(geom, job, todo, status=display.status, on_chunk=display.chunks):
+                r = ev.ratio
+                if isinstance(ev, X.TensorsReady):
+                    manifest["tensors"][ratio_key(r)] = {"seconds": ev.seconds, "empty_borders": ev.empty_borders,
+                                                         "spacing": ev.spacing}
+                    continue
+                e, p, results = ev.evader, ev.pursuer, ev.results
+                spec = job.spec(r, e, p)
+                t0 = time.perf_counter()
                 summary = S.summarise(results, spec)
-                wall = time.perf_counter() - t0
+                wall = ev.seconds + time.perf_counter() - t0
                 row = _row(geom, r, ve, e, p, results, spec, summary)
                 key = point_key(r, e, p)
                 rel = table_path(r, e, p)
@@ -444,7 +467,8 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
                     "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"), "row": row}
                 _write_json(mpath, manifest)  # after every point: an interrupted sweep resumes here
                 display.advance()
-        points_s = time.perf_counter() - t_points
+            points_s = time.perf_counter() - t_points
+            executor_info = {**ex.describe(), "chunk": chunk}
 
         rows = [manifest["points"][point_key(r, e, p)]["row"] for r in ratios for e, p in pairs]
         write_summary_csv(out / "summary.csv", rows)
@@ -463,7 +487,8 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
             plot_survival(curves, out / "survival.png", map_name=geom.spec.name, n=n, horizon=steps * float(dt))
         manifest["invocations"].append({
             "at": datetime.now(timezone.utc).isoformat(timespec="seconds"), "computed": len(todo),
-            "skipped": skipped, "points_s": points_s, "plots_s": time.perf_counter() - t_plot,
+            "skipped": skipped, "executor": executor_info, "points_s": points_s,
+            "plots_s": time.perf_counter() - t_plot,
             "wall_s": time.perf_counter() - t_begin})
         manifest["wall_s_last"] = time.perf_counter() - t_begin
         _write_json(mpath, manifest)
@@ -495,9 +520,9 @@ class _Display:
 
             self.progress = Progress(TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
                                      TextColumn("points"), TimeElapsedColumn(), TextColumn("eta"),
-                                     TimeRemainingColumn(), TextColumn("{task.description}"),
-                                     console=console, transient=True)
-            self.task = self.progress.add_task("", total=total, start=False)
+                                     TimeRemainingColumn(), TextColumn("{task.fields[chunks]}"),
+                                     TextColumn("{task.description}"), console=console, transient=True)
+            self.task = self.progress.add_task("", total=total, start=False, chunks="")
 
     def __enter__(self):
         if self.progress:
@@ -520,6 +545,11 @@ class _Display:
     def advance(self) -> None:
         if self.progress:
             self.progress.advance(self.task)
+
+    def chunks(self, done: int, total: int) -> None:
+        """Chunks of this invocation's points done (from the executor: Dask futures as they complete)."""
+        if self.progress:
+            self.progress.update(self.task, chunks=f"chunks {done}/{total}")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -683,6 +713,18 @@ def add_parser(sub, map_help: str):
     p.add_argument("-o", "--output", required=True, metavar="DIR")
     p.add_argument("--force", action="store_true",
                    help="if DIR holds a sweep with other parameters, delete its outputs and start over")
+    ex = p.add_argument_group("where it runs (the numbers are the same on every executor, docs/cluster.md)")
+    ex.add_argument("--executor", choices=["local", "dask"], default="local",
+                    help="local: in this process (default); dask: tasks of (ratio, pair, trajectory chunk) on a "
+                         "Dask cluster")
+    where = ex.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="with --executor dask: the scheduler of a running cluster, e.g. tcp://host:8786")
+    where.add_argument("--workers", type=int, default=None, metavar="N",
+                       help="with --executor dask and no --scheduler: start a local cluster of N worker processes "
+                            "(default: one per CPU core)")
+    ex.add_argument("--chunk", type=int, default=None, metavar="C",
+                    help="trajectories per task and kernel batch (default 4096)")
     p.set_defaults(func=cmd_sweep)
     return p
 
@@ -699,7 +741,8 @@ def cmd_sweep(args) -> int:
                      seed=args.seed, scenario=args.scenario, starts=args.starts or "random",
                      geodesic=args.geodesic, n_headings=args.headings, evader_headings=args.evader_headings,
                      turn_sigma=args.turn_sigma, waypoints=parse_waypoints(args.waypoints), force=args.force,
-                     progress=True)
+                     progress=True, executor=args.executor, scheduler=args.scheduler, workers=args.workers,
+                     chunk=args.chunk)
     wall = time.perf_counter() - t0
     out = Path(args.output)
     manifest = json.loads((out / "manifest.json").read_text())
@@ -715,7 +758,10 @@ def cmd_sweep(args) -> int:
                     f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}]", med, f"{r['s_empty_rate']:.3g}")
     console.print(tab)
     cr = manifest["critical_ratio"]["ratio"]
-    console.print(f"{rows[0]['map']}: {len(rows)} points ({last['computed']} computed, {last['skipped']} reused) "
+    on = last["executor"]
+    where = "" if on["kind"] == "local" else f" on {on['workers']} Dask workers"
+    console.print(f"{rows[0]['map']}: {len(rows)} points ({last['computed']} computed{where}, "
+                  f"{last['skipped']} reused) "
                   f"in {wall:.1f} s; critical Vp/Ve (environment only) {cr if cr is not None else 'none'}; "
                   f"wrote {out / 'summary.csv'}, {out / 'runs'}/, {out / 'manifest.json'}, "
                   f"{out / 'escape_probability.png'}, {out / 'survival.png'}")

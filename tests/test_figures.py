@@ -32,7 +32,7 @@ def zz():
     tensors, _ = map_tensors(geom, spec.vp, spec.ve)
     results, E_path, P_path, traces = run_one(geom, tensors, spec)
     t, cfg, prm, _ = kernel_setup(geom, tensors, spec)
-    E0, P0 = start_states(geom, spec, np.random.default_rng(spec.seed))
+    E0, P0 = start_states(geom, spec)
     E_all, P_all = paths_from_traces(traces, E0, P0)
     return dict(geom=geom, spec=spec, tensors=tensors, results=results, E=E_path, P=P_path, traces=traces,
                 t=t, cfg=cfg, prm=prm, E_all=E_all, P_all=P_all)
