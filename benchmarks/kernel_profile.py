@@ -1,7 +1,9 @@
 """Where one adversary-vs-S-set step spends its time: each piece of the kernel step, jitted and
 vmapped over a batch on its own, in µs per trajectory (median of 3 after compilation).
 
-    .venv/bin/python benchmarks/kernel_profile.py [MAP] [--n 4096]
+    .venv/bin/python benchmarks/kernel_profile.py [MAP] [--n 4096] [--fusions K] [--sub-batches M ...]
+
+Prefix ``taskset -c 0`` to measure one core (XLA's CPU backend otherwise uses all of them).
 
 The pieces overlap (the step contains the others); compare them with the whole step in the same run.
 Then XLA's cost analysis of the compiled step (flops and bytes per trajectory, and the rate the
@@ -32,11 +34,27 @@ from precompute.build import build_geometry
 from sims.maps import resolve_map
 
 
+def _in_sub_batches(step, m: int):
+    """vmap of ``step`` over sub-batches of m trajectories, one after the other (lax.map)."""
+
+    def run(s):
+        n = s.E.shape[0]
+        if n % m:
+            raise SystemExit(f"--sub-batches {m} must divide --n {n}")
+        parts = jax.tree_util.tree_map(lambda x: x.reshape(n // m, m, *x.shape[1:]), s)
+        out = jax.lax.map(jax.vmap(step), parts)
+        return jax.tree_util.tree_map(lambda x: x.reshape(n, *x.shape[2:]), out)
+
+    return run
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("map", nargs="?", default="office58")
     ap.add_argument("--n", type=int, default=4096)
     ap.add_argument("--fusions", type=int, default=0, metavar="K", help="list the K slowest fusions of the step")
+    ap.add_argument("--sub-batches", type=int, nargs="*", default=[], metavar="M",
+                    help="also time the whole step run as lax.map over sub-batches of M trajectories (cache fit)")
     args = ap.parse_args()
     geom = build_geometry(resolve_map(args.map))
     tensors, _ = cached_tensors(geom, 1.1, 1.0)
@@ -56,6 +74,8 @@ def main() -> None:
 
     pieces = {
         "whole step": (jax.vmap(lambda s: K.step(cfg, prm, t, s, 0.0, 0.0, 1)), (s0,)),
+        **{f"whole step, lax.map over {m}s": (_in_sub_batches(lambda s: K.step(cfg, prm, t, s, 0.0, 0.0, 1), m), (s0,))
+           for m in args.sub_batches},
         "adversary move": (jax.vmap(lambda s, c: K.adversary_step(cfg, prm, t, s, c)), (s0, ctx)),
         f"judge {O} options": (jax.vmap(lambda s, c: K.judge_many(cfg, prm, t, c, options(s))), (s0, ctx)),
         "dashes (with the visibility sweep)": (jax.vmap(dashes), (s0, ctx)),
