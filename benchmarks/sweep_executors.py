@@ -70,22 +70,6 @@ def noop_task_seconds(workers: int, rows: int, tasks: int = 64) -> float:
         return (time.perf_counter() - t0) / tasks
 
 
-def same_tables(a: Path, b: Path) -> bool:
-    import pyarrow.parquet as pq
-
-    from sims.sweep import table_path
-
-    if (a / "summary.csv").read_text() != (b / "summary.csv").read_text():
-        return False
-    for r in RATIOS:
-        ta, tb = (pq.read_table(d / table_path(r, *PAIR)) for d in (a, b))
-        if ta.column_names != tb.column_names:
-            return False
-        if not all(np.array_equal(ta.column(c).to_numpy(), tb.column(c).to_numpy()) for c in ta.column_names):
-            return False
-    return True
-
-
 def snapshot(work: Path) -> Path:
     """Copy pe_jax/, precompute/ and sims/ into ``work`` and import them from there — this process,
     the Dask workers (spawned: they get this sys.path) and the sharded subprocess (PYTHONPATH) — so
@@ -122,7 +106,7 @@ def main() -> None:
     import pe_jax
     from pe_jax.simulate import cached_tensors
     from sims.executors import source_fingerprint
-    from sims.sweep import _load_geometry, run_sweep
+    from sims.sweep import _load_geometry, run_sweep, sweep_differences
 
     assert src is None or Path(pe_jax.__file__).resolve().is_relative_to(src.resolve()), pe_jax.__file__
 
@@ -160,7 +144,7 @@ def main() -> None:
     for k in range(args.repeats):
         for kind in kinds:
             runs[kind].append(sweep(kind, k))
-            identical &= same_tables(runs["local"][0]["out"], runs[kind][k]["out"])
+            identical &= not sweep_differences(runs["local"][0]["out"], runs[kind][k]["out"])
     assert identical, "the Dask tables differ from the local ones"
     chunk_tasks = len(RATIOS) * -(-args.n // args.chunk)
     med = {kind: {key: statistics.median(r[key] for r in rs) for key in ("wall_s", "points_s", "task_s")}

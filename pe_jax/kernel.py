@@ -299,7 +299,7 @@ def s_set_choice(region_ok, min_slack, tol):
     in_s = region_ok & (min_slack >= -tol)
     any_s = in_s.any()
     score = jnp.where(any_s, jnp.where(in_s, min_slack, -jnp.inf), min_slack)
-    k = jnp.argmax(score >= score.max() - tol)  # ties within tol: the lowest index (mirror images tie)
+    k = _lowest_within(-score, tol)  # the largest score, ties within tol: the lowest index
     return k, ~any_s, min_slack[k]
 
 

@@ -432,15 +432,19 @@ def _where() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
-def _check(job: SweepJob) -> None:
-    env = _environment()
+def version_mismatches(job: SweepJob, env: dict) -> list[str]:
+    """What an environment (:func:`_environment`'s dict, a worker's) has that the sweep does not:
+    pe-jax version and source hash, JAX version, float width. Empty when they agree."""
     want = {"pe_jax_version": job.pe_jax_version, "jax_version": job.jax_version, "x64": job.x64,
             "source": job.source or env["source"]}
-    bad = {k: (env[k], v) for k, v in want.items() if env[k] != v}
+    return [f"{k} {env[k]!r} (the sweep's: {v!r})" for k, v in want.items() if env[k] != v]
+
+
+def _check(job: SweepJob) -> None:
+    bad = version_mismatches(job, _environment())
     if bad:
-        what = ", ".join(f"{k} {a!r} (the sweep's: {b!r})" for k, (a, b) in bad.items())
-        raise PeJaxError(f"worker {_where()} has {what}; every worker needs the driver's pe-jax source and version, "
-                         "JAX version and JAX_ENABLE_X64 (docs/cluster.md)")
+        raise PeJaxError(f"worker {_where()} has {', '.join(bad)}; every worker needs the driver's pe-jax source and "
+                         "version, JAX version and JAX_ENABLE_X64 (docs/cluster.md)")
 
 
 def worker_geometry(job: SweepJob):

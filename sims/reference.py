@@ -79,6 +79,12 @@ PARALLEL = 1e-12
 BACKOFF = 1000.0
 
 
+def lowest_within(x, tol) -> int:
+    """The lowest index i with x[i] ≤ min(x) + tol: docs/step.md's ties (mirror images tie up to rounding)."""
+    x = np.asarray(x, dtype=np.float64)
+    return int(np.flatnonzero(x <= x.min() + tol)[0])
+
+
 @dataclass(frozen=True)
 class ReferenceConfig:
     vp: float
@@ -349,7 +355,7 @@ class Reference:
             # the member of S with the largest min slack, or any candidate's if S is empty; ties within
             # tol go to the lowest index (mirror-image candidates tie up to rounding)
             score = slack if s_empty else np.where(in_s, slack, -np.inf)
-            k = int(np.flatnonzero(score >= score.max() - self.tol)[0])
+            k = lowest_within(-score, self.tol)
             detail["chosen"] = k
             return cands[k], s_empty, float(slack[k]), detail
         if policy == "static":
@@ -387,10 +393,10 @@ class Reference:
             return P.copy(), 0
         # ties within tol go to the lowest index, for the threat and for the candidate (docs/step.md)
         d_threat = np.array([t[2] for t in threats])
-        v, d, _ = threats[int(np.flatnonzero(d_threat <= d_threat.min() + self.tol)[0])]
+        v, d, _ = threats[lowest_within(d_threat, self.tol)]
         ray = self.geom.prevention_ray(v, d)
         dist, _ = self.geom.geodesic.to_segments(cands, ray.start[None], ray.end[None])
-        k = int(np.flatnonzero(dist[:, 0] <= dist[:, 0].min() + self.tol)[0])
+        k = lowest_within(dist[:, 0], self.tol)
         return cands[k], k
 
     def evader_step(self, E, heading, z):
@@ -477,7 +483,7 @@ class Reference:
         if not times:
             return -1
         gap = np.array([te - tpe for _, _, te, tpe in times])
-        return int(np.flatnonzero(gap <= gap.min() + self.time_tol)[0])
+        return lowest_within(gap, self.time_tol)
 
     def most_urgent(self, E, P) -> tuple[int, float, float]:
         """(flattened index 2v + δ, t_e, t_pe) of the most urgent active threat; (−1, inf, inf) if none."""
@@ -558,7 +564,7 @@ class Reference:
         opts.extend(E[None] + m[:, None] * self._evader_headings)
         opts.extend(self.dash(E, v, d, L) for v, d, _, _ in times)
         reply = self.reply_values(np.array(opts), P)
-        o = int(np.flatnonzero(reply <= reply.min() + self.tol)[0])  # choice: ties within tol
+        o = lowest_within(reply, self.tol)
         return opts[o], state, o
 
     # ------------------------------------------------------------------------------------------

@@ -251,6 +251,27 @@ def _read_results(path: Path) -> dict:
     return {c: tab.column(c).to_numpy() for c in ("escaped", "escape_step")}
 
 
+def sweep_differences(a, b) -> list[str]:
+    """Where the results of two sweep directories differ: ``summary.csv`` (byte for byte) and every
+    per-trajectory table under ``runs/`` (the same tables, the same columns, every value equal).
+    Empty when they are identical, as two executors' sweeps of one job must be."""
+    import pyarrow.parquet as pq
+
+    a, b = Path(a), Path(b)
+    out = [] if (a / "summary.csv").read_bytes() == (b / "summary.csv").read_bytes() else ["summary.csv"]
+    tables = [sorted(p.relative_to(d) for p in (d / "runs").rglob("*.parquet")) for d in (a, b)]
+    if tables[0] != tables[1]:
+        out.append(f"tables: {sorted(map(str, set(tables[0]) ^ set(tables[1])))} in only one")
+    for rel in sorted(set(tables[0]) & set(tables[1])):
+        ta, tb = pq.read_table(a / rel), pq.read_table(b / rel)
+        if ta.column_names != tb.column_names:
+            out.append(f"{rel}: columns {ta.column_names} vs {tb.column_names}")
+            continue
+        out += [f"{rel}: {c}" for c in ta.column_names
+                if not np.array_equal(ta.column(c).to_numpy(), tb.column(c).to_numpy())]
+    return out
+
+
 def write_summary_csv(path: Path, rows: list[dict]) -> None:
     """Tidy CSV of ``rows`` with :data:`SUMMARY_COLUMNS` (None → empty cell; floats as shortest repr)."""
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
@@ -404,9 +425,7 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
             display.status(f"starting the {ex.kind} executor")
         with ex:
             env = ex.environment()  # where the tasks run: its backend goes into the parameters
-            mine = {"pe_jax_version": job.pe_jax_version, "jax_version": job.jax_version, "x64": job.x64,
-                    "source": job.source}
-            bad = [f"{k} {env[k]!r} (here: {v!r})" for k, v in mine.items() if env[k] != v]
+            bad = X.version_mismatches(job, env)
             if bad:
                 raise PeJaxError(f"the {ex.kind} executor's workers have {', '.join(bad)}; they need the same "
                                  "pe-jax source (source: a hash of pe_jax/ and precompute/, read when a process "

@@ -21,7 +21,7 @@ from distributed import WorkerPlugin
 import pe_jax.simulate as S
 from precompute.errors import PeJaxError
 from sims import executors as X
-from sims.sweep import _load_geometry, add_parser, run_sweep, table_path
+from sims.sweep import _load_geometry, add_parser, run_sweep, sweep_differences
 
 N, T = 96, 20
 PAIR = ("random_walk", "static")
@@ -34,17 +34,9 @@ def _sweep(out, **kw):
     return run_sweep("l_shape", list(kw.pop("ratios", RATIOS)), [PAIR], N, T, out, progress=False, plots=False, **kw)
 
 
-def _tables(out, ratios=RATIOS):
-    return {r: pq.read_table(out / table_path(r, *PAIR)) for r in ratios}
-
-
-def _assert_same_sweep(a, b, ratios=RATIOS):
-    ta, tb = _tables(a, ratios), _tables(b, ratios)
-    for r in ratios:
-        assert ta[r].column_names == tb[r].column_names
-        for c in ta[r].column_names:
-            assert np.array_equal(ta[r].column(c).to_numpy(), tb[r].column(c).to_numpy()), (r, c)
-    assert (a / "summary.csv").read_text() == (b / "summary.csv").read_text()
+def _assert_same_sweep(a, b):
+    assert sweep_differences(a, b) == []
+    assert sorted((a / "runs").rglob("*.parquet"))  # there were tables to compare
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +56,21 @@ def cluster():
 
 # ----------------------------------------------------------------------------------------------
 # in-process
+
+
+def test_sweep_differences_sees_one_changed_value(local, tmp_path):
+    """The comparison the identical-table tests rely on reports a single changed value."""
+    import pyarrow as pa
+
+    copy = tmp_path / "copy"
+    shutil.copytree(local[0], copy)
+    assert sweep_differences(local[0], copy) == []
+    table = sorted((copy / "runs").rglob("*.parquet"))[0]
+    tab = pq.read_table(table)
+    steps = tab.column("escape_step").to_numpy().copy()
+    steps[0] += 1
+    pq.write_table(tab.set_column(tab.column_names.index("escape_step"), "escape_step", pa.array(steps)), table)
+    assert sweep_differences(local[0], copy) == [f"{table.relative_to(copy)}: escape_step"]
 
 
 def test_run_parts_are_the_whole_run():
