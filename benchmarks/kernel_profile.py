@@ -29,7 +29,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import pe_jax.kernel as K
-from pe_jax.simulate import RunSpec, cached_tensors, kernel_setup, random_starts
+from pe_jax.simulate import cached_tensors, kernel_setup
+from pe_jax.spec import RunSpec
+from precompute.starts import random_starts
 from precompute.build import build_geometry
 from sims.maps import resolve_map
 

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from pe_jax.simulate import random_starts
+from precompute.starts import random_starts
 from precompute.build import build_geometry
 from precompute.starts import eq31_starts
 from sims.maps import resolve_map

@@ -58,7 +58,7 @@ def _noop(rows: int, i: int) -> dict:
 def noop_task_seconds(workers: int, rows: int, tasks: int = 64) -> float:
     from distributed import wait
 
-    from sims.executors import DaskExecutor
+    from sims.sweep.executors import DaskExecutor
 
     with DaskExecutor(workers=workers) as ex:
         c = ex.client
@@ -105,13 +105,13 @@ def main() -> None:
 
     import pe_jax
     from pe_jax.simulate import cached_tensors
-    from sims.executors import source_fingerprint
-    from sims.sweep import _load_geometry, run_sweep, sweep_differences
+    from sims.sweep import load_geometry, run_sweep, sweep_differences
+    from sims.sweep.executors import source_fingerprint
 
     assert src is None or Path(pe_jax.__file__).resolve().is_relative_to(src.resolve()), pe_jax.__file__
 
     load_before = os.getloadavg()
-    geom = _load_geometry(MAP)
+    geom = load_geometry(MAP)
     t0 = time.perf_counter()
     for r in RATIOS:
         cached_tensors(geom, r, 1.0)

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pe_jax import geometry as G
-from precompute.tensors import MapTensors
+from precompute.maptensors import MapTensors
 
 #: A visible corner keeps at least this weight, so a point on a cell side still uses its corners.
 MIN_WEIGHT = 1e-3
@@ -92,8 +92,7 @@ def with_field(t: MapTensors, tol: float, chunk: int = 2048, on_progress=None) -
         bits[rows[start : start + len(block)]] = np.asarray(b)[: len(block)]
         if on_progress is not None:
             on_progress(min(start + chunk, len(pts)), len(pts))
-    return dataclasses.replace(t, field_values=values.reshape(gx, gy, 5 * R),
-                               field_admissible=bits.reshape(gx, gy, R))
+    return t._replace(field_values=values.reshape(gx, gy, 5 * R), field_admissible=bits.reshape(gx, gy, R))
 
 
 # ----------------------------------------------------------------------------------------------

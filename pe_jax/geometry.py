@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from precompute.tensors import MapTensors
+from precompute.maptensors import MapTensors
 
 
 def _tiny(x):
@@ -228,8 +228,6 @@ def distance_to_segments(p, direct, segs, ok, from_reflex, t: MapTensors, tol):
     (T, S) and from_reflex (R, T) the exact d(u, set) of every reflex vertex u. The nearest point of a
     segment is an end or the foot of the perpendicular from the last bend (p or a reflex vertex).
     ``direct`` = reflex_direct(p). Sets with no valid segment give inf. → (T,)"""
-    from jax import vmap
-
     via = jnp.min(direct[:, None] + from_reflex, axis=0)  # (T,)
     a, b = segs[..., 0, :], segs[..., 1, :]
     ab = b - a

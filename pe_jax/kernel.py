@@ -16,6 +16,7 @@ T threat slots, O adversary options.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 
@@ -25,9 +26,10 @@ import numpy as np
 
 from pe_jax import fields as F
 from pe_jax import geometry as G
-from pe_jax.kernel_names import EVADERS, GEODESIC_MODES, PURSUERS
+from pe_jax.spec import GEODESIC_MODES, RunSpec
 from precompute.errors import PeJaxError
-from precompute.tensors import MapTensors
+from precompute.maptensors import MapTensors
+from precompute.tolerances import kernel_tolerance
 
 #: Blocked movers stop this many tolerances short of the wall (so they stay strictly inside W).
 WALL_MARGIN = 1000.0
@@ -35,28 +37,71 @@ WALL_MARGIN = 1000.0
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Static configuration: changing it recompiles."""
+    """Static configuration: changing it recompiles. Built from a RunSpec by :func:`config_for`."""
 
     steps: int
-    n_headings: int = 32  # K pursuer headings (candidates: P plus K moves)
-    evader: str = "random_walk"
-    pursuer: str = "s_set"
-    max_threats: int = 1  # T threat slots; take MapTensors.max_threats (config_for does)
-    trace_stride: int = 0  # 0: no traces; k: record every k-th step
-    evader_headings: int = 16  # H headings of the adversary
-    geodesic: str = "exact"  # "exact" or "field"
+    n_headings: int  # K pursuer headings (candidates: P plus K moves)
+    evader: str  # a name of EVADER_POLICIES
+    pursuer: str  # a name of PURSUER_POLICIES
+    max_threats: int  # T threat slots: MapTensors.max_threats
+    trace_stride: int  # 0: no traces; k: record every k-th step
+    evader_headings: int  # H headings of the adversary
+    geodesic: str  # "exact" or "field"
     local_moves: bool = False  # moves test only the field cell's edges (needs every move ≤ the margin)
 
     def __post_init__(self):
-        if self.evader not in EVADERS:
-            raise PeJaxError(f"unknown evader policy '{self.evader}' (known: {', '.join(EVADERS)})")
-        if self.pursuer not in PURSUERS:
-            raise PeJaxError(f"unknown pursuer policy '{self.pursuer}' (known: {', '.join(PURSUERS)})")
+        for side, name, registry in (("evader", self.evader, EVADER_POLICIES),
+                                     ("pursuer", self.pursuer, PURSUER_POLICIES)):
+            if name not in registry:
+                raise PeJaxError(f"unknown {side} policy '{name}' (known: {', '.join(registry)})")
         if self.geodesic not in GEODESIC_MODES:
             raise PeJaxError(f"unknown geodesic mode '{self.geodesic}' (known: {', '.join(GEODESIC_MODES)})")
         if (self.steps < 1 or self.n_headings < 1 or self.max_threats < 1 or self.trace_stride < 0
                 or self.evader_headings < 1):
             raise PeJaxError(f"invalid simulation configuration: {self}")
+
+    @property
+    def needs_reply(self) -> bool:
+        """Whether a step needs the S-set pursuer's reply context (its candidates and threat slots)."""
+        return EVADER_POLICIES[self.evader].needs_reply or PURSUER_POLICIES[self.pursuer].needs_reply
+
+
+# ----------------------------------------------------------------------------------------------
+# the policy registries: one function per policy, keyed by the names the reference uses too
+
+
+@dataclass(frozen=True)
+class Policy:
+    """A registered policy: its step function and whether it reads the S-set pursuer's reply context."""
+
+    fn: Callable
+    needs_reply: bool
+
+
+#: evader name → Policy; fn(cfg, prm, t, s, z, w, ctx) → (E_{t+1}, heading, goal)
+EVADER_POLICIES: dict[str, Policy] = {}
+#: pursuer name → Policy; fn(cfg, prm, t, s, E_new, ctx) → (P_{t+1}, S-empty flag, chosen min slack)
+PURSUER_POLICIES: dict[str, Policy] = {}
+
+
+def _register(registry: dict, name: str, needs_reply: bool):
+    def add(fn):
+        if name in registry:
+            raise ValueError(f"policy '{name}' registered twice")
+        registry[name] = Policy(fn, needs_reply)
+        return fn
+
+    return add
+
+
+def evader_policy(name: str, needs_reply: bool = False):
+    """Register ``fn(cfg, prm, t, s, z, w, ctx) → (E_new, heading, goal)`` as evader ``name``."""
+    return _register(EVADER_POLICIES, name, needs_reply)
+
+
+def pursuer_policy(name: str, needs_reply: bool = False):
+    """Register ``fn(cfg, prm, t, s, E_new, ctx) → (P_new, s_empty, slack)`` as pursuer ``name``."""
+    return _register(PURSUER_POLICIES, name, needs_reply)
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=["vp", "ve", "dt", "turn_sigma", "tol", "waypoints"],
@@ -271,13 +316,28 @@ class Reply:
 
 
 def reply_context(cfg: SimConfig, prm: SimParams, t: MapTensors, P) -> Reply:
-    cands = candidates(cfg, prm, t, P)
+    """The context of the pursuer at P_t: its C candidates (:func:`candidates`) judged later."""
+    return context_for(cfg, prm, t, P, candidates(cfg, prm, t, P))
+
+
+def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts) -> Reply:
+    """What judging the points ``pts`` (C, 2) as pursuer positions needs from the pursuer at P (its
+    threat slots) without the evader's next position."""
     slots = threat_slots(cfg, t, P, prm.tol)
-    d_omega = jax.vmap(lambda c: omega_distances(cfg, t, c, slots, prm.tol))(cands)
-    ids, ok = jax.vmap(lambda c: G.regions_of(c, t, prm.tol))(cands)
+    d_omega = jax.vmap(lambda c: omega_distances(cfg, t, c, slots, prm.tol))(pts)
+    ids, ok = jax.vmap(lambda c: G.regions_of(c, t, prm.tol))(pts)
     # one (N,) row per candidate, so each evader position costs C·Cr lookups instead of C·Cr²
     mvg_rows = (t.mvg[jnp.maximum(ids, 0)] & ok[..., None]).any(axis=1)
-    return Reply(cands=cands, slots=slots, d_omega=d_omega, mvg_rows=mvg_rows)
+    return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_rows=mvg_rows)
+
+
+def s_set_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, pts):
+    """The S set S(E, P) of DESIGN §5 at the points ``pts`` (C, 2), as the S-set pursuer judges its
+    candidates: region_ok (C,) (some region of the point is MVG-adjacent to some region of E) and
+    the min slack (C,) min over the threats of P's regions admissible from E of d(E, v)·Vp/Ve −
+    d(point, Ω(v, δ)) (+inf where none constrains). A point is in S iff region_ok and slack ≥ −tol
+    (:func:`s_set_choice`). Unbatched; vmap or jit it as needed (``cfg`` static)."""
+    return judge(cfg, prm, t, context_for(cfg, prm, t, P, pts), E)
 
 
 def judge(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, X):
@@ -391,24 +451,40 @@ def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, 
     return jnp.where(t_e < t_pe - time_tol(prm), dashes[slot_of], best)
 
 
-def evader_move(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, ctx: Reply | None):
-    """E_{t+1}, the new heading and the new goal. ``z``, ``w``: this step's normal and uniform."""
-    if cfg.evader == "static":
-        return s.E, s.heading, s.goal
-    if cfg.evader == "random_walk":
-        heading = s.heading + prm.turn_sigma * z
-        u = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
-        E_new, blocked = move(cfg, s.E, u, prm.ve * prm.dt, t, prm.tol)
-        return E_new, jnp.where(blocked, heading + jnp.pi, heading), s.goal
-    if cfg.evader == "waypoints":
-        E_new, goal = waypoint_step(cfg, prm, t, s)
-        return E_new, s.heading, goal
-    if cfg.evader == "rvg_tour":
-        E_new, goal = rvg_step(prm, t, s, w)
-        return E_new, s.heading, goal
-    if cfg.evader == "adversary":
-        return adversary_step(cfg, prm, t, s, ctx), s.heading, s.goal
-    # shortest_escape: the dash at the most urgent threat, or stay
+@evader_policy("random_walk")
+def random_walk(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, ctx):
+    """The heading turns by turn_sigma·z; a blocked move turns it around."""
+    heading = s.heading + prm.turn_sigma * z
+    u = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
+    E_new, blocked = move(cfg, s.E, u, prm.ve * prm.dt, t, prm.tol)
+    return E_new, jnp.where(blocked, heading + jnp.pi, heading), s.goal
+
+
+@evader_policy("static")
+def static_evader(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, ctx):
+    return s.E, s.heading, s.goal
+
+
+@evader_policy("waypoints")
+def waypoints_evader(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, ctx):
+    E_new, goal = waypoint_step(cfg, prm, t, s)
+    return E_new, s.heading, goal
+
+
+@evader_policy("rvg_tour")
+def rvg_tour(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, ctx):
+    E_new, goal = rvg_step(prm, t, s, w)
+    return E_new, s.heading, goal
+
+
+@evader_policy("adversary", needs_reply=True)
+def adversary(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, ctx: Reply):
+    return adversary_step(cfg, prm, t, s, ctx), s.heading, s.goal
+
+
+@evader_policy("shortest_escape")
+def shortest_escape(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, ctx):
+    """The dash at the most urgent threat, or stay."""
     urgent, _, _ = most_urgent(cfg, prm, t, s.E, s.P)
     direct, hop = _reflex_direct_from(s.E, t, prm.tol)
     v, d = jnp.maximum(urgent, 0) // 2, jnp.maximum(urgent, 0) % 2
@@ -427,17 +503,28 @@ def follow_target(t: MapTensors, P, E_new, tol):
     return jnp.where(G.segment_clear(P, E_new, t, tol), E_new, t.reflex_xy[u])
 
 
-def pursuer_move(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx: Reply | None):
-    """P_{t+1}, S-empty flag, the chosen candidate's min slack."""
-    inf = jnp.asarray(jnp.inf, s.P.dtype)
-    if cfg.pursuer == "static":
-        return s.P, jnp.asarray(False), inf
-    if cfg.pursuer == "follow":
-        return straight_towards(s.P, follow_target(t, s.P, E_new, prm.tol), prm.vp * prm.dt), jnp.asarray(False), inf
-    if cfg.pursuer == "s_set":
-        k, empty, slack = s_set_choice(*judge(cfg, prm, t, ctx, E_new), prm.tol)
-        return ctx.cands[k], empty, slack
-    # classic: towards the prevention ray of the admissible threat the evader reaches first
+@pursuer_policy("s_set", needs_reply=True)
+def s_set(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx: Reply):
+    """DESIGN §5: the member of S(E_{t+1}, P_t) of largest min slack."""
+    k, empty, slack = s_set_choice(*judge(cfg, prm, t, ctx, E_new), prm.tol)
+    return ctx.cands[k], empty, slack
+
+
+@pursuer_policy("static")
+def static_pursuer(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx):
+    return s.P, jnp.asarray(False), jnp.asarray(jnp.inf, s.P.dtype)
+
+
+@pursuer_policy("follow")
+def follow(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx):
+    """vp·dt along the geodesic P → E_{t+1}."""
+    P_new = straight_towards(s.P, follow_target(t, s.P, E_new, prm.tol), prm.vp * prm.dt)
+    return P_new, jnp.asarray(False), jnp.asarray(jnp.inf, s.P.dtype)
+
+
+@pursuer_policy("classic")
+def classic(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx):
+    """Towards the prevention ray of the admissible threat the evader reaches first."""
     cands = candidates(cfg, prm, t, s.P)
     slots = threat_slots(cfg, t, s.P, prm.tol)
     view = evader_view(cfg, t, E_new, slots, prm.tol)
@@ -447,7 +534,7 @@ def pursuer_move(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_
     first = Slots(v=slots.v[j][None], d=slots.d[j][None], valid=jnp.ones(1, bool))
     dist = jax.vmap(lambda c: ray_distances(cfg, t, c, first, prm.tol)[0])(cands)
     k = jnp.where(active.any(), _lowest_within(dist, prm.tol), 0)
-    return cands[k], jnp.asarray(False), inf
+    return cands[k], jnp.asarray(False), jnp.asarray(jnp.inf, s.P.dtype)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -456,10 +543,9 @@ def pursuer_move(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_
 
 def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
     """One step t → t+1 (``n`` = t+1, the step number) of one trajectory. → new TrajState."""
-    needs_reply = cfg.pursuer == "s_set" or cfg.evader == "adversary"
-    ctx = reply_context(cfg, prm, t, s.P) if needs_reply else None
-    E_new, heading, goal = evader_move(cfg, prm, t, s, z, w, ctx)
-    P_new, s_empty, slack = pursuer_move(cfg, prm, t, s, E_new, ctx)
+    ctx = reply_context(cfg, prm, t, s.P) if cfg.needs_reply else None
+    E_new, heading, goal = EVADER_POLICIES[cfg.evader].fn(cfg, prm, t, s, z, w, ctx)
+    P_new, s_empty, slack = PURSUER_POLICIES[cfg.pursuer].fn(cfg, prm, t, s, E_new, ctx)
     ids_E, ok_E = G.regions_of(E_new, t, prm.tol)
     ids_P, ok_P = G.regions_of(P_new, t, prm.tol)
     surveilled = G.mvg_adjacent(ids_P, ok_P, ids_E, ok_E, t)
@@ -532,28 +618,31 @@ def simulate_batch_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0:
     return jax.vmap(lambda s, zz, ww: rollout_with_noise(cfg, prm, t, s, zz, ww))(s0, z, w)
 
 
-def make_params(vp, ve, dt, turn_sigma, scale, dtype=None, waypoints=None) -> SimParams:
-    """SimParams with the tolerance chosen for the float width: 1e-9·scale in float64, 2e-5·scale in
-    float32. ``waypoints`` (M, 2) for the waypoints evader (default: one dummy point)."""
+def make_params(spec: RunSpec, scale: float, dtype=None) -> SimParams:
+    """SimParams of a run for a map of this scale (prefer :meth:`RunSpec.kernel_params`): floats of
+    ``dtype`` (default: JAX's default float) and the tolerance of that float width
+    (:func:`precompute.tolerances.kernel_tolerance`)."""
     dt_ = jnp.zeros((), dtype).dtype if dtype is not None else jnp.zeros(()).dtype
-    rel = 1e-9 if dt_ == jnp.float64 else 2e-5
     f = lambda x: jnp.asarray(x, dt_)  # noqa: E731
-    wp = np.zeros((1, 2)) if waypoints is None else np.asarray(waypoints, dtype=np.float64).reshape(-1, 2)
-    if len(wp) == 0:
-        raise PeJaxError("the waypoints evader needs at least one waypoint")
-    for name, v in (("vp", vp), ("ve", ve), ("dt", dt)):
+    wp = np.zeros((1, 2)) if not spec.waypoints else np.asarray(spec.waypoints, dtype=np.float64).reshape(-1, 2)
+    for name in ("vp", "ve", "dt"):
+        v = getattr(spec, name)
         if not (np.isfinite(v) and v > 0):
             raise PeJaxError(f"{name} must be a positive number, got {v}")
-    return SimParams(vp=f(vp), ve=f(ve), dt=f(dt), turn_sigma=f(turn_sigma), tol=f(rel * scale), waypoints=f(wp))
+    return SimParams(vp=f(spec.vp), ve=f(spec.ve), dt=f(spec.dt), turn_sigma=f(spec.turn_sigma),
+                     tol=f(kernel_tolerance(scale, x64=dt_ == jnp.float64)), waypoints=f(wp))
 
 
-def config_for(t: MapTensors, prm: SimParams | None = None, **kw) -> SimConfig:
-    """A SimConfig whose threat slots fit the map. In ``field`` mode (needs ``t.has_field``) moves
-    test only local edges when every move fits in the field's margin (which needs ``prm``)."""
-    mode = kw.get("geodesic", "exact")
-    if mode == "field" and not np.asarray(t.field_values).shape[0]:
+def config_for(t: MapTensors, spec: RunSpec, prm: SimParams | None = None) -> SimConfig:
+    """The SimConfig of a run (prefer :meth:`RunSpec.kernel_config`), its threat slots sized to the
+    map. In ``field`` mode (needs ``t.has_field``) moves test only local edges when every move fits
+    in the field's margin (which needs ``prm``)."""
+    if spec.geodesic == "field" and not np.asarray(t.field_values).shape[0]:
         raise PeJaxError("the field geodesic mode needs the distance field: pe_jax.fields.with_field(tensors, tol)")
-    if prm is not None and "local_moves" not in kw:
+    local = False
+    if prm is not None:
         longest = float(max(prm.vp, prm.ve) * prm.dt)
-        kw["local_moves"] = mode == "field" and longest <= float(np.asarray(t.field_frame)[3])
-    return SimConfig(max_threats=int(np.asarray(t.max_threats)), **kw)
+        local = spec.geodesic == "field" and longest <= float(np.asarray(t.field_frame)[3])
+    return SimConfig(steps=spec.steps, n_headings=spec.n_headings, evader=spec.evader, pursuer=spec.pursuer,
+                     max_threats=int(np.asarray(t.max_threats)), trace_stride=spec.trace_stride,
+                     evader_headings=spec.evader_headings, geodesic=spec.geodesic, local_moves=local)

@@ -11,63 +11,31 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import socket
 from collections.abc import Callable
 from pathlib import Path
-from dataclasses import dataclass
 
 import jax
 import numpy as np
 
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
 import pe_jax
 import pe_jax.kernel as K
 import pe_jax.tensors as PT
+from pe_jax import fields
+from pe_jax.spec import RunSpec
 from precompute.build import MapGeometry
 from precompute.errors import PeJaxError
 from precompute.omega import compute_omega
-from precompute.tensors import MapTensors, build_tensors
+from precompute.starts import eq31_starts, random_starts
+from precompute.maptensors import FORMAT_VERSION, ArtifactError, MapTensors, load_tensors, save_tensors
+from precompute.tensors import build_tensors
+from precompute.tolerances import kernel_tolerance
 
 RESULT_COLUMNS = ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps",
                   "min_slack", "E_x", "E_y", "P_x", "P_y", "E0_x", "E0_y", "P0_x", "P0_y")
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """What a simulation run is: everything recorded next to its results."""
-
-    vp: float
-    ve: float
-    dt: float
-    steps: int
-    n: int
-    seed: int
-    evader: str = "random_walk"
-    pursuer: str = "s_set"
-    n_headings: int = 32
-    turn_sigma: float = 0.3
-    scenario: str | None = None  # None: random starts (see ``starts``)
-    starts: str = "random"  # without a scenario: "random" (surveillance holds) or "eq31" (and eq. 3.1 too)
-    geodesic: str = "field"  # the kernel's geodesic mode (pe_jax.kernel)
-    evader_headings: int = 16
-    waypoints: tuple = ()  # ((x, y), ...) for the waypoints evader
-    trace_stride: int = 0
-    start: tuple | None = None  # ((Ex, Ey), (Px, Py)): every trajectory starts there (instead of a scenario)
-
-    def validate(self) -> None:
-        for name in ("vp", "ve", "dt"):
-            v = getattr(self, name)
-            if not (v > 0 and math.isfinite(v)):
-                raise PeJaxError(f"--{name} must be a positive number, got {v}")
-        if self.steps < 1 or self.n < 1:
-            raise PeJaxError(f"--steps and -n must be at least 1 (got {self.steps}, {self.n})")
-        if self.starts not in ("random", "eq31"):
-            raise PeJaxError(f"unknown start option '{self.starts}' (known: random, eq31)")
-        if self.evader == "waypoints" and not self.waypoints:
-            raise PeJaxError("the waypoints evader needs --waypoints")
-        if self.trace_stride < 0 or self.n_headings < 1 or self.evader_headings < 1:
-            raise PeJaxError("--trace-stride must be ≥ 0 and the heading counts ≥ 1")
 
 
 def map_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoint", paths: str = "tree",
@@ -80,33 +48,12 @@ def map_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoi
     return build_tensors(geom, res), meta
 
 
-def parse_waypoints(text: str | None) -> tuple:
-    """The command line's 'x,y x,y ...' (or ';'-separated) → ((x, y), ...)."""
-    if not text:
-        return ()
-    out = []
-    for item in text.replace(";", " ").split():
-        parts = item.split(",")
-        try:
-            if len(parts) != 2:
-                raise ValueError
-            x, y = float(parts[0]), float(parts[1])
-        except ValueError:
-            raise PeJaxError(f"--waypoints: '{item}' is not a point x,y") from None
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise PeJaxError(f"--waypoints: '{item}' is not a finite point")
-        out.append((x, y))
-    return tuple(out)
-
-
 def cache_dir() -> Path:
     """Where built tensors are kept: $PE_JAX_CACHE, else ~/.cache/pe-jax."""
     return Path(os.environ.get("PE_JAX_CACHE") or Path.home() / ".cache" / "pe-jax")
 
 
 def _cache_entry(geom: MapGeometry, vp, ve, method, paths, spacing, field) -> tuple[dict, Path]:
-    from precompute.tensors import FORMAT_VERSION
-
     key = {"map_sha256": geom.spec.sha256, "vp": float(vp), "ve": float(ve), "method": method,
            "paths": paths if method == "thesis" else None, "spacing_arg": spacing, "field": field,
            "x64": bool(jax.config.jax_enable_x64), "pe_jax_version": pe_jax.__version__}
@@ -128,8 +75,6 @@ def cached_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixed
     """:func:`map_tensors` (with the distance field if ``field``) through an on-disk cache keyed by
     the map's SHA-256 and every parameter, so a sweep or a second run does not rebuild them. A
     corrupt or stale cache file is rebuilt (and overwritten: it is the cache's, not the user's)."""
-    from precompute.tensors import ArtifactError, load_tensors, save_tensors
-
     key, path = _cache_entry(geom, vp, ve, method, paths, spacing, field)
     if path.exists():
         try:
@@ -156,39 +101,17 @@ def cached_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixed
 def with_field(geom: MapGeometry, tensors: MapTensors, on_progress: Callable[[int, int], None] | None = None) -> MapTensors:
     """``tensors`` with the distance field filled in (built once per process and map tensors; a
     saved file from `pe-jax precompute` already has it)."""
-    from pe_jax import fields
-
     if tensors.has_field:
         return tensors
     key = (id(tensors), jax.config.jax_enable_x64)
     if key not in _FIELD_CACHE:
         _FIELD_CACHE.clear()  # one map at a time: a field is tens of MB
-        tol = (1e-9 if jax.config.jax_enable_x64 else 2e-5) * geom.spec.tol.scale
+        tol = kernel_tolerance(geom.spec.tol.scale, x64=jax.config.jax_enable_x64)
         _FIELD_CACHE[key] = (tensors, fields.with_field(tensors, tol, on_progress=on_progress))
     return _FIELD_CACHE[key][1]
 
 
 _FIELD_CACHE: dict = {}
-
-
-def random_starts(geom: MapGeometry, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """n (E, P) pairs uniform in W with surveillance holding at t = 0. → (n, 2), (n, 2)"""
-    import shapely
-
-    poly = geom.spec.polygon
-    xmin, ymin, xmax, ymax = poly.bounds
-    E, P = np.empty((0, 2)), np.empty((0, 2))
-    for _ in range(1000):
-        m = max(4 * (n - len(E)), 64)
-        e = rng.uniform([xmin, ymin], [xmax, ymax], size=(m, 2))
-        p = rng.uniform([xmin, ymin], [xmax, ymax], size=(m, 2))
-        ok = shapely.contains_xy(poly, e[:, 0], e[:, 1]) & shapely.contains_xy(poly, p[:, 0], p[:, 1])
-        e, p = e[ok], p[ok]
-        keep = geom.surveillance_holds_many(e, p) if len(e) else np.zeros(0, dtype=bool)
-        E, P = np.vstack([E, e[keep]]), np.vstack([P, p[keep]])
-        if len(E) >= n:
-            return E[:n], P[:n]
-    raise PeJaxError(f"could not draw {n} start states with surveillance holding in '{geom.spec.name}'")
 
 
 #: Start states and initial headings are drawn in blocks of this many trajectories, block b from its
@@ -232,8 +155,6 @@ def run_starts(geom: MapGeometry, spec: RunSpec, lo: int = 0, hi: int | None = N
         if fixed is not None:
             E, P = np.tile(fixed[0], (START_BLOCK, 1)), np.tile(fixed[1], (START_BLOCK, 1))
         elif spec.starts == "eq31":
-            from precompute.starts import eq31_starts
-
             E, P = eq31_starts(geom, START_BLOCK, spec.vp, spec.ve, rng)
         else:
             E, P = random_starts(geom, START_BLOCK, rng)
@@ -258,11 +179,8 @@ def kernel_setup(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, on_field
     dtype = np.asarray(t.reflex_xy).dtype if t.reflex_xy.size else np.float32
     for w in spec.waypoints:
         geom.spec.require_inside(np.asarray(w, dtype=float), "waypoint")
-    prm = K.make_params(spec.vp, spec.ve, spec.dt, spec.turn_sigma, geom.spec.tol.scale, dtype=dtype,
-                        waypoints=spec.waypoints or None)
-    cfg = K.config_for(t, prm, steps=spec.steps, n_headings=spec.n_headings, evader=spec.evader,
-                       pursuer=spec.pursuer, geodesic=spec.geodesic, evader_headings=spec.evader_headings,
-                       trace_stride=spec.trace_stride)
+    prm = spec.kernel_params(geom.spec.tol.scale, dtype)
+    cfg = spec.kernel_config(t, prm)
     return t, cfg, prm, dtype
 
 
@@ -275,8 +193,6 @@ def batch_shardings(devices=None):
     devices = list(jax.devices() if devices is None else devices)
     if len(devices) < 2:
         return None
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
     mesh = Mesh(np.asarray(devices), ("traj",))
     return NamedSharding(mesh, PartitionSpec("traj")), NamedSharding(mesh, PartitionSpec())
 
@@ -340,34 +256,3 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
     if traces is not None and spec.trace_stride:
         traces.update({c: np.concatenate(v) for c, v in tr.items()})
     return {c: np.concatenate(v) for c, v in out.items()}
-
-
-def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval for k successes in n trials (95 % by default)."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    den = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
-
-
-def summarise(results: dict[str, np.ndarray], spec: RunSpec) -> dict:
-    """Escape probability with its Wilson 95 % interval, time-to-escape quantiles, S-empty rate."""
-    n = len(results["escaped"])
-    k = int(results["escaped"].sum())
-    lo, hi = wilson_interval(k, n)
-    times = results["escape_step"][results["escaped"]] * spec.dt
-    q = {f"q{int(p * 100)}": (float(np.quantile(times, p)) if len(times) else None) for p in (0.1, 0.25, 0.5, 0.75, 0.9)}
-    live_steps = np.where(results["escaped"], results["escape_step"], spec.steps).sum()
-    return {
-        "n": n,
-        "escaped": k,
-        "escape_prob": k / n if n else None,
-        "ci_low": lo,
-        "ci_high": hi,
-        "time_to_escape": q,
-        "s_empty_rate": float(results["s_empty_steps"].sum() / max(live_steps, 1)),
-        "los_lost": int((results["los_lost_step"] >= 0).sum()),
-    }

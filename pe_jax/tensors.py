@@ -1,18 +1,16 @@
-"""MapTensors as a JAX pytree, and the hand-over from NumPy (precompute/) to the device."""
+"""The hand-over of MapTensors from NumPy (precompute/) to the device.
+
+MapTensors is a NamedTuple, so JAX treats it as a pytree without any registration: importing this
+module has no side effect.
+"""
 
 from __future__ import annotations
-
-import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from precompute.tensors import MapTensors
-
-jax.tree_util.register_dataclass(
-    MapTensors, data_fields=[f.name for f in dataclasses.fields(MapTensors)], meta_fields=[]
-)
+from precompute.maptensors import MapTensors
 
 
 def to_device(t: MapTensors, dtype=None) -> MapTensors:

@@ -564,3 +564,21 @@ def eq31_starts(geom, n: int, vp, ve, rng=None, max_tries: int | None = None) ->
     E = np.concatenate(E_out)[:n] if E_out else np.zeros((0, 2))
     P = np.concatenate(P_out)[:n] if P_out else np.zeros((0, 2))
     return E, P
+
+
+def random_starts(geom, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """n (E, P) pairs uniform in W with surveillance holding at t = 0. → (n, 2), (n, 2)"""
+    poly = geom.spec.polygon
+    xmin, ymin, xmax, ymax = poly.bounds
+    E, P = np.empty((0, 2)), np.empty((0, 2))
+    for _ in range(1000):
+        m = max(4 * (n - len(E)), 64)
+        e = rng.uniform([xmin, ymin], [xmax, ymax], size=(m, 2))
+        p = rng.uniform([xmin, ymin], [xmax, ymax], size=(m, 2))
+        ok = shapely.contains_xy(poly, e[:, 0], e[:, 1]) & shapely.contains_xy(poly, p[:, 0], p[:, 1])
+        e, p = e[ok], p[ok]
+        keep = geom.surveillance_holds_many(e, p) if len(e) else np.zeros(0, dtype=bool)
+        E, P = np.vstack([E, e[keep]]), np.vstack([P, p[keep]])
+        if len(E) >= n:
+            return E[:n], P[:n]
+    raise PeJaxError(f"could not draw {n} start states with surveillance holding in '{geom.spec.name}'")

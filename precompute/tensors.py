@@ -1,110 +1,15 @@
-"""MapTensors: the one pytree of padded, fixed-shape arrays that crosses from precompute/ to the kernel.
-
-precompute/ fills it with NumPy arrays for one map and one speed pair; pe_jax registers the class as a
-pytree and moves it to the device at its boundary. Saved as ``.npz`` with a JSON metadata record
-(map SHA-256, speeds, discretisation, package version, format version); :func:`load_tensors` refuses
-a stale or corrupt file with a message saying which.
-
-Shapes use R reflex vertices, N regions, M max half-planes per region, E boundary edges,
-S max Ω segments per state and K max samples per ray. Direction axis: 0 = ccw, 1 = cw.
+"""Building MapTensors (:mod:`precompute.maptensors`) from the geometry and the Ω-borders at one
+speed ratio: regions as half-planes, graphs as matrices, Ω as masks and segments, exact distances
+between reflex vertices and to the borders, the grids of the region lookup and the distance field.
 """
 
 from __future__ import annotations
 
-import json
-import zipfile
-from dataclasses import dataclass, fields
-from pathlib import Path
-
 import numpy as np
 
 from precompute.build import MapGeometry
-from precompute.errors import PeJaxError
+from precompute.maptensors import MapTensors
 from precompute.omega import OmegaResult, state_ray_index
-
-FORMAT_VERSION = 6  # 6: field values from the fixed segment test (chords from wall points)
-
-
-class ArtifactError(PeJaxError):
-    """A saved MapTensors file is corrupt, stale or for another map."""
-
-
-@dataclass(frozen=True)
-class MapTensors:
-    """Everything the kernel needs about one map at one speed pair (all float64 / bool / int32)."""
-
-    edges: np.ndarray  # (E, 2, 2) boundary edges, W on the left
-    region_halfplanes: np.ndarray  # (N, M, 3) rows (nx, ny, c): x inside iff nx·x + ny·y ≤ c for all rows
-    region_valid: np.ndarray  # (N, M) bool, real half-planes (padding rows are always satisfied)
-    region_bbox: np.ndarray  # (N, 4) xmin, ymin, xmax, ymax
-    mvg: np.ndarray  # (N, N) bool, true diagonal
-    threats: np.ndarray  # (N, R, 2) bool, threats[j, v, δ] for a pursuer in region j
-    reflex_xy: np.ndarray  # (R, 2)
-    reflex_e_a: np.ndarray  # (R, 2)
-    reflex_e_b: np.ndarray  # (R, 2)
-    reflex_sweep: np.ndarray  # (R,) ccw angle e_a → e_b through the interior
-    reflex_dist: np.ndarray  # (R, R) geodesic distances between reflex vertices
-    prevention_ray: np.ndarray  # (R, 2, 2, 2) [v, δ] → (start, end) of ρ(v, δ)
-    omega_samples: np.ndarray  # (R, 2, K, 2) samples of ρ(v, δ), padded with the last sample
-    omega_mask: np.ndarray  # (R, 2, K) bool, Ω(v, δ) over the samples (padding False)
-    omega_segments: np.ndarray  # (R, 2, S, 2, 2) maximal runs of kept samples as segments
-    omega_segment_valid: np.ndarray  # (R, 2, S) bool
-    omega_from_reflex: np.ndarray  # (R_u, R, 2) d(u, Ω(v, δ)) for every reflex vertex u (inf if empty)
-    ray_from_reflex: np.ndarray  # (R_u, R, 2) d(u, ρ(v, δ)) to the whole prevention ray
-    max_threats: np.ndarray  # () int32: most threats any point's regions can have (a static size)
-    rvg_adjacent: np.ndarray  # (R, R) bool, the RVG (after forbidden edges) for the rvg_tour evader
-    reflex_pred: np.ndarray  # (R, R) int32: the vertex before v on the shortest path u → v (v itself if u = v)
-    edge_wedge: np.ndarray  # (E, 2, 2) at each edge's start vertex w: unit directions to the next and the
-    #                         previous vertex; free space near w is the ccw sweep from the first to the second
-    region_grid: np.ndarray  # (GX, GY, C) int32 regions overlapping each grid cell, −1 padded
-    region_grid_frame: np.ndarray  # (4,) x0, y0, cell width, cell height
-    # the distance field (pe_jax/fields.py): a square grid of nodes with spacing h over W's bounding box
-    field_frame: np.ndarray  # (4,) x0, y0, h, occluder margin (= h)
-    field_node_inside: np.ndarray  # (GX, GY) bool, node in the closed W
-    field_cell_edges: np.ndarray  # (GX−1, GY−1, O) int32 edges within the margin of each cell, −1 padded
-    field_values: np.ndarray  # (GX, GY, 5R) exact geodesic values at the nodes: d(·, v) [0, R),
-    #   d(·, Ω(v, δ)) at R + 2v + δ, d(·, ρ(v, δ)) at 3R + 2v + δ; shape (0, 0, 5R) until pe_jax fills it
-    field_admissible: np.ndarray  # (GX, GY, R) uint8 rounding directions at the nodes: bit 1 ccw, bit 2 cw
-
-    @property
-    def num_reflex(self) -> int:
-        return int(self.reflex_xy.shape[0])
-
-    @property
-    def num_regions(self) -> int:
-        return int(self.mvg.shape[0])
-
-    def validate(self) -> None:
-        """Shape and dtype checks at the hand-over to the kernel; raises ArtifactError."""
-        R, N = self.num_reflex, self.num_regions
-        expect = {
-            "region_halfplanes": (N, None, 3), "region_valid": (N, None), "region_bbox": (N, 4),
-            "mvg": (N, N), "threats": (N, R, 2), "reflex_xy": (R, 2), "reflex_e_a": (R, 2),
-            "reflex_e_b": (R, 2), "reflex_sweep": (R,), "reflex_dist": (R, R),
-            "prevention_ray": (R, 2, 2, 2), "omega_samples": (R, 2, None, 2), "omega_mask": (R, 2, None),
-            "omega_segments": (R, 2, None, 2, 2), "omega_segment_valid": (R, 2, None),
-            "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R), "rvg_adjacent": (R, R), "ray_from_reflex": (R, R, 2), "max_threats": (),
-            "edge_wedge": (None, 2, 2), "region_grid": (None, None, None), "region_grid_frame": (4,),
-            "field_frame": (4,), "field_node_inside": (None, None), "field_cell_edges": (None, None, None),
-            "field_values": (None, None, 5 * R), "field_admissible": (None, None, R),
-        }
-        for name, shape in expect.items():
-            arr = getattr(self, name)
-            if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
-                raise ArtifactError(f"MapTensors.{name} has shape {arr.shape}, expected {shape}")
-        if not np.array_equal(self.mvg, self.mvg.T):
-            raise ArtifactError("MapTensors.mvg is not symmetric")
-        gx, gy = self.field_node_inside.shape
-        if self.field_cell_edges.shape[:2] != (gx - 1, gy - 1):
-            raise ArtifactError(f"MapTensors.field_cell_edges has shape {self.field_cell_edges.shape} for a {gx}×{gy} grid")
-        for name in ("field_values", "field_admissible"):
-            if getattr(self, name).shape[:2] not in ((gx, gy), (0, 0)):
-                raise ArtifactError(f"MapTensors.{name} has shape {getattr(self, name).shape} for a {gx}×{gy} grid")
-
-    @property
-    def has_field(self) -> bool:
-        """Whether the field values are filled in (pe_jax.fields.with_field)."""
-        return self.field_values.shape[0] > 0
 
 
 def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 65536) -> MapTensors:
@@ -285,45 +190,3 @@ def field_grid(geom: MapGeometry, nodes: int) -> tuple[np.ndarray, np.ndarray, n
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     cell_edges[cell_idx, np.arange(len(cell_idx)) - starts[cell_idx]] = edge_idx
     return np.array([x0, y0, h, margin]), inside, cell_edges.reshape(gx - 1, gy - 1, O)
-
-
-def save_tensors(path: str | Path, tensors: MapTensors, metadata: dict) -> None:
-    """Write ``tensors`` and ``metadata`` (JSON-serialisable) to ``path`` (.npz)."""
-    meta = {"format_version": FORMAT_VERSION, **metadata}
-    arrays = {f.name: getattr(tensors, f.name) for f in fields(MapTensors)}
-    with open(path, "wb") as fh:
-        np.savez_compressed(fh, __metadata__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
-
-
-def load_tensors(path: str | Path, expect: dict | None = None) -> tuple[MapTensors, dict]:
-    """Read a MapTensors file; ``expect`` holds metadata values that must match (e.g. the map's
-    ``map_sha256``, ``vp``, ``ve``). Raises ArtifactError naming what is wrong."""
-    p = Path(path)
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise ArtifactError(f"tensor file not found: {p}") from None
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError):
-        raise ArtifactError(f"{p} is not a readable MapTensors file: corrupt, truncated or not an .npz archive") from None
-    if "__metadata__" not in data:
-        raise ArtifactError(f"{p} has no pe-jax metadata record; it was not written by `pe-jax precompute`")
-    try:
-        meta = json.loads(data.pop("__metadata__").tobytes().decode())
-    except (UnicodeDecodeError, json.JSONDecodeError):
-        raise ArtifactError(f"{p}: its metadata record is corrupt") from None
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise ArtifactError(f"{p} has tensor format {meta.get('format_version')}, this pe-jax reads {FORMAT_VERSION}; "
-                            "rebuild it with `pe-jax precompute --force`")
-    for key, want in (expect or {}).items():
-        have = meta.get(key)
-        same = np.isclose(have, want, rtol=1e-12, atol=0) if isinstance(want, float) and isinstance(have, float) else have == want
-        if not same:
-            raise ArtifactError(f"{p} is stale: it was built with {key} = {have!r}, expected {want!r}; "
-                                "rebuild it with `pe-jax precompute --force`")
-    missing = [f.name for f in fields(MapTensors) if f.name not in data]
-    if missing:
-        raise ArtifactError(f"{p} is corrupt: arrays missing: {', '.join(missing)}")
-    t = MapTensors(**{f.name: data[f.name] for f in fields(MapTensors)})
-    t.validate()
-    return t, meta

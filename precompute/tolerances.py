@@ -50,3 +50,16 @@ class Tolerances:
     @property
     def angle(self) -> float:
         return ANGLE
+
+
+#: The kernel's and the reference's geometric tolerance, relative to the map's scale, per float
+#: width: float64 resolves 1e-9·scale; float32 (24-bit mantissa, ~6e-8 relative) needs far more room
+#: for the rounding of sums of lengths, measured with the float32 vs float64 agreement tests.
+REL_KERNEL_F64 = 1e-9
+REL_KERNEL_F32 = 2e-5
+
+
+def kernel_tolerance(scale: float, x64: bool = True) -> float:
+    """The simulation's tolerance (a length) for a map of this scale: the kernel in float64 and the
+    reference use ``x64=True``; the kernel in float32 ``x64=False``."""
+    return (REL_KERNEL_F64 if x64 else REL_KERNEL_F32) * float(scale)

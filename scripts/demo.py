@@ -23,9 +23,12 @@ from rich.console import Console
 from rich.table import Table
 
 import pe_jax
+from pe_jax.spec import default
 from precompute.build import build_geometry
+from sims import reproduce
 from sims.draw import draw_map
 from sims.maps import bundled_maps, resolve_map
+from sims.sweep import run_sweep
 
 LABEL_MAX_REGIONS = 60  # label regions and reflex vertices only where the numbers stay legible
 
@@ -39,12 +42,9 @@ def main(argv: list[str] | None = None) -> int:
     console = Console(highlight=False)
     t0 = time.perf_counter()
 
-    from sims import reproduce
-    from sims.sweep import run_sweep
-
     points = run_sweep("spike", "1.0:2.4:0.2", [("adversary", "s_set"), ("random_walk", "s_set")], args.n, args.steps,
                      args.out / "sweep", starts="eq31", seed=0)
-    table = Table(title=f"spike: escape probability by t = {args.steps * 0.05:g} (N = {args.n} per point, eq. 3.1 "
+    table = Table(title=f"spike: escape probability by t = {args.steps * default('dt'):g} (N = {args.n} per point, eq. 3.1 "
                         "starts)", box=box.SIMPLE_HEAD)
     for col in ("Vp/Ve", "evader", "pursuer", "P(escape)", "95 % interval", "median escape time"):
         table.add_column(col, justify="right")

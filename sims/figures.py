@@ -278,35 +278,16 @@ _S_CORE = None
 
 
 def _s_core(t, cfg, prm, E, P, pts):
-    """region_ok (N,) and min slack (N,) of the points ``pts`` (N, 2) for the S set S(E, P): the
-    kernel's threat_slots, evader_view, omega_distances, min_slacks, regions_of and mvg_adjacent,
-    vmapped over the points and jitted (``cfg`` static; built on first use, so importing this module
-    does not import JAX)."""
+    """region_ok (N,) and min slack (N,) of the points ``pts`` (N, 2) for S(E, P): the kernel's
+    :func:`pe_jax.kernel.s_set_evaluation`, jitted (``cfg`` static; built on first use)."""
     global _S_CORE
     if _S_CORE is None:
         import jax
 
         import pe_jax.kernel as K
-        import pe_jax.tensors  # noqa: F401 (MapTensors as a pytree)
-        from pe_jax import geometry as G
 
-        def core(t, cfg, prm, E, P, pts):
-            slots = K.threat_slots(cfg, t, P, prm.tol)
-            view = K.evader_view(cfg, t, E, slots, prm.tol)
-            ids_E, ok_E = G.regions_of(E, t, prm.tol)
-
-            def one(p):
-                ids, ok = G.regions_of(p, t, prm.tol)
-                return G.mvg_adjacent(ids, ok, ids_E, ok_E, t), K.omega_distances(cfg, t, p, slots, prm.tol)
-
-            region_ok, d_omega = jax.vmap(one)(pts)
-            # one evader position: a leading axis of 1 fits min_slacks' (O, T) view → (O, C) form
-            # and broadcasts the same in a (T,) → (C,) form
-            view1 = jax.tree_util.tree_map(lambda x: x[None], view)
-            return region_ok, K.min_slacks(prm, view1, d_omega, slots).reshape(-1)
-
-        _S_CORE = jax.jit(core, static_argnums=1)
-    return _S_CORE(t, cfg, prm, E, P, pts)
+        _S_CORE = jax.jit(K.s_set_evaluation, static_argnums=0)
+    return _S_CORE(cfg, prm, t, E, P, pts)
 
 
 def free_space(tensors) -> shapely.Polygon:

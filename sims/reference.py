@@ -2,10 +2,20 @@
 
 NumPy + shapely + precompute's exact geodesics, float64, written straight from docs/step.md for
 clarity rather than speed. It is the oracle that ``pe_jax/kernel.py`` is checked against and the
-baseline its benchmarks compare with, so it never imports JAX.
+baseline its benchmarks compare with, so it never imports JAX. A run's settings are a
+:class:`pe_jax.spec.RunSpec` (JAX-free); the reference reads vp, ve, dt, steps, n_headings, the two
+policy names, turn_sigma, evader_headings and waypoints, and ignores the rest (n, seed, starts, …).
+
+Policies live in two registries keyed by the kernel's names, :data:`EVADER_POLICIES` and
+:data:`PURSUER_POLICIES`, filled by the :func:`evader_policy` and :func:`pursuer_policy` decorators:
+adding a policy is one registered method here (and one in the kernel). An evader's step function maps
+(E, P, heading, state, z, w) to (E_new, heading, state, choice); a pursuer's gets the step's S-set
+diagnostics, computed by :meth:`Reference.pursuer_step` for every pursuer, and returns the new P and
+the candidate it moved to (None when it does not pick among the candidates).
 
 Conventions (as in precompute/): direction index 0 is ccw, 1 is cw; ``tol`` is a length,
-1e-9 · map scale. Step numbers count from 1 (the state after the first step).
+``precompute.tolerances.kernel_tolerance(scale)`` (1e-9 · map scale). Step numbers count from 1 (the
+state after the first step).
 
 Choices where docs/step.md leaves room (each is marked "choice:" below):
 
@@ -57,19 +67,19 @@ Planning evaders (docs/step.md "Evader policies that plan") and traces:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import shapely
 
+from pe_jax.spec import RunSpec
 from precompute.build import MapGeometry
 from precompute.geometry import cross
 from precompute.omega import OmegaResult
 from precompute.threats import DIR_CCW, DIR_CW
-
-EVADERS = ("random_walk", "static", "shortest_escape", "waypoints", "rvg_tour", "adversary")
-PLANNERS = ("shortest_escape", "waypoints", "rvg_tour", "adversary")
-PURSUERS = ("s_set", "static", "follow", "classic")
+from precompute.tolerances import kernel_tolerance
 
 #: Angle tolerance (radians) of the sector classification, the same as ReflexVertex.sector_of's.
 ANGLE_TOL = 1e-9
@@ -85,48 +95,110 @@ def lowest_within(x, tol) -> int:
     return int(np.flatnonzero(x <= x.min() + tol)[0])
 
 
+# ----------------------------------------------------------------------------------------------
+# the policy registries: one method of Reference per policy, keyed by the kernel's names
+
+
 @dataclass(frozen=True)
-class ReferenceConfig:
-    vp: float
-    ve: float
-    dt: float
-    steps: int
-    n_headings: int = 32
-    evader: str = "random_walk"
-    pursuer: str = "s_set"
-    turn_sigma: float = 0.3
-    evader_headings: int = 16  # H, the adversary's headings
-    waypoints: tuple = ()  # ((x, y), ...) for the waypoints evader
+class EvaderPolicy:
+    """A registered evader: ``fn(ref, E, P, heading, state, z, w) → (E_new, heading, state, choice)``.
+
+    ``plans``: it plans from (E, P) and its ``state`` (docs/step.md "Evader policies that plan"; one
+    step is :meth:`Reference.plan_step`, else :meth:`Reference.evader_step`); ``uses_z`` / ``uses_w``:
+    it reads the step's standard normal z / uniform w in [0, 1) (``run`` checks them and passes them
+    only then, else 0.0); ``start_state``: its state before step 1."""
+
+    fn: Callable
+    plans: bool = False
+    uses_z: bool = False
+    uses_w: bool = False
+    start_state: int = -1
+
+
+@dataclass(frozen=True)
+class PursuerPolicy:
+    """A registered pursuer: ``fn(ref, E_new, P, s: SSet) → (P_new, k)``, k the candidate moved to or
+    None. ``candidate_slack``: the recorded min slack is the chosen candidate's, read from ``s``
+    (else it is evaluated at P_new)."""
+
+    fn: Callable
+    candidate_slack: bool = False
+
+
+class SSet(NamedTuple):
+    """The S-set diagnostics of one pursuer step, computed for every pursuer: the K+1 candidates,
+    region_ok and min slack per candidate, membership of S, whether S is empty, and the active
+    constraints (v, δ, bound)."""
+
+    candidates: np.ndarray
+    region_ok: np.ndarray
+    min_slack: np.ndarray
+    in_s: np.ndarray
+    s_empty: bool
+    constraints: list
+
+
+#: evader name → EvaderPolicy (the kernel's names, pe_jax.kernel.EVADER_POLICIES)
+EVADER_POLICIES: dict[str, EvaderPolicy] = {}
+#: pursuer name → PursuerPolicy (the kernel's names, pe_jax.kernel.PURSUER_POLICIES)
+PURSUER_POLICIES: dict[str, PursuerPolicy] = {}
+
+
+def _register(registry: dict, name: str, record):
+    def add(fn):
+        if name in registry:
+            raise ValueError(f"policy '{name}' registered twice")
+        registry[name] = record(fn)
+        return fn
+
+    return add
+
+
+def evader_policy(name: str, *, plans: bool = False, uses_z: bool = False, uses_w: bool = False,
+                  start_state: int = -1):
+    """Register ``fn(ref, E, P, heading, state, z, w) → (E_new, heading, state, choice)`` as evader ``name``."""
+    return _register(EVADER_POLICIES, name, lambda fn: EvaderPolicy(fn, plans, uses_z, uses_w, start_state))
+
+
+def pursuer_policy(name: str, *, candidate_slack: bool = False):
+    """Register ``fn(ref, E_new, P, s: SSet) → (P_new, k or None)`` as pursuer ``name``."""
+    return _register(PURSUER_POLICIES, name, lambda fn: PursuerPolicy(fn, candidate_slack))
+
+
+def _lookup(registry: dict, side: str, name: str):
+    """The registered policy ``name``; ValueError naming the known ones if there is none."""
+    if name not in registry:
+        raise ValueError(f"unknown {side} policy {name!r} (known: {', '.join(registry)})")
+    return registry[name]
 
 
 class Reference:
-    """docs/step.md for one trajectory. ``omega`` must be computed at ratio vp/ve."""
+    """docs/step.md for one trajectory with the settings of ``spec``. ``omega`` must be computed at
+    ratio vp/ve."""
 
-    def __init__(self, geom: MapGeometry, omega: OmegaResult, cfg: ReferenceConfig):
-        if cfg.evader not in EVADERS:
-            raise ValueError(f"unknown evader policy {cfg.evader!r} (known: {', '.join(EVADERS)})")
-        if cfg.pursuer not in PURSUERS:
-            raise ValueError(f"unknown pursuer policy {cfg.pursuer!r} (known: {', '.join(PURSUERS)})")
+    def __init__(self, geom: MapGeometry, omega: OmegaResult, spec: RunSpec):
+        self._evader = _lookup(EVADER_POLICIES, "evader", spec.evader)
+        self._pursuer = _lookup(PURSUER_POLICIES, "pursuer", spec.pursuer)
         self.geom = geom
         self.omega = omega
-        self.cfg = cfg
-        self.tol = 1e-9 * geom.spec.tol.scale
-        self.ratio = cfg.vp / cfg.ve
+        self.spec = spec
+        self.tol = kernel_tolerance(geom.spec.tol.scale, x64=True)
+        self.ratio = spec.vp / spec.ve
         # regions are closed: a point within tol of a region belongs to it (what regions_containing does;
         # the tree is built once here instead of once per query)
         self._region_tree = shapely.STRtree(np.array(geom.regions, dtype=object))
         # Ω(v, δ) as segments, per state; an empty border has none
         self._omega_segments = {s: omega.segments(s) for s in omega.masks}
-        phis = 2 * np.pi * np.arange(cfg.n_headings) / cfg.n_headings
+        phis = 2 * np.pi * np.arange(spec.n_headings) / spec.n_headings
         self._headings = np.stack([np.cos(phis), np.sin(phis)], axis=1)  # (K, 2)
         # times tie within this (a length over the slower speed)
-        self.time_tol = self.tol / min(cfg.vp, cfg.ve)
-        if cfg.evader == "adversary" and int(cfg.evader_headings) < 1:
-            raise ValueError(f"the adversary needs evader_headings >= 1, got {cfg.evader_headings}")
-        H = max(int(cfg.evader_headings), 1)
+        self.time_tol = self.tol / min(spec.vp, spec.ve)
+        if spec.evader == "adversary" and int(spec.evader_headings) < 1:
+            raise ValueError(f"the adversary needs evader_headings >= 1, got {spec.evader_headings}")
+        H = max(int(spec.evader_headings), 1)
         psis = 2 * np.pi * np.arange(H) / H
         self._evader_headings = np.stack([np.cos(psis), np.sin(psis)], axis=1)  # (H, 2)
-        self._waypoints = self._check_waypoints(cfg)
+        self._waypoints = self._check_waypoints(spec)
         # d(u, w_i) for every waypoint and reflex vertex u, for toward()
         self._waypoint_dist = (geom.geodesic.to_reflex(self._waypoints) if len(self._waypoints)
                                else np.zeros((0, geom.num_reflex)))
@@ -147,11 +219,11 @@ class Reference:
         self._neighbours = [sorted(int(u) for u in geom.rvg.neighbors(v) if int(u) != v) if v in geom.rvg else []
                             for v in range(R)]
 
-    def _check_waypoints(self, cfg) -> np.ndarray:
-        wp = cfg.waypoints
+    def _check_waypoints(self, spec) -> np.ndarray:
+        wp = spec.waypoints
         if len(wp) == 0:
-            if cfg.evader == "waypoints":
-                raise ValueError("the waypoints evader needs a non-empty ReferenceConfig.waypoints "
+            if spec.evader == "waypoints":
+                raise ValueError("the waypoints evader needs a non-empty RunSpec.waypoints "
                                  "((x, y), ...)")
             return np.zeros((0, 2))
         try:
@@ -216,7 +288,7 @@ class Reference:
     def candidates(self, P) -> np.ndarray:
         """c_0 = P, then one move of length ≤ vp·dt along each of the K headings φ_k = 2πk/K. → (K+1, 2)"""
         P = np.asarray(P, dtype=np.float64)
-        L = self.cfg.vp * self.cfg.dt
+        L = self.spec.vp * self.spec.dt
         m, _ = self._move_lengths(self._free_lengths(P, self._headings, L), L)
         return np.vstack([P[None], P[None] + m[:, None] * self._headings])
 
@@ -341,7 +413,8 @@ class Reference:
         return region_ok, self._min_slacks(cands, cons), cons
 
     def pursuer_step(self, E_new, P):
-        """One pursuer move given the evader's next position. → (P_new, s_empty, chosen_min_slack, detail)"""
+        """One move of the pursuer ``spec.pursuer`` given the evader's next position, with the S-set
+        diagnostics every pursuer gets. → (P_new, s_empty, chosen_min_slack, detail)"""
         E_new = np.asarray(E_new, dtype=np.float64)
         P = np.asarray(P, dtype=np.float64)
         cands = self.candidates(P)
@@ -350,24 +423,28 @@ class Reference:
         s_empty = not in_s.any()
         detail = {"candidates": cands, "region_ok": region_ok, "min_slack": slack, "in_s": in_s,
                   "constraints": cons}
-        policy = self.cfg.pursuer
-        if policy == "s_set":
-            # the member of S with the largest min slack, or any candidate's if S is empty; ties within
-            # tol go to the lowest index (mirror-image candidates tie up to rounding)
-            score = slack if s_empty else np.where(in_s, slack, -np.inf)
-            k = lowest_within(-score, self.tol)
+        policy = self._pursuer
+        P_new, k = policy.fn(self, E_new, P, SSet(cands, region_ok, slack, in_s, s_empty, cons))
+        if k is not None:
             detail["chosen"] = k
-            return cands[k], s_empty, float(slack[k]), detail
-        if policy == "static":
-            P_new = P.copy()
-        elif policy == "follow":
-            P_new = self._follow(E_new, P)
-        else:  # classic
-            P_new, k = self._classic(E_new, P, cands)
-            detail["chosen"] = k
-        return P_new, s_empty, self.min_slack(P_new, cons), detail
+        chosen = float(slack[k]) if policy.candidate_slack else self.min_slack(P_new, cons)
+        return P_new, s_empty, chosen, detail
 
-    def _follow(self, E_new, P) -> np.ndarray:
+    @pursuer_policy("s_set", candidate_slack=True)
+    def _pursue_s_set(self, E_new, P, s: SSet):
+        """The member of S with the largest min slack, or any candidate's if S is empty; ties within
+        tol go to the lowest index (mirror-image candidates tie up to rounding)."""
+        score = s.min_slack if s.s_empty else np.where(s.in_s, s.min_slack, -np.inf)
+        k = lowest_within(-score, self.tol)
+        return s.candidates[k], k
+
+    @pursuer_policy("static")
+    def _pursue_static(self, E_new, P, s: SSet):
+        """Stays at P."""
+        return P.copy(), None
+
+    @pursuer_policy("follow")
+    def _pursue_follow(self, E_new, P, s: SSet):
         """vp·dt (or less) straight towards the first point of the geodesic P → E_new."""
         geo = self.geom.geodesic
         if geo.visible(P, E_new)[0]:
@@ -377,16 +454,17 @@ class Reference:
             direct = np.where(np.linalg.norm(geo.xy - P, axis=1) <= self.tol, np.inf, direct)  # choice
             total = direct + geo.to_reflex(E_new[None])[0]
             if not np.isfinite(total).any():
-                return P.copy()
+                return P.copy(), None
             target = geo.xy[int(np.argmin(total))]
         gap = target - P
         dist = float(np.linalg.norm(gap))
         if dist <= self.tol:
-            return P.copy()
-        step = min(self.cfg.vp * self.cfg.dt, dist)
-        return target.copy() if step >= dist else P + gap / dist * step
+            return P.copy(), None
+        step = min(self.spec.vp * self.spec.dt, dist)
+        return (target.copy() if step >= dist else P + gap / dist * step), None
 
-    def _classic(self, E_new, P, cands):
+    @pursuer_policy("classic")
+    def _pursue_classic(self, E_new, P, s: SSet):
         """Towards the prevention ray of the most urgent admissible threat (smallest d(E_new, v))."""
         threats = self._admissible_threats(E_new, P)
         if not threats:
@@ -395,21 +473,36 @@ class Reference:
         d_threat = np.array([t[2] for t in threats])
         v, d, _ = threats[lowest_within(d_threat, self.tol)]
         ray = self.geom.prevention_ray(v, d)
-        dist, _ = self.geom.geodesic.to_segments(cands, ray.start[None], ray.end[None])
+        dist, _ = self.geom.geodesic.to_segments(s.candidates, ray.start[None], ray.end[None])
         k = lowest_within(dist[:, 0], self.tol)
-        return cands[k], k
+        return s.candidates[k], k
+
+    # ------------------------------------------------------------------------------------------
+    # evaders that do not plan
 
     def evader_step(self, E, heading, z):
-        """One evader move. → (E_new, heading_new)"""
-        E = np.asarray(E, dtype=np.float64)
-        if self.cfg.evader == "static":
-            return E.copy(), heading
-        heading = heading + self.cfg.turn_sigma * float(z)
+        """One move of an evader that does not plan (random_walk, static); ``z`` the step's standard
+        normal. → (E_new, heading_new)"""
+        policy = self._evader
+        if policy.plans:
+            raise ValueError(f"{self.spec.evader!r} is a planning evader: use plan_step")
+        E_new, heading, _, _ = policy.fn(self, np.asarray(E, dtype=np.float64), None, heading, -1, z, 0.0)
+        return E_new, heading
+
+    @evader_policy("random_walk", uses_z=True)
+    def _evade_random_walk(self, E, P, heading, state, z, w):
+        """Turn by turn_sigma·z, then move ve·dt along the heading; turn back (+π) when blocked."""
+        heading = heading + self.spec.turn_sigma * float(z)
         u = np.array([math.cos(heading), math.sin(heading)])
-        E_new, blocked = self.move(E, u, self.cfg.ve * self.cfg.dt)
+        E_new, blocked = self.move(E, u, self.spec.ve * self.spec.dt)
         if blocked:
             heading = heading + math.pi
-        return E_new, heading
+        return E_new, heading, state, -1
+
+    @evader_policy("static")
+    def _evade_static(self, E, P, heading, state, z, w):
+        """Stays at E."""
+        return E.copy(), heading, state, -1
 
     # ------------------------------------------------------------------------------------------
     # evaders that plan (docs/step.md "Evader policies that plan")
@@ -474,7 +567,7 @@ class Reference:
         rays = [self.geom.prevention_ray(v, d) for v, d, _ in threats]
         dist, _ = self.geom.geodesic.to_segments(np.asarray(P, dtype=np.float64)[None],
                                                  np.array([r.start for r in rays]), np.array([r.end for r in rays]))
-        return [(v, d, dE / self.cfg.ve, float(dist[0, k]) / self.cfg.vp)
+        return [(v, d, dE / self.spec.ve, float(dist[0, k]) / self.spec.vp)
                 for k, (v, d, dE) in enumerate(threats)]
 
     def _urgent(self, times) -> int:
@@ -525,47 +618,68 @@ class Reference:
     def plan_step(self, E, P, state: int, w: float = 0.0) -> tuple[np.ndarray, int, int]:
         """One move of a planning evader from (E_t, P_t). ``state``: the waypoint index (waypoints) or
         the target reflex vertex, −1 = none (rvg_tour); ignored otherwise. → (E_new, state, choice)"""
-        E = np.asarray(E, dtype=np.float64)
-        P = np.asarray(P, dtype=np.float64)
-        L = self.cfg.ve * self.cfg.dt
-        policy = self.cfg.evader
-        if policy == "waypoints":
-            i = int(state)
-            wp = self._waypoints
-            if np.linalg.norm(E - wp[i]) <= self.tol and i < len(wp) - 1:
-                i += 1
-            return self.toward(E, wp[i], L, dX=self._waypoint_dist[i]), i, i
-        if policy == "rvg_tour":
-            target = int(state)
-            if self.geom.num_reflex == 0:
-                return E.copy(), -1, -1
-            if target < 0:
-                target = int(np.argmin(self.geom.geodesic.to_reflex(E[None])[0]))
-            nb = self._neighbours[target]
-            if np.linalg.norm(E - self.geom.reflex[target].xy) <= self.tol and nb:
-                target = nb[int(math.floor(float(w) * len(nb)))]
-            xy = self.geom.reflex[target].xy
-            return self.toward(E, xy, L, dX=self.geom.geodesic.D[:, target]), target, target
+        policy = self._evader
+        if not policy.plans:
+            raise ValueError(f"{self.spec.evader!r} is not a planning evader")
+        E_new, _, state, choice = policy.fn(self, np.asarray(E, dtype=np.float64), np.asarray(P, dtype=np.float64),
+                                            0.0, state, 0.0, w)
+        return E_new, state, choice
+
+    @evader_policy("shortest_escape", plans=True)
+    def _evade_shortest_escape(self, E, P, heading, state, z, w):
+        """Dash at the most urgent active threat; stay when there is none."""
+        L = self.spec.ve * self.spec.dt
         times = self.threat_times(E, P)
         j = self._urgent(times)
-        if policy == "shortest_escape":
-            if j < 0:
-                return E.copy(), state, -1
-            v, d, _, _ = times[j]
-            return self.dash(E, v, d, L), state, 2 * v + d
-        if policy != "adversary":
-            raise ValueError(f"{policy!r} is not a planning evader")
+        if j < 0:
+            return E.copy(), heading, state, -1
+        v, d, _, _ = times[j]
+        return self.dash(E, v, d, L), heading, state, 2 * v + d
+
+    @evader_policy("waypoints", plans=True, start_state=0)
+    def _evade_waypoints(self, E, P, heading, state, z, w):
+        """Toward waypoint ``state``, moving on to the next once on it (the last one is kept)."""
+        L = self.spec.ve * self.spec.dt
+        i = int(state)
+        wp = self._waypoints
+        if np.linalg.norm(E - wp[i]) <= self.tol and i < len(wp) - 1:
+            i += 1
+        return self.toward(E, wp[i], L, dX=self._waypoint_dist[i]), heading, i, i
+
+    @evader_policy("rvg_tour", plans=True, uses_w=True)
+    def _evade_rvg_tour(self, E, P, heading, state, z, w):
+        """Toward the target reflex vertex ``state`` (first the nearest one); once on it, on to the RVG
+        neighbour picked by the uniform w."""
+        L = self.spec.ve * self.spec.dt
+        target = int(state)
+        if self.geom.num_reflex == 0:
+            return E.copy(), heading, -1, -1
+        if target < 0:
+            target = int(np.argmin(self.geom.geodesic.to_reflex(E[None])[0]))
+        nb = self._neighbours[target]
+        if np.linalg.norm(E - self.geom.reflex[target].xy) <= self.tol and nb:
+            target = nb[int(math.floor(float(w) * len(nb)))]
+        xy = self.geom.reflex[target].xy
+        return self.toward(E, xy, L, dX=self.geom.geodesic.D[:, target]), heading, target, target
+
+    @evader_policy("adversary", plans=True)
+    def _evade_adversary(self, E, P, heading, state, z, w):
+        """A feasible escape if there is one, else the option (stay, H headings, a dash per active
+        threat) whose S-set reply value is least."""
+        L = self.spec.ve * self.spec.dt
+        times = self.threat_times(E, P)
+        j = self._urgent(times)
         H = len(self._evader_headings)
         if j >= 0 and times[j][2] < times[j][3] - self.time_tol:  # an escape is feasible: take it
             v, d, _, _ = times[j]
-            return self.dash(E, v, d, L), state, H + 1 + j
+            return self.dash(E, v, d, L), heading, state, H + 1 + j
         opts = [E.copy()]
         m, _ = self._move_lengths(self._free_lengths(E, self._evader_headings, L), L)
         opts.extend(E[None] + m[:, None] * self._evader_headings)
         opts.extend(self.dash(E, v, d, L) for v, d, _, _ in times)
         reply = self.reply_values(np.array(opts), P)
         o = lowest_within(reply, self.tol)
-        return opts[o], state, o
+        return opts[o], heading, state, o
 
     # ------------------------------------------------------------------------------------------
     # a whole trajectory
@@ -586,15 +700,15 @@ class Reference:
         docstring) and, when ``trace_stride`` = k > 0, ``trace``: arrays E (n, 2), P (n, 2), threat (n,)
         (flattened 2v + δ of the most urgent threat, −1 if none), t_e (n,), t_pe (n,) (inf if none),
         recorded after steps k, 2k, … (n = T // k) from the state after the step."""
-        T = self.cfg.steps
-        policy = self.cfg.evader
+        T = self.spec.steps
+        policy = self._evader
         if z is None:
             z = np.random.default_rng(0).standard_normal(T)
         z = np.asarray(z, dtype=np.float64)
-        if policy == "random_walk" and len(z) < T:
+        if policy.uses_z and len(z) < T:
             raise ValueError(f"need {T} normals z, got {len(z)}")
         w = np.zeros(T) if w is None else np.asarray(w, dtype=np.float64)
-        if policy == "rvg_tour":
+        if policy.uses_w:
             if w.ndim != 1 or len(w) < T:
                 raise ValueError(f"need {T} uniforms w, got shape {w.shape}")
             if not ((w[:T] >= 0) & (w[:T] < 1)).all():
@@ -605,7 +719,7 @@ class Reference:
         E = np.asarray(E0, dtype=np.float64).copy()
         P = np.asarray(P0, dtype=np.float64).copy()
         heading = float(heading0)
-        state = 0 if policy == "waypoints" else -1
+        state = policy.start_state
         res = {
             "escaped": False,
             "escape_step": -1,
@@ -624,11 +738,8 @@ class Reference:
             rows.append((E.copy(), P.copy(), idx, te, tpe))
 
         for t in range(1, T + 1):
-            if policy in PLANNERS:
-                E, state, choice = self.plan_step(E, P, state, float(w[t - 1]) if policy == "rvg_tour" else 0.0)
-            else:
-                E, heading = self.evader_step(E, heading, z[t - 1] if policy == "random_walk" else 0.0)
-                choice = -1
+            E, heading, state, choice = policy.fn(self, E, P, heading, state, z[t - 1] if policy.uses_z else 0.0,
+                                                  float(w[t - 1]) if policy.uses_w else 0.0)
             choices.append(choice)
             P, s_empty, slack, _ = self.pursuer_step(E, P)
             if s_empty:

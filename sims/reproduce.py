@@ -5,6 +5,9 @@ Each reproduction is a function ``(out_dir, quick) -> dict`` registered in :data
 it writes ``out_dir/report.md`` and its pictures and returns the numbers (also saved as
 ``out_dir/report.json``, with the package version and the map hashes). ``quick`` shrinks sample sizes
 for tests.
+
+JAX (the kernel runs) and matplotlib (the pictures) are imported inside the reproductions that need
+them, so ``reproduce --list`` and the geometry-only reproductions start without them.
 """
 
 from __future__ import annotations
@@ -17,7 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+import pe_jax
+from pe_jax.spec import RunSpec
+from precompute import omega as O
+from precompute.build import build_geometry
 from precompute.errors import PeJaxError
+from precompute.omega import REACH_TOL
+from precompute.starts import random_starts
+from sims.maps import resolve_map
 
 REPRODUCTIONS: dict[str, Callable[[Path, bool], dict]] = {}
 TITLES: dict[str, str] = {}
@@ -33,9 +43,6 @@ def register(name: str, title: str):
 
 
 def _geom(name: str):
-    from precompute.build import build_geometry
-    from sims.maps import resolve_map
-
     if name not in _GEOMS:
         _GEOMS[name] = build_geometry(resolve_map(name))
     return _GEOMS[name]
@@ -66,8 +73,6 @@ def _figure(w: float = 6.4, h: float = 4.0):
 
 def run(name: str, out_dir: str | Path, quick: bool = False) -> dict:
     """Run reproduction ``name`` into ``out_dir`` (created); returns its numbers."""
-    import pe_jax
-
     if name not in REPRODUCTIONS:
         raise PeJaxError(f"unknown reproduction '{name}' (known: {', '.join(REPRODUCTIONS)})")
     out = Path(out_dir)
@@ -160,7 +165,6 @@ def table_4_1(out: Path, quick: bool) -> dict:
 
 @register("fig-5.4", "Fig. 5.4: Ω-borders on zigzag4 at Vp = Ve, for the longest path and for all paths")
 def fig_5_4(out: Path, quick: bool) -> dict:
-    from precompute import omega as O
     from sims.draw import draw_omega, draw_steps
 
     geom = _geom("zigzag4")
@@ -192,8 +196,6 @@ def fig_5_4(out: Path, quick: bool) -> dict:
 
 @register("fig-6.5", "Fig. 6.5: Ω for the 5-cycle of pillar5 and the iterations it needs")
 def fig_6_5(out: Path, quick: bool) -> dict:
-    from precompute import omega as O
-    from precompute.omega import REACH_TOL
     from sims.draw import draw_omega, draw_steps
 
     geom = _geom("pillar5")
@@ -240,7 +242,7 @@ def _update_times(geom, tensors, batch: int, calls: int) -> tuple[float, float]:
     import jax
 
     import pe_jax.kernel as K
-    from pe_jax.simulate import RunSpec, kernel_setup, random_starts
+    from pe_jax.simulate import kernel_setup
 
     spec = RunSpec(vp=1.0, ve=1.0, dt=0.05, steps=1, n=batch, seed=0)
     t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
@@ -260,7 +262,6 @@ def _update_times(geom, tensors, batch: int, calls: int) -> tuple[float, float]:
 @register("table-6.1", "Table 6.1: Ω precompute and S-set update times on zigzag4 and office58_tree")
 def table_6_1(out: Path, quick: bool) -> dict:
     from pe_jax.simulate import cached_tensors
-    from precompute import omega as O
 
     rows = []
     for name, th in THESIS_TABLE_6_1.items():
@@ -298,7 +299,7 @@ def table_6_1(out: Path, quick: bool) -> dict:
 
 def _scenario_run(geom, ratio: float, evader: str, pursuer: str, steps: int, dt: float, trace: bool = False):
     """One deterministic run from the spike scenario (Ve = 1, Vp = ratio), exact geodesics."""
-    from pe_jax.simulate import RunSpec, cached_tensors, run
+    from pe_jax.simulate import cached_tensors, run
 
     spec = RunSpec(vp=ratio, ve=1.0, dt=dt, steps=steps, n=1, seed=0, evader=evader, pursuer=pursuer,
                    scenario="slower_evader", geodesic="exact", trace_stride=1 if trace else 0)
@@ -374,7 +375,7 @@ FIG_6_1_WAYPOINTS = ((5.5, 1.5), (12.5, 10.5), (5.5, 1.5))
 
 @register("fig-6.1", "Fig. 6.1: zigzag4, Vp = Ve, an evader going down, up and down again against the S-set pursuer")
 def fig_6_1(out: Path, quick: bool) -> dict:
-    from pe_jax.simulate import RunSpec, cached_tensors
+    from pe_jax.simulate import cached_tensors
     from sims.figures import draw_snapshots, plot_threat_times, run_one
 
     geom = _geom("zigzag4")

@@ -1,18 +1,61 @@
-"""Hypothesis settings profiles.
+"""Test configuration: the tests' own cache, the x64 marker, the fixtures, hypothesis profiles.
 
-``ci`` (the default): 60 examples per property test, no deadline (geometry builds vary in time),
-derandomized so that CI runs the same examples every time (the ``slow`` profile explores).
-``slow``: used by the ``@pytest.mark.slow`` variants of the property tests (``pytest -m slow``);
-select it for every hypothesis test with ``HYPOTHESIS_PROFILE=slow``.
+- Built tensors are cached on disk (pe_jax.simulate.cached_tensors): the tests always use a cache
+  folder of their own, whatever ``PE_JAX_CACHE`` says, so they never write into a user's cache.
+- ``@pytest.mark.x64`` (or ``pytestmark = pytest.mark.x64`` in a module) runs a test with JAX's x64
+  enabled, for that test alone (``jax.enable_x64``); every other test runs float32, as users do.
+- Fixtures: ``geometry`` (name → MapGeometry, built once per session) and ``expected`` (name → the
+  fixture's independent expected counts).
+- Hypothesis profiles: ``ci`` (the default): 60 examples per property test, no deadline (geometry
+  builds vary in time), derandomized so that CI runs the same examples every time; ``slow``: used by
+  the ``@pytest.mark.slow`` variants (``pytest -m slow``); select it for every hypothesis test with
+  ``HYPOTHESIS_PROFILE=slow``.
 """
 
 import os
 import tempfile
 
-# built tensors are cached on disk (pe_jax.simulate.cached_tensors): keep the tests' cache apart
-os.environ.setdefault("PE_JAX_CACHE", tempfile.mkdtemp(prefix="pe-jax-test-cache-"))
-
+import pytest
 from hypothesis import HealthCheck, settings
+
+os.environ["PE_JAX_CACHE"] = tempfile.mkdtemp(prefix="pe-jax-test-cache-")
+
+import helpers  # noqa: E402 (after the cache folder is set)
+
+
+def _x64(marked: bool):
+    if not marked:
+        yield
+        return
+    import jax  # only tests that ask for x64 need JAX here
+
+    with jax.enable_x64(True):
+        yield
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _x64_module(request):
+    """x64 for a whole module marked x64 (its module-scoped fixtures too)."""
+    yield from _x64(request.node.get_closest_marker("x64") is not None)
+
+
+@pytest.fixture(autouse=True)
+def _x64_test(request, _x64_module):
+    """x64 for a test marked x64 (nested in its module's when both are: the same setting)."""
+    yield from _x64(request.node.get_closest_marker("x64") is not None)
+
+
+@pytest.fixture(scope="session")
+def geometry():
+    """name → the bundled map's MapGeometry (built once per session)."""
+    return helpers.geometry
+
+
+@pytest.fixture(scope="session")
+def expected():
+    """name → the fixture's independent expected results (tests/data/expected)."""
+    return helpers.expected
+
 
 settings.register_profile(
     "ci",

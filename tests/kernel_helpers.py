@@ -1,31 +1,49 @@
-"""Shared set-up for kernel tests: x64 JAX, tensors per fixture, random surveilled start states."""
+"""Shared set-up for kernel tests: tensors per fixture, random surveilled start states, the kernel
+and the reference run with the same knobs. Importing it changes no JAX setting: tests that compare the
+kernel with the float64 reference run under the ``x64`` marker (conftest.py), which enables x64 for
+the test alone."""
 
 from __future__ import annotations
 
 from functools import lru_cache
 
-import jax
+import numpy as np
+import shapely
 
-jax.config.update("jax_enable_x64", True)  # the kernel is compared with float64 references
-
-import numpy as np  # noqa: E402
-import shapely  # noqa: E402
-
-import pe_jax.kernel as K  # noqa: E402
-import pe_jax.tensors as PT  # noqa: E402
-from helpers import geometry  # noqa: E402
-from precompute import omega as O  # noqa: E402
-from precompute import tensors as T  # noqa: E402
+import pe_jax.kernel as K
+import pe_jax.tensors as PT
+from helpers import geometry
+from pe_jax.spec import RunSpec
+from precompute import omega as O
+from precompute import tensors as T
+from sims.reference import Reference
 
 RATIO = {"l_shape": 1.0, "spike": 5 * 2**0.5 / 4, "zigzag4": 1.0, "pillar5": 1.2, "office58": 1.1}
 
 
 @lru_cache(maxsize=None)
 def setup(name: str, ratio: float | None = None):
-    """(geometry, Ω result, device tensors) at Vp/Ve = ratio (Ve = 1)."""
+    """(geometry, Ω result, float64 device tensors) at Vp/Ve = ratio (Ve = 1). Needs x64."""
+    import jax
+
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError("kernel_helpers.setup needs x64: mark the test with @pytest.mark.x64")
     g = geometry(name)
     res = O.compute_omega(g, RATIO.get(name, 1.0) if ratio is None else ratio)
     return g, res, PT.to_device(T.build_tensors(g, res), dtype=np.float64)
+
+
+def spec_for(name: str, steps: int, dt: float = 0.05, **settings) -> RunSpec:
+    """The RunSpec of the kernel tests on fixture ``name``: Vp/Ve = RATIO (Ve = 1), exact geodesics
+    unless ``settings`` say otherwise."""
+    return RunSpec(vp=settings.pop("vp", RATIO.get(name, 1.0)), ve=1.0, dt=dt, steps=steps,
+                   geodesic=settings.pop("geodesic", "exact"), **settings)
+
+
+def kernel_for(g, t, spec: RunSpec, dtype=np.float64):
+    """(SimConfig, SimParams) of ``spec`` on geometry g's device tensors t."""
+    prm = spec.kernel_params(g.spec.tol.scale, dtype)
+    return spec.kernel_config(t, prm if spec.geodesic == "field" else None), prm
 
 
 def random_points(g, n: int, rng) -> np.ndarray:
@@ -52,9 +70,7 @@ def surveilled_starts(g, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]
 
 def run_kernel(name, pursuer, E0, P0, z, dt, evader="random_walk", heading0=None):
     g, res, t = setup(name)
-    ratio = RATIO.get(name, 1.0)
-    cfg = K.config_for(t, steps=z.shape[1], pursuer=pursuer, evader=evader)
-    prm = K.make_params(ratio, 1.0, dt, 0.3, g.spec.tol.scale, dtype=np.float64)
+    cfg, prm = kernel_for(g, t, spec_for(name, z.shape[1], dt, pursuer=pursuer, evader=evader))
     h0 = np.zeros(len(E0)) if heading0 is None else heading0
     final, _ = K.simulate_batch_with_noise(cfg, prm, t, K.initial_state(E0, P0, h0), z)
     return final
@@ -70,10 +86,10 @@ def run_kernel_traced(name, pursuer, E0, P0, z, dt, evader="random_walk", headin
     """As :func:`run_kernel` with the other knobs of SimConfig/SimParams, returning (final, trace)
     (trace None when trace_stride = 0). ``w`` (B, steps) are rvg_tour's uniforms (zeros if None)."""
     g, res, t = setup(name)
-    ratio = RATIO.get(name, 1.0)
-    cfg = K.config_for(t, steps=z.shape[1], pursuer=pursuer, evader=evader, n_headings=n_headings,
-                       evader_headings=evader_headings, trace_stride=trace_stride)
-    prm = K.make_params(ratio, 1.0, dt, turn_sigma, g.spec.tol.scale, dtype=np.float64, waypoints=waypoints)
+    wp = () if waypoints is None else tuple(tuple(float(c) for c in p) for p in np.asarray(waypoints).reshape(-1, 2))
+    cfg, prm = kernel_for(g, t, spec_for(name, z.shape[1], dt, pursuer=pursuer, evader=evader, n_headings=n_headings,
+                                         evader_headings=evader_headings, trace_stride=trace_stride,
+                                         turn_sigma=turn_sigma, waypoints=wp))
     h0 = np.zeros(len(E0)) if heading0 is None else heading0
     ww = np.zeros_like(z) if w is None else w
     return K.simulate_batch_with_noise(cfg, prm, t, K.initial_state(E0, P0, h0), z, ww)
@@ -82,14 +98,12 @@ def run_kernel_traced(name, pursuer, E0, P0, z, dt, evader="random_walk", headin
 def make_reference(name, pursuer, steps, dt, evader="random_walk", *, waypoints=None, n_headings=32,
                    evader_headings=16, turn_sigma=0.3, vp=None):
     """A sims.reference.Reference for the fixture at RATIO (Ve = 1) with the kernel tests' knobs."""
-    from sims.reference import Reference, ReferenceConfig
-
     g, res, _ = setup(name)
     wp = () if waypoints is None else tuple(tuple(float(c) for c in p) for p in np.asarray(waypoints).reshape(-1, 2))
-    cfg = ReferenceConfig(vp=RATIO.get(name, 1.0) if vp is None else vp, ve=1.0, dt=dt, steps=steps,
-                          n_headings=n_headings, evader=evader, pursuer=pursuer, turn_sigma=turn_sigma,
-                          evader_headings=evader_headings, waypoints=wp)
-    return Reference(g, res, cfg)
+    spec = spec_for(name, steps, dt, vp=RATIO.get(name, 1.0) if vp is None else vp, n_headings=n_headings,
+                    evader=evader, pursuer=pursuer, turn_sigma=turn_sigma, evader_headings=evader_headings,
+                    waypoints=wp)
+    return Reference(g, res, spec)
 
 
 def run_reference(name, pursuer, E0, P0, z, dt, evader="random_walk", heading0=None, *, w=None, waypoints=None,

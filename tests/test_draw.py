@@ -7,7 +7,7 @@ import shapely
 from matplotlib.figure import Figure
 
 from helpers import geometry
-from pe_jax.cli import EXIT_USER_ERROR, main
+from pe_jax_cli import EXIT_USER_ERROR, main
 from precompute.errors import PeJaxError
 from sims.draw import draw_map, figure_size, label_points, plot_map
 

@@ -1,4 +1,4 @@
-"""Sweep executors (sims/executors.py): chunked runs, local vs Dask tables, a killed worker, bad input.
+"""Sweep executors (sims/sweep/executors.py): chunked runs, local vs Dask tables, a killed worker, bad input.
 
 Every sweep here is l_shape, random_walk vs static (the cheapest pair to compile), N = 96, T = 20,
 Vp/Ve ∈ {1.0, 2.0}. One local sweep is the reference; one LocalCluster of two spawned worker processes
@@ -19,9 +19,11 @@ import pytest
 from distributed import WorkerPlugin
 
 import pe_jax.simulate as S
+from pe_jax.spec import RunSpec
+from pe_jax_cli.sweep import add_parser
 from precompute.errors import PeJaxError
-from sims import executors as X
-from sims.sweep import _load_geometry, add_parser, run_sweep, sweep_differences
+from sims.sweep import executors as X
+from sims.sweep import load_geometry, run_sweep, sweep_differences
 
 N, T = 96, 20
 PAIR = ("random_walk", "static")
@@ -74,8 +76,8 @@ def test_sweep_differences_sees_one_changed_value(local, tmp_path):
 
 
 def test_run_parts_are_the_whole_run():
-    geom = _load_geometry("l_shape")
-    spec = S.RunSpec(vp=1.0, ve=1.0, dt=0.05, steps=T, n=48, seed=7, evader=PAIR[0], pursuer=PAIR[1])
+    geom = load_geometry("l_shape")
+    spec = RunSpec(vp=1.0, ve=1.0, dt=0.05, steps=T, n=48, seed=7, evader=PAIR[0], pursuer=PAIR[1])
     tensors, _ = S.cached_tensors(geom, spec.vp, spec.ve)
     whole = S.run(geom, tensors, spec, chunk=16)
     # uneven parts, short batches padded to 16: one kernel shape (one compile) for the whole test file
@@ -83,11 +85,11 @@ def test_run_parts_are_the_whole_run():
     for c in S.RESULT_COLUMNS:
         assert np.array_equal(whole[c], np.concatenate([p[c] for p in parts])), c
     # starts: a trajectory's start depends on the seed and its index, not on n or the span drawn
-    big = S.RunSpec(**{**spec.__dict__, "n": S.START_BLOCK + 40, "starts": "eq31"})
+    big = spec.replace(n=S.START_BLOCK + 40, starts="eq31")
     E, P, h = S.run_starts(geom, big)
     E2, P2, h2 = S.run_starts(geom, big, S.START_BLOCK - 3, S.START_BLOCK + 5)  # across a block border
     assert np.array_equal(E[S.START_BLOCK - 3: S.START_BLOCK + 5], E2) and np.array_equal(h[S.START_BLOCK - 3:][:8], h2)
-    small = S.RunSpec(**{**big.__dict__, "n": 10})
+    small = big.replace(n=10)
     assert np.array_equal(S.run_starts(geom, small)[1], P[:10])
     with pytest.raises(PeJaxError, match=r"\[40, 49\)"):
         S.run(geom, tensors, spec, lo=40, hi=49)
@@ -111,14 +113,14 @@ def test_bad_executor_arguments(tmp_path):
         _sweep(tmp_path / "d", executor=ex)
     assert not (tmp_path / "d").exists()
     ap = argparse.ArgumentParser(prog="pe-jax")
-    add_parser(ap.add_subparsers(dest="command", required=True), "a map")
+    add_parser(ap.add_subparsers(dest="command", required=True))
     args = ap.parse_args(["sweep", "l_shape", "--ratios", "1", "-o", str(tmp_path / "e"), "--workers", "2"])
     with pytest.raises(PeJaxError, match="add --executor dask"):
         args.func(args)
 
 
 def test_workers_check_the_map_and_versions(tmp_path, monkeypatch):
-    geom = _load_geometry("l_shape")
+    geom = load_geometry("l_shape")
     assert X.map_reference("l_shape", geom) == "l_shape"
     path = tmp_path / "mine.geojson"
     shutil.copy(geom.spec.source, path)
@@ -130,10 +132,11 @@ def test_workers_check_the_map_and_versions(tmp_path, monkeypatch):
     unsaved = build_geometry(parse_map(path.read_text(), name="unsaved"))
     with pytest.raises(PeJaxError, match="needs the map as a file"):
         X.map_reference(unsaved, unsaved)
-    job = X.SweepJob(map_ref=str(path), map_name="l_shape", map_sha256="0" * 64, n=N, steps=T, dt=0.05, seed=0,
-                     ve=1.0, scenario=None, starts="random", geodesic="field", n_headings=32, evader_headings=16,
-                     turn_sigma=0.3, waypoints=(), chunk=32, x64=bool(S.jax.config.jax_enable_x64),
+    job = X.SweepJob(map_ref=str(path), map_name="l_shape", map_sha256="0" * 64,
+                     run=RunSpec(vp=1.0, ve=1.0, n=N, steps=T), chunk=32, x64=bool(S.jax.config.jax_enable_x64),
                      pe_jax_version=S.pe_jax.__version__, jax_version=S.jax.__version__)
+    # a point's run: the sweep's settings at vp = r·ve with the point's pair
+    assert job.spec(2.5, *PAIR) == RunSpec(vp=2.5, ve=1.0, n=N, steps=T, evader=PAIR[0], pursuer=PAIR[1])
     with pytest.raises(PeJaxError, match="has SHA-256 .*every worker needs the same map file"):
         X.worker_geometry(job)
     with pytest.raises(PeJaxError, match="pe_jax_version '.*' \\(the sweep's: '0.0.0'\\)"):

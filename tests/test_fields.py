@@ -11,7 +11,8 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
-from kernel_helpers import random_points, run_kernel_traced, setup, surveilled_starts, trajectory_inputs
+from kernel_helpers import (random_points, run_kernel_traced, setup, spec_for, surveilled_starts,
+                            trajectory_inputs)
 
 import jax
 import jax.numpy as jnp
@@ -20,6 +21,9 @@ import pe_jax.fields as F
 import pe_jax.kernel as K
 import pe_jax.tensors as PT
 from precompute import tensors as T
+from precompute.tolerances import kernel_tolerance
+
+pytestmark = pytest.mark.x64  # float64 fields against the exact float64 geodesics
 
 FAST = ["l_shape", "spike", "zigzag4", "pillar5"]
 FIXTURES = FAST + [pytest.param("office58", marks=pytest.mark.slow)]
@@ -30,15 +34,13 @@ DT = 0.05
 def field_tensors(name: str):
     """(geometry, float64 device tensors with the field filled, tol)."""
     g, res, _ = setup(name)
-    tol = 1e-9 * g.spec.tol.scale
+    tol = kernel_tolerance(g.spec.tol.scale)
     return g, PT.to_device(F.with_field(T.build_tensors(g, res), tol), dtype=np.float64), tol
 
 
 def _params(name: str):
-    from kernel_helpers import RATIO
-
     g, _, _ = setup(name)
-    return K.make_params(RATIO.get(name, 1.0), 1.0, DT, 0.3, g.spec.tol.scale, dtype=np.float64)
+    return spec_for(name, 1, DT).kernel_params(g.spec.tol.scale, np.float64)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -86,7 +88,7 @@ def test_field_values_within_the_error_bound(name):
 def _in_s(name: str, mode: str, E, P):
     g, t, tol = field_tensors(name)
     prm = _params(name)
-    cfg = K.config_for(t, prm, steps=1, geodesic=mode)
+    cfg = spec_for(name, 1, DT, geodesic=mode).kernel_config(t, prm)
 
     @jax.jit
     def run(E, P):
@@ -130,7 +132,7 @@ def test_field_rollout_escape_rate_close_to_exact(name):
     steps = 100
     E0, P0, h0, z, w = trajectory_inputs(name, steps)
     n = len(E0)
-    cfg = K.config_for(t, prm, steps=steps, pursuer="s_set", evader="adversary", geodesic="field")
+    cfg = spec_for(name, steps, DT, pursuer="s_set", evader="adversary", geodesic="field").kernel_config(t, prm)
     keys = jax.random.split(jax.random.key(0), n)  # unused by the adversary (deterministic)
     field, _ = K.simulate_batch(cfg, prm, t, K.initial_state(E0, P0, h0), keys)
     # the exact run of tests/test_policies.py (same inputs and configuration: shared compilation)

@@ -23,7 +23,8 @@ def _is_png(path) -> bool:
 @pytest.fixture(scope="module")
 def zz():
     """One small run on zigzag4: 8 random-walk trajectories, 60 steps, traced every step."""
-    from pe_jax.simulate import RunSpec, kernel_setup, map_tensors, start_states
+    from pe_jax.simulate import kernel_setup, map_tensors, start_states
+    from pe_jax.spec import RunSpec
     from sims.figures import paths_from_traces, run_one
 
     geom = geometry("zigzag4")
@@ -136,7 +137,7 @@ def test_plot_threat_times_both_modes(zz, tmp_path):
 
 
 def test_load_traces_from_the_simulate_table(zz, tmp_path):
-    from pe_jax.cli import _trace_rows, _write_table
+    from pe_jax_cli.run_commands import _trace_rows, _write_table
     from sims.figures import load_escape_steps, load_traces, plot_threat_times
 
     spec, tr, res = zz["spec"], zz["traces"], zz["results"]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from helpers import FIXTURES, expected, geometry
-from pe_jax.cli import main
+from pe_jax_cli import main
 
 
 @pytest.mark.parametrize("name", FIXTURES)

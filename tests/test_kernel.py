@@ -5,11 +5,13 @@ import pytest
 
 import jax
 import jax.numpy as jnp
-from kernel_helpers import RATIO, random_points, run_kernel, setup, surveilled_starts
+from kernel_helpers import kernel_for, random_points, run_kernel, setup, spec_for, surveilled_starts
 
 import pe_jax.geometry as G
 import pe_jax.kernel as K
-from sims.reference import Reference, ReferenceConfig
+from sims.reference import Reference
+
+pytestmark = pytest.mark.x64  # the kernel in float64 against the float64 reference
 
 FIXTURES = ["l_shape", "spike", "zigzag4", "pillar5", "office58"]
 
@@ -96,8 +98,7 @@ def test_a_chord_from_a_wall_point_through_the_pillar_is_blocked():
 
 def _reference_runs(name, pursuer, E0, P0, z, dt):
     g, res, _ = setup(name)
-    cfg = ReferenceConfig(vp=RATIO.get(name, 1.0), ve=1.0, dt=dt, steps=z.shape[1], pursuer=pursuer)
-    ref = Reference(g, res, cfg)
+    ref = Reference(g, res, spec_for(name, z.shape[1], dt, pursuer=pursuer))
     return [ref.run(E0[i], P0[i], 0.0, z[i]) for i in range(len(E0))]
 
 
@@ -136,7 +137,7 @@ def test_kernel_agrees_with_reference(name, pursuer, n, steps):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", FIXTURES)
-@pytest.mark.parametrize("pursuer", K.PURSUERS)
+@pytest.mark.parametrize("pursuer", list(K.PURSUER_POLICIES))
 def test_kernel_agrees_with_reference_full(name, pursuer):
     assert _agreement(name, pursuer, 64, 300) >= 0.99
 
@@ -146,8 +147,7 @@ def test_vmapped_equals_looped():
     E0, P0 = surveilled_starts(g, 8, seed=5)
     z = np.random.default_rng(6).standard_normal((8, 60))
     batched = run_kernel("spike", "s_set", E0, P0, z, 0.05)
-    cfg = K.config_for(t, steps=60)
-    prm = K.make_params(RATIO["spike"], 1.0, 0.05, 0.3, g.spec.tol.scale, dtype=np.float64)
+    cfg, prm = kernel_for(g, t, spec_for("spike", 60))
     one = jax.jit(lambda s, zz: K.rollout_with_noise(cfg, prm, t, s, zz)[0])
     for i in range(8):
         single = one(K.initial_state(E0[i], P0[i], 0.0), z[i])
@@ -158,8 +158,7 @@ def test_vmapped_equals_looped():
 def test_rollout_invariants_and_seeds():
     g, res, t = setup("zigzag4")
     E0, P0 = surveilled_starts(g, 16, seed=7)
-    cfg = K.config_for(t, steps=120, trace_stride=1)
-    prm = K.make_params(1.0, 1.0, 0.05, 0.3, g.spec.tol.scale, dtype=np.float64)
+    cfg, prm = kernel_for(g, t, spec_for("zigzag4", 120, trace_stride=1, vp=1.0))
     s0 = K.initial_state(E0, P0, np.zeros(16))
     keys = jax.random.split(jax.random.key(0), 16)
     final, trace = K.simulate_batch(cfg, prm, t, s0, keys)
@@ -182,13 +181,12 @@ def test_rollout_invariants_and_seeds():
 
 def test_traces_once_per_config():
     g, res, t = setup("spike")
-    cfg = K.config_for(t, steps=10)
-    prm = K.make_params(RATIO["spike"], 1.0, 0.05, 0.3, g.spec.tol.scale, dtype=np.float64)
+    cfg, prm = kernel_for(g, t, spec_for("spike", 10))
     E0, P0 = surveilled_starts(g, 4, seed=8)
     keys = jax.random.split(jax.random.key(0), 4)
     K.simulate_batch(cfg, prm, t, K.initial_state(E0, P0, np.zeros(4)), keys)
     before = K.simulate_batch._cache_size()
-    prm2 = K.make_params(2.0, 1.0, 0.05, 0.3, g.spec.tol.scale, dtype=np.float64)  # new numbers, same config
+    _, prm2 = kernel_for(g, t, spec_for("spike", 10, vp=2.0))  # new numbers, same config
     K.simulate_batch(cfg, prm2, t, K.initial_state(E0 + 0.01, P0, np.zeros(4)), keys)
     assert K.simulate_batch._cache_size() == before
 

@@ -145,7 +145,7 @@ def test_bad_modes_are_refused():
 def test_omega_cli_json_and_compare(capsys):
     import json
 
-    from pe_jax.cli import main
+    from pe_jax_cli import main
 
     assert main(["omega", "spike", "--vp", "1.5", "--ve", "1", "--json", "--compare", "--spacing", "0.01"]) == 0
     out = json.loads(capsys.readouterr().out)

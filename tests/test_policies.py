@@ -21,13 +21,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from kernel_helpers import (RATIO, describe_disagreements, make_reference, run_kernel_traced, run_reference, setup,
-                            surveilled_starts, trajectory_inputs)
+from kernel_helpers import (RATIO, describe_disagreements, kernel_for, make_reference, run_kernel_traced,
+                            run_reference, setup, surveilled_starts, trajectory_inputs)
 
 import jax
 
 import pe_jax.kernel as K
-from sims.reference import Reference, ReferenceConfig
+from pe_jax.spec import RunSpec
+from sims.reference import Reference
+
+pytestmark = pytest.mark.x64  # the kernel in float64 against the float64 reference
 
 FIXTURES = ["l_shape", "spike", "zigzag4", "pillar5", "office58"]
 PURSUERS = ("s_set", "classic", "follow", "static")
@@ -183,14 +186,14 @@ def test_most_urgent_matches_the_reference():
     # = 0, t_e = t_pe = 2) and at random surveilled states, against Reference.most_urgent
     g, res, t = setup("spike")
     sc = g.spec.scenario("slower_evader")
-    prm = K.make_params(sc.vp, sc.ve, DT, 0.3, g.spec.tol.scale, dtype=np.float64)
-    cfg = K.config_for(t, steps=1)
+    spec = RunSpec(vp=sc.vp, ve=sc.ve, dt=DT, steps=1, geodesic="exact")
+    cfg, prm = kernel_for(g, t, spec)
     E, P = surveilled_starts(g, 31, seed=11)
     E, P = np.vstack([sc.evader, E]), np.vstack([sc.pursuer, P])
     idx, t_e, t_pe = jax.device_get(jax.jit(jax.vmap(lambda e, p: K.most_urgent(cfg, prm, t, e, p)))(E, P))
     assert int(idx[0]) == 0
     assert float(t_e[0]) == pytest.approx(2.0, abs=1e-9) and float(t_pe[0]) == pytest.approx(2.0, abs=1e-9)
-    ref = Reference(g, res, ReferenceConfig(vp=sc.vp, ve=sc.ve, dt=DT, steps=1))
+    ref = Reference(g, res, spec)
     for i in range(len(E)):
         r_idx, r_te, r_tpe = ref.most_urgent(E[i], P[i])
         assert int(idx[i]) == r_idx, i
@@ -252,7 +255,7 @@ def test_l_shape_static_pursuer_at_the_reflex_vertex_never_loses_the_adversary()
 
 
 # ----------------------------------------------------------------------------------------------
-# float32 (x64 off, in a fresh process: kernel_helpers switches this one to x64)
+# float32 (x64 off, in a fresh process that compiles while this one runs the other tests)
 
 
 F32_CASES = [("spike", "classic", "adversary", 100), ("zigzag4", "s_set", "adversary", 100)]
@@ -266,14 +269,17 @@ _F32_SCRIPT = textwrap.dedent("""
     sys.path.insert(0, "tests")
     from helpers import geometry
     import pe_jax.kernel as K, pe_jax.tensors as PT
+    from pe_jax.spec import RunSpec
     from precompute import omega as O, tensors as T
     out = {}
     for case in json.loads(sys.argv[1]):
         d = np.load(case["npz"])
         g = geometry(case["name"])
         t = PT.to_device(T.build_tensors(g, O.compute_omega(g, case["ratio"])))
-        cfg = K.config_for(t, steps=d["z"].shape[1], pursuer=case["pursuer"], evader=case["evader"])
-        prm = K.make_params(case["ratio"], 1.0, case["dt"], 0.3, g.spec.tol.scale, dtype=np.float32)
+        spec = RunSpec(vp=case["ratio"], ve=1.0, dt=case["dt"], steps=d["z"].shape[1], pursuer=case["pursuer"],
+                       evader=case["evader"], geodesic="exact")
+        prm = spec.kernel_params(g.spec.tol.scale, np.float32)
+        cfg = spec.kernel_config(t)
         f32 = lambda x: np.asarray(x, np.float32)
         s0 = K.initial_state(f32(d["E0"]), f32(d["P0"]), f32(d["h0"]))
         final, _ = K.simulate_batch_with_noise(cfg, prm, t, s0, f32(d["z"]), f32(d["w"]))

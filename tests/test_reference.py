@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 from helpers import geometry
 
+from pe_jax.spec import RunSpec
 from precompute.geometry import SECTOR_A, SECTOR_B, SECTOR_M
 from precompute.omega import compute_omega
-from sims.reference import Reference, ReferenceConfig
+from sims import reference as reference_module
+from sims.reference import Reference
 
 
 @lru_cache(maxsize=None)
@@ -20,7 +22,7 @@ def _omega(name: str, ratio: float):
 
 
 def reference(name: str, vp: float = 1.0, ve: float = 1.0, dt: float = 0.05, steps: int = 100, **kw) -> Reference:
-    return Reference(geometry(name), _omega(name, vp / ve), ReferenceConfig(vp=vp, ve=ve, dt=dt, steps=steps, **kw))
+    return Reference(geometry(name), _omega(name, vp / ve), RunSpec(vp=vp, ve=ve, dt=dt, steps=steps, **kw))
 
 
 def spike(**kw) -> tuple[Reference, object]:
@@ -122,6 +124,30 @@ def test_follow_reaches_a_static_evader_around_the_corner():
     # it went round (1, 1), not through the missing square, at full speed
     assert any(np.allclose(x, [1.0, 1.0]) for x in path)
     assert math.isclose(np.linalg.norm(path[0] - [0.8, 1.5]), 0.1)
+
+
+def test_policy_registries_hold_the_kernels_names_and_reject_unknown_ones():
+    assert set(reference_module.EVADER_POLICIES) == {"random_walk", "static", "shortest_escape", "waypoints",
+                                                     "rvg_tour", "adversary"}
+    assert set(reference_module.PURSUER_POLICIES) == {"s_set", "static", "follow", "classic"}
+    planners = {n for n, p in reference_module.EVADER_POLICIES.items() if p.plans}
+    assert planners == {"shortest_escape", "waypoints", "rvg_tour", "adversary"}
+    with pytest.raises(ValueError, match=r"unknown evader policy 'nope' \(known: random_walk, static"):
+        reference("l_shape", evader="nope")
+    with pytest.raises(ValueError, match=r"unknown pursuer policy 'nope' \(known: s_set, static, follow, classic\)"):
+        reference("l_shape", pursuer="nope")
+    # one step of a planner is plan_step, of the others evader_step
+    with pytest.raises(ValueError, match="not a planning evader"):
+        reference("l_shape").plan_step([0.5, 0.5], [1.0, 1.0], -1)
+    with pytest.raises(ValueError, match="plan_step"):
+        reference("l_shape", evader="shortest_escape").evader_step([0.5, 0.5], 0.0, 0.0)
+
+
+def test_reference_tolerance_is_the_kernels():
+    from precompute.tolerances import kernel_tolerance
+
+    ref = reference("spike")
+    assert ref.tol == kernel_tolerance(geometry("spike").spec.tol.scale, x64=True)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -368,7 +394,7 @@ def test_adversary_escapes_the_classic_pursuer_on_spike():
     res = ref.run(sc.evader, sc.pursuer)
     print(f"adversary vs classic on spike, dt=0.05: escape step {res['escape_step']}")
     assert res["escaped"] and 0 < res["escape_step"] < 200
-    H = ref.cfg.evader_headings
+    H = ref.spec.evader_headings
     assert res["evader_choice"][-1] >= H + 1  # it escapes with a dash
     assert not ref.surveillance(res["final_E"], res["final_P"])
 
@@ -389,7 +415,7 @@ def test_adversary_options_and_reply_values():
     region_ok, slack, _ = ref._s_set(E, P, ref.candidates(P))
     assert ref.reply_values(E[None], P)[0] == pytest.approx(np.where(region_ok, slack, -np.inf).max())
     E1, _, o = ref.plan_step(E, P, -1)
-    H = ref.cfg.evader_headings
+    H = ref.spec.evader_headings
     assert 0 <= o <= H + 2  # stay, 16 headings, 2 dashes
     assert np.linalg.norm(E1 - E) <= 0.05 + 1e-12
 

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from pe_jax.cli import main
+from pe_jax_cli import main
 from sims import reproduce as R
 
 

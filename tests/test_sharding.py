@@ -17,11 +17,12 @@ import jax
 import numpy as np
 import pe_jax.kernel as K
 import pe_jax.simulate as S
-from sims.sweep import _load_geometry
+from pe_jax.spec import RunSpec
+from sims.sweep import load_geometry
 
-geom = _load_geometry("l_shape")
-spec = S.RunSpec(vp=1.0, ve=1.0, dt=0.05, steps=20, n=37, seed=3, evader="random_walk", pursuer="static",
-                 trace_stride=5)
+geom = load_geometry("l_shape")
+spec = RunSpec(vp=1.0, ve=1.0, dt=0.05, steps=20, n=37, seed=3, evader="random_walk", pursuer="static",
+               trace_stride=5)
 tensors, _ = S.cached_tensors(geom, spec.vp, spec.ve)
 seen = []
 real = K.simulate_batch

@@ -6,8 +6,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pe_jax.cli import main
-from pe_jax.simulate import wilson_interval
+from pe_jax_cli import main
+from sims.stats import wilson_interval
 
 
 def test_wilson_interval():
@@ -69,7 +69,7 @@ def test_float32_kernel_in_a_fresh_process(tmp_path):
     import sys
 
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
-    cmd = [sys.executable, "-m", "pe_jax.cli", "bench", "zigzag4", "--n", "32", "--steps", "10", "--repeats", "1",
+    cmd = [sys.executable, "-m", "pe_jax_cli", "bench", "zigzag4", "--n", "32", "--steps", "10", "--repeats", "1",
            "--ref-steps", "2", "--json"]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr

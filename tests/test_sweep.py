@@ -1,4 +1,4 @@
-"""`pe-jax sweep` (sims/sweep.py): ratio parsing, Kaplan–Meier, outputs, resuming, refusal, determinism.
+"""`pe-jax sweep` (sims/sweep/, sims/stats.py, pe_jax_cli/sweep.py): ratio parsing, Kaplan–Meier, outputs, resuming, refusal, determinism.
 
 Every kernel run here is spike, adversary vs s_set (one test adds random_walk vs static), N = 128, T = 60, so
 the jitted batch compiles once per pair for the whole file; most tests copy one module-level sweep
@@ -15,9 +15,10 @@ import pyarrow.parquet as pq
 import pytest
 
 import pe_jax.simulate as S
+from pe_jax_cli.sweep import add_parser
 from precompute.errors import PeJaxError
-from sims.sweep import (SUMMARY_COLUMNS, add_parser, kaplan_meier, km_quantile, parse_ratios, run_sweep,
-                        table_path)
+from sims.stats import kaplan_meier, km_quantile
+from sims.sweep import SUMMARY_COLUMNS, parse_ratios, run_sweep, table_path
 
 N, T = 128, 60
 ADV = ("adversary", "s_set")
@@ -204,7 +205,7 @@ def test_escape_probability_non_increasing_in_ratio_big(tmp_path):
 
 def _cli(argv):
     ap = argparse.ArgumentParser(prog="pe-jax")
-    add_parser(ap.add_subparsers(dest="command", required=True), "a map")
+    add_parser(ap.add_subparsers(dest="command", required=True))
     args = ap.parse_args(argv)
     return args.func(args)
 
@@ -223,6 +224,9 @@ def test_cli_plots_and_bad_input(base, tmp_path, capsys):
         _cli(argv[:3] + ["1:2"] + argv[4:])
     with pytest.raises(PeJaxError, match="unknown scenario"):
         _cli(argv[:2] + ["--scenario", "nope"] + argv[2:-1] + [str(tmp_path / "x")])
+    with pytest.raises(PeJaxError, match="give one of them"):  # a scenario's starts are its positions
+        _cli(argv[:2] + ["--scenario", "slower_evader", "--starts", "eq31"] + argv[2:-1] + [str(tmp_path / "x")])
+    assert not (tmp_path / "x").exists()
 
 
 def test_scenario_starts(tmp_path):

@@ -5,6 +5,7 @@ import pytest
 
 from helpers import geometry
 from precompute import omega as O
+from precompute import maptensors as MT
 from precompute import tensors as T
 
 
@@ -38,21 +39,21 @@ def test_omega_from_reflex_matches_point_segment_geodesics(spike_tensors):
 def test_round_trip_and_refusals(tmp_path, spike_tensors):
     g, t = spike_tensors
     p = tmp_path / "spike.npz"
-    T.save_tensors(p, t, {"map_sha256": g.spec.sha256, "vp": 1.5, "ve": 1.0})
-    back, meta = T.load_tensors(p, {"map_sha256": g.spec.sha256, "vp": 1.5, "ve": 1.0})
-    assert meta["format_version"] == T.FORMAT_VERSION
+    MT.save_tensors(p, t, {"map_sha256": g.spec.sha256, "vp": 1.5, "ve": 1.0})
+    back, meta = MT.load_tensors(p, {"map_sha256": g.spec.sha256, "vp": 1.5, "ve": 1.0})
+    assert meta["format_version"] == MT.FORMAT_VERSION
     for f in ("mvg", "threats", "omega_mask", "omega_from_reflex"):
         np.testing.assert_array_equal(getattr(back, f), getattr(t, f))
-    with pytest.raises(T.ArtifactError, match="stale.*vp"):
-        T.load_tensors(p, {"vp": 1.2})
-    with pytest.raises(T.ArtifactError, match="stale.*map_sha256"):
-        T.load_tensors(p, {"map_sha256": "0" * 64})
+    with pytest.raises(MT.ArtifactError, match="stale.*vp"):
+        MT.load_tensors(p, {"vp": 1.2})
+    with pytest.raises(MT.ArtifactError, match="stale.*map_sha256"):
+        MT.load_tensors(p, {"map_sha256": "0" * 64})
     bad = tmp_path / "bad.npz"
     bad.write_bytes(p.read_bytes()[:100])
-    with pytest.raises(T.ArtifactError, match="corrupt"):
-        T.load_tensors(bad)
-    with pytest.raises(T.ArtifactError, match="not found"):
-        T.load_tensors(tmp_path / "missing.npz")
+    with pytest.raises(MT.ArtifactError, match="corrupt"):
+        MT.load_tensors(bad)
+    with pytest.raises(MT.ArtifactError, match="not found"):
+        MT.load_tensors(tmp_path / "missing.npz")
     np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
-    with pytest.raises(T.ArtifactError, match="metadata"):
-        T.load_tensors(tmp_path / "foreign.npz")
+    with pytest.raises(MT.ArtifactError, match="metadata"):
+        MT.load_tensors(tmp_path / "foreign.npz")

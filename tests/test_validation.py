@@ -1,6 +1,6 @@
 """Malformed maps through the command line: exit status 2, one ``pe-jax: error:`` line, no traceback.
 
-Each case writes a map file to ``tmp_path`` and runs ``pe_jax.cli.main(["info", path])``. Fixable
+Each case writes a map file to ``tmp_path`` and runs ``pe_jax_cli.main(["info", path])``. Fixable
 defects (duplicate or collinear vertices, a clockwise exterior) load with a warning and give the same
 geometry as the clean map.
 """
@@ -11,7 +11,7 @@ import json
 
 import pytest
 
-from pe_jax.cli import main
+from pe_jax_cli import main
 from sims.maps import bundled_map_path
 
 L_RING = [[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2], [0, 0]]  # [0,2]² minus [1,2]², reflex (1,1)

@@ -1,7 +1,7 @@
 """Where a sweep's simulations run: in this process (``--executor local``) or on a Dask cluster
 (``--executor dask``, dask.distributed).
 
-A sweep (:func:`sims.sweep.run_sweep`) is cut into tasks:
+A sweep (:func:`sims.sweep.run.run_sweep`) is cut into tasks:
 
 - per ratio one **tensors** task: build or load the map tensors for (vp, ve) through
   :func:`pe_jax.simulate.cached_tensors` in the cache directory ($PE_JAX_CACHE) and return only the
@@ -22,13 +22,16 @@ Dask handles the rest: a worker that dies takes its running tasks and the result
 and the scheduler reruns them elsewhere (up to ``distributed.scheduler.allowed-failures`` deaths per
 task); tasks that raise are retried twice.
 
-Importing this module imports neither JAX nor Dask.
+JAX (through :mod:`pe_jax.simulate`) and Dask are imported inside the functions that run or submit
+simulations, not with this module: the command line's parser, a local sweep (no Dask) and the driver's
+checks do without them.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import socket
 import threading
@@ -40,7 +43,13 @@ from pathlib import Path
 
 import numpy as np
 
+import pe_jax
+import precompute
+from pe_jax.spec import RunSpec
+from precompute.build import build_geometry
 from precompute.errors import PeJaxError
+from sims.maps import bundled_map_path, bundled_maps, resolve_map
+from sims.sweep.plan import ratio_key
 
 #: Default trajectories per chunk task (and per kernel batch of the local executor).
 DEFAULT_CHUNK = 4096
@@ -53,23 +62,14 @@ RETRIES = 2
 
 @dataclass(frozen=True)
 class SweepJob:
-    """What every task of a sweep needs: small, picklable, the same for every task."""
+    """What every task of a sweep needs: small, picklable, the same for every task. ``run`` holds the
+    run settings of every point (its vp = ve, Vp/Ve 1, and its policy pair are placeholders: a point's
+    own are set by :meth:`spec`)."""
 
     map_ref: str  # an absolute map file path or a bundled map's name: what a worker loads
     map_name: str
     map_sha256: str
-    n: int
-    steps: int
-    dt: float
-    seed: int
-    ve: float
-    scenario: str | None
-    starts: str
-    geodesic: str
-    n_headings: int
-    evader_headings: int
-    turn_sigma: float
-    waypoints: tuple
+    run: RunSpec
     chunk: int
     x64: bool
     pe_jax_version: str
@@ -78,24 +78,21 @@ class SweepJob:
 
     @property
     def field(self) -> bool:
-        return self.geodesic == "field"
+        return self.run.geodesic == "field"
 
     @property
     def pad_to(self) -> int | None:
         """Batch shape of a split point: every chunk padded to ``chunk`` (one compile per worker)."""
-        return self.chunk if self.n > self.chunk else None
+        return self.chunk if self.run.n > self.chunk else None
 
     def chunks(self) -> list[tuple[int, int]]:
         """[lo, hi) of every chunk of a point, in trajectory order."""
-        return [(lo, min(lo + self.chunk, self.n)) for lo in range(0, self.n, self.chunk)]
+        n = self.run.n
+        return [(lo, min(lo + self.chunk, n)) for lo in range(0, n, self.chunk)]
 
-    def spec(self, r: float, evader: str, pursuer: str):
-        from pe_jax.simulate import RunSpec
-
-        return RunSpec(vp=r * self.ve, ve=self.ve, dt=self.dt, steps=self.steps, n=self.n, seed=self.seed,
-                       evader=evader, pursuer=pursuer, n_headings=self.n_headings, turn_sigma=self.turn_sigma,
-                       scenario=self.scenario, starts=self.starts, geodesic=self.geodesic,
-                       evader_headings=self.evader_headings, waypoints=self.waypoints)
+    def spec(self, r: float, evader: str, pursuer: str) -> RunSpec:
+        """The run of point (r, evader, pursuer): vp = r·ve and the pair, every other setting the sweep's."""
+        return self.run.replace(vp=r * self.run.ve, evader=evader, pursuer=pursuer)
 
     def token(self) -> str:
         """A short hash of the job: task keys of two sweeps never collide on a shared scheduler."""
@@ -104,8 +101,6 @@ class SweepJob:
 
 def map_reference(map_arg, geom) -> str:
     """What a worker loads the sweep's map from: the absolute path of its file, or a bundled map's name."""
-    from sims.maps import bundled_map_path, bundled_maps
-
     if isinstance(map_arg, (str, Path)):
         p = Path(map_arg)
         if p.is_file():
@@ -186,7 +181,6 @@ class LocalExecutor:
     def execute(self, geom, job: SweepJob, todo: list, status: Callable[[str], None] = lambda s: None,
                 on_chunk: Callable[[int, int], None] = lambda done, total: None) -> Iterator:
         from pe_jax import simulate as S
-        from sims.sweep import ratio_key
 
         per_point = len(job.chunks())
         total = len(todo) * per_point
@@ -194,7 +188,7 @@ class LocalExecutor:
         for r in dict.fromkeys(r for r, _, _ in todo):
             status(f"Vp/Ve = {ratio_key(r)}: Ω-borders and tensors")
             t0 = time.perf_counter()
-            tensors, meta = S.cached_tensors(geom, r * job.ve, job.ve, field=job.field,
+            tensors, meta = S.cached_tensors(geom, r * job.run.ve, job.run.ve, field=job.field,
                                              on_stage=lambda s, r=r: status(f"Vp/Ve = {ratio_key(r)}: {s}"))
             yield TensorsReady(r, time.perf_counter() - t0, int(meta.get("empty_borders", 0)), meta.get("spacing"))
             for rr, e, p in todo:
@@ -246,8 +240,6 @@ class DaskExecutor:
     def __enter__(self):
         if self.client is not None:
             return self
-        import logging
-
         import dask
         from distributed import Client, LocalCluster
 
@@ -322,8 +314,6 @@ class DaskExecutor:
     def execute(self, geom, job: SweepJob, todo: list, status: Callable[[str], None] = lambda s: None,
                 on_chunk: Callable[[int, int], None] = lambda done, total: None) -> Iterator:
         from distributed import as_completed
-
-        from sims.sweep import ratio_key
 
         client = self.client
         token = job.token()
@@ -401,9 +391,6 @@ def source_fingerprint() -> str:
     use): two processes with the same version string can still run different code (an editable
     install edited in between), and then their numbers differ."""
     if not _SOURCE:
-        import pe_jax
-        import precompute
-
         h = hashlib.sha256()
         for pkg in (pe_jax, precompute):
             root = Path(pkg.__file__).resolve().parent
@@ -415,8 +402,6 @@ def source_fingerprint() -> str:
 
 def _environment() -> dict:
     import jax
-
-    import pe_jax
 
     return {"pe_jax_version": pe_jax.__version__, "jax_version": jax.__version__, "source": source_fingerprint(),
             "backend": jax.default_backend(), "x64": bool(jax.config.jax_enable_x64)}
@@ -454,9 +439,6 @@ def worker_geometry(job: SweepJob):
         if geom is not None:
             _GEOMS.move_to_end(job.map_sha256)
             return geom
-        from precompute.build import build_geometry
-        from sims.maps import resolve_map
-
         _check(job)
         spec = resolve_map(job.map_ref)
         if spec.sha256 != job.map_sha256:
@@ -478,7 +460,7 @@ def worker_tensors(job: SweepJob, r: float, address: str | None = None):
     from pe_jax import simulate as S
 
     geom = worker_geometry(job)
-    path = S.tensors_cache_path(geom, r * job.ve, job.ve, field=job.field)
+    path = S.tensors_cache_path(geom, r * job.run.ve, job.run.ve, field=job.field)
     if address is not None and path.name != address:
         raise PeJaxError(f"worker {_where()} addresses the tensors of Vp/Ve = {r} as {path.name}, the sweep as "
                          f"{address}: a different pe-jax version or float width")
@@ -488,7 +470,7 @@ def worker_tensors(job: SweepJob, r: float, address: str | None = None):
             _TENSORS.move_to_end(path.name)
             return (*hit, 0.0, path)
         t0 = time.perf_counter()
-        t, meta = S.cached_tensors(geom, r * job.ve, job.ve, field=job.field)
+        t, meta = S.cached_tensors(geom, r * job.run.ve, job.run.ve, field=job.field)
         _TENSORS[path.name] = (t, meta)
         while len(_TENSORS) > _MEMO_SIZE:
             _TENSORS.popitem(last=False)

@@ -1,0 +1,316 @@
+"""The commands that simulate: ``simulate``, ``bench``, ``figures`` and ``reproduce``.
+
+JAX (through pe_jax.simulate and the kernel), matplotlib (sims.figures) and the reproductions are
+imported inside the commands, so that building the parser, ``--help`` and the geometry commands
+start without them.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+import pe_jax
+from pe_jax.spec import RunSpec, default
+from pe_jax_cli.common import build, console, load, refuse_overwrite, status
+from pe_jax_cli.options import (add_map_argument, add_run_options, add_start_options, add_tensor_options,
+                                run_spec_from)
+from precompute.errors import PeJaxError
+from precompute.maptensors import load_tensors
+
+DEFAULT_REPRODUCE_DIR = "out/reproduce"
+
+
+def _run_spec(args, spec) -> RunSpec:
+    """The run the options describe; speeds default to the scenario's (``--scenario``, or the map's
+    first when no speed is given)."""
+    vp, ve = args.vp, args.ve
+    if args.scenario is not None or (vp is None and ve is None and spec.scenarios):
+        sc = spec.scenario(args.scenario)
+        vp = sc.vp if vp is None else vp
+        ve = sc.ve if ve is None else ve
+    if vp is None or ve is None:
+        raise PeJaxError("give --vp and --ve (or a --scenario that has speeds)")
+    return run_spec_from(args, vp, ve)
+
+
+def _tensors_for(args, geom, run: RunSpec):
+    from pe_jax.simulate import cached_tensors
+
+    if getattr(args, "tensors", None):
+        return load_tensors(args.tensors, {"map_sha256": geom.spec.sha256, "vp": run.vp, "ve": run.ve})
+    with status("map tensors (cached after the first run)") as st:
+        return cached_tensors(geom, run.vp, run.ve, args.method, args.paths, args.spacing,
+                              field=run.geodesic == "field",
+                              on_stage=(lambda s: st.update(f"{s} (cached after the first run)")) if st else None)
+
+
+def cmd_simulate(args) -> int:
+    from pe_jax.simulate import run, with_field
+    from sims.stats import summarise
+
+    spec = load(args.map)
+    run_spec = _run_spec(args, spec)
+    run_spec.validate()
+    out = Path(args.output)
+    table = out / ("trajectories.csv" if args.csv else "trajectories.parquet")
+    refuse_overwrite(table, args.force)
+    refuse_overwrite(out / "summary.json", args.force)
+    geom = build(spec)
+    tensors, meta = _tensors_for(args, geom, run_spec)
+    err = console()
+    traces: dict = {}
+    with Progress("[bold]{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=err, transient=True, disable=not err.is_terminal) as progress:
+        if run_spec.geodesic == "field" and not tensors.has_field:
+            ftask = progress.add_task("distance field (nodes)", total=None)
+            tensors = with_field(geom, tensors, lambda done, total: progress.update(ftask, completed=done, total=total))
+        task = progress.add_task("simulate", total=run_spec.n)
+        results = run(geom, tensors, run_spec, traces=traces,
+                      on_progress=lambda done, total: progress.update(task, completed=done))
+    out.mkdir(parents=True, exist_ok=True)
+    _write_table(table, results)
+    if traces:
+        _write_table(out / ("traces.csv" if args.csv else "traces.parquet"), _trace_rows(traces, run_spec))
+    summary = {
+        "map": spec.name, "map_sha256": spec.sha256, "pe_jax_version": pe_jax.__version__,
+        "parameters": run_spec.as_dict(), "tensors": meta, "seed": run_spec.seed,
+        **summarise(results, run_spec),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    s = summary
+    print(f"{spec.name}: {s['escaped']}/{s['n']} escaped, P(escape) = {s['escape_prob']:.4f} "
+          f"[{s['ci_low']:.4f}, {s['ci_high']:.4f}], S-empty rate {s['s_empty_rate']:.4f}; wrote {table} and "
+          f"{out / 'summary.json'}")
+    return 0
+
+
+def _trace_rows(traces: dict, run_spec) -> dict:
+    """(n, m) trace arrays → long columns: one row per trajectory and recorded step."""
+    n, m = traces["E_x"].shape
+    rows = {"trajectory": np.repeat(np.arange(n), m),
+            "step": np.tile(run_spec.trace_stride * np.arange(1, m + 1), n)}
+    rows["time"] = rows["step"] * run_spec.dt
+    rows.update({c: v.reshape(-1) for c, v in traces.items()})
+    return rows
+
+
+def _write_table(path: Path, results: dict) -> None:
+    if path.suffix == ".csv":
+        cols = list(results)
+        with path.open("w", newline="") as f:
+            w = csv.writer(f)
+            index = "trajectory" not in results
+            w.writerow((["trajectory"] if index else []) + cols)
+            for i in range(len(results[cols[0]])):
+                w.writerow(([i] if index else []) + [results[c][i].item() for c in cols])
+        return
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    cols = results if "trajectory" in results else {"trajectory": np.arange(len(results["escaped"])), **results}
+    pq.write_table(pa.table(cols), path)
+
+
+def cmd_bench(args) -> int:
+    import jax
+
+    import pe_jax.kernel as K
+    from pe_jax.simulate import cached_tensors, kernel_setup
+    from precompute.omega import compute_omega
+    from precompute.starts import random_starts
+    from sims.reference import Reference
+
+    spec = load(args.map, quiet=args.json)
+    geom = build(spec, quiet=args.json)
+    vp, ve = (args.vp, args.ve) if args.vp and args.ve else (spec.scenario().vp, spec.scenario().ve) if spec.scenarios else (1.0, 1.0)
+    t0 = time.perf_counter()
+    tensors, _ = cached_tensors(geom, vp, ve, field=args.geodesic == "field")
+    tensors_s = time.perf_counter() - t0
+    rng = np.random.default_rng(args.seed)
+    E0, P0 = random_starts(geom, args.n, rng)
+    run_spec = run_spec_from(args, vp, ve)
+    t, cfg, prm, dtype = kernel_setup(geom, tensors, run_spec)
+    s0 = K.initial_state(E0.astype(dtype), P0.astype(dtype), np.zeros(args.n, dtype))
+    keys = jax.random.split(jax.random.key(args.seed), args.n)
+    t0 = time.perf_counter()
+    jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
+        runs.append(time.perf_counter() - t0)
+    run_s = float(np.median(runs))
+    updates = args.n * args.steps / run_s
+    # the reference on a few trajectories, same starts and speeds
+    omega = compute_omega(geom, vp / ve)
+    ref = Reference(geom, omega, run_spec.replace(steps=args.ref_steps))
+    t0 = time.perf_counter()
+    for i in range(args.ref_trajectories):
+        ref.run(E0[i], P0[i], 0.0, rng.standard_normal(args.ref_steps))
+    ref_updates = args.ref_trajectories * args.ref_steps / (time.perf_counter() - t0)
+    out = {
+        "map": spec.name, "n": args.n, "steps": args.steps, "evader": args.evader, "pursuer": args.pursuer,
+        "geodesic": args.geodesic, "headings": args.n_headings, "evader_headings": args.evader_headings,
+        "tensors_s": tensors_s, "pe_jax_version": pe_jax.__version__,
+        "dtype": str(dtype), "device": jax.devices()[0].device_kind,
+        "updates_per_s": updates, "run_s": run_s, "compile_s": max(first - run_s, 0.0),
+        "reference_updates_per_s": ref_updates, "ratio": updates / ref_updates,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+    if args.json:
+        json.dump(out, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(f"{spec.name}: {updates:,.0f} S-set updates/s ({args.evader} vs {args.pursuer}, {args.geodesic} geodesics, "
+              f"N={args.n}, T={args.steps}, {out['dtype']}, "
+              f"{out['device']}), reference {ref_updates:,.1f}/s, ratio {out['ratio']:,.0f}; compile "
+              f"{out['compile_s']:.1f} s; peak RSS {out['peak_rss_mb']:.0f} MB; XLA_FLAGS={out['xla_flags']!r}")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+def cmd_figures(args) -> int:
+    """Pictures of a `pe-jax simulate` run directory: Fig. 4.3-style threat times, S-set snapshots, a GIF."""
+    from pe_jax.simulate import cached_tensors
+    from sims import figures as FG
+
+    run_dir = Path(args.run_dir)
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+        params = dict(summary["parameters"])
+    except (OSError, ValueError, KeyError):
+        raise PeJaxError(f"{run_dir} has no readable summary.json: is it an output directory of pe-jax simulate?") from None
+    for key in ("waypoints", "start"):
+        if params.get(key) is not None:
+            params[key] = tuple(tuple(x) for x in params[key])
+    spec_run = RunSpec(**params)
+    table = next((run_dir / f for f in ("trajectories.parquet", "trajectories.csv") if (run_dir / f).exists()), None)
+    traces_file = next((run_dir / f for f in ("traces.parquet", "traces.csv") if (run_dir / f).exists()), None)
+    if traces_file is None or table is None:
+        raise PeJaxError(f"{run_dir} has no traces: rerun pe-jax simulate with --trace-stride K")
+    traces = FG.load_traces(traces_file)
+    escape = FG.load_escape_steps(table)
+    outs = [run_dir / "threat_times.png"]
+    if args.snapshots:
+        outs.append(run_dir / f"snapshots_{args.trajectory or 0}.png")
+    if args.gif:
+        outs.append(run_dir / f"run_{args.trajectory or 0}.gif")
+    for o in outs:
+        refuse_overwrite(o, args.force)
+    FG.plot_threat_times(traces, spec_run.dt, outs[0], trajectory=args.trajectory, escape_step=escape,
+                         stride=spec_run.trace_stride)
+    if args.snapshots or args.gif:
+        if spec_run.trace_stride != 1:
+            raise PeJaxError("snapshots and GIFs need every step: rerun pe-jax simulate with --trace-stride 1")
+        cols = FG._read_table(table)
+        k = args.trajectory or 0
+        if not 0 <= k < len(escape):
+            raise PeJaxError(f"--trajectory {k}: the run has trajectories 0..{len(escape) - 1}")
+        order = np.argsort(np.asarray(cols["trajectory"]), kind="stable")
+        E0 = np.stack([np.asarray(cols["E0_x"])[order], np.asarray(cols["E0_y"])[order]], axis=-1)
+        P0 = np.stack([np.asarray(cols["P0_x"])[order], np.asarray(cols["P0_y"])[order]], axis=-1)
+        E_path, P_path = FG.paths_from_traces(traces, E0, P0)
+        geom = build(load(summary["map"]))
+        if geom.spec.sha256 != summary["map_sha256"]:
+            raise PeJaxError(f"the map '{summary['map']}' has changed since this run (its SHA-256 differs)")
+        tensors, _ = cached_tensors(geom, spec_run.vp, spec_run.ve)
+        results = {c: np.asarray(cols[c])[order] for c in ("escaped", "escape_step", "s_empty_steps", "min_slack")}
+        if args.snapshots:
+            steps = [int(x) for x in args.snapshots.split(",")]
+            FG.draw_snapshots(geom, tensors, spec_run, E_path[k], P_path[k], steps, outs[1], results=results, which=k)
+        if args.gif:
+            FG.animate(geom, tensors, spec_run, E_path[k], P_path[k], outs[-1], results=results, which=k)
+    print("wrote " + ", ".join(str(o) for o in outs))
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from sims import reproduce as R
+
+    if args.list or not args.name:
+        for name, title in R.TITLES.items():
+            print(f"{name:12s} {title}")
+        return 0
+    names = list(R.REPRODUCTIONS) if args.name == "all" else [args.name]
+    if args.name != "all" and args.name not in R.REPRODUCTIONS:
+        raise PeJaxError(f"unknown reproduction '{args.name}' (known: {', '.join(R.REPRODUCTIONS)}, all)")
+    root = Path(args.output)
+    for name in names:
+        out = root / name if args.name == "all" or args.output == DEFAULT_REPRODUCE_DIR else root
+        if (out / "report.md").exists() and not args.force:
+            raise PeJaxError(f"{out / 'report.md'} exists; pass --force to overwrite it")
+        with status(f"reproducing {name}", enabled=not args.json):
+            data = R.run(name, out, quick=args.quick)
+        if args.json:
+            json.dump(data, sys.stdout, default=R._json_default)
+            sys.stdout.write("\n")
+        else:
+            print(f"{name}: wrote {out / 'report.md'} ({data['wall_s']:.1f} s)")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    """Register the simulating commands on an argparse subparsers object."""
+
+    def speed_options(p):
+        p.add_argument("--vp", type=float, default=None, help="pursuer speed (default: the scenario's)")
+        p.add_argument("--ve", type=float, default=None, help="evader speed (default: the scenario's)")
+
+    p = sub.add_parser("simulate", help="simulate N trajectories; write a per-trajectory table and a summary")
+    add_map_argument(p)
+    speed_options(p)
+    add_run_options(p)
+    add_start_options(p)
+    add_tensor_options(p)
+    p.add_argument("--tensors", default=None, metavar="FILE.npz", help="use tensors saved by `pe-jax precompute`")
+    p.add_argument("-o", "--output", required=True, metavar="DIR")
+    p.add_argument("--csv", action="store_true", help="write trajectories.csv instead of Parquet")
+    p.add_argument("--trace-stride", type=int, default=default("trace_stride"), metavar="K",
+                   help="also write traces.parquet: E, P and the most urgent threat's t_e, t_pe every K steps")
+    p.add_argument("--force", action="store_true", help="overwrite results in DIR")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("bench", help="S-set pursuer updates per second: the JAX kernel against the plain reference")
+    add_map_argument(p)
+    speed_options(p)
+    add_run_options(p, evader="adversary", steps=50)
+    p.add_argument("--repeats", type=int, default=3, help="timed runs after compilation (median reported)")
+    p.add_argument("--ref-trajectories", type=int, default=2)
+    p.add_argument("--ref-steps", type=int, default=20)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("figures", help="pictures of a simulate run with traces: t_e/t_pe of the most urgent "
+                                       "threat (Fig. 4.3), S-set snapshots (Fig. 6.1), an animated GIF")
+    p.add_argument("run_dir", metavar="DIR", help="an output directory of pe-jax simulate --trace-stride K")
+    p.add_argument("--trajectory", type=int, default=None,
+                   help="one trajectory (default: the median and 10-90 %% band over all)")
+    p.add_argument("--snapshots", default=None, metavar="STEPS", help="comma-separated steps, e.g. 0,50,100 "
+                   "(needs --trace-stride 1)")
+    p.add_argument("--gif", action="store_true", help="also an animated GIF of the trajectory")
+    p.add_argument("--force", action="store_true", help="overwrite existing pictures")
+    p.set_defaults(func=cmd_figures)
+
+    p = sub.add_parser("reproduce", help="run a named reproduction of the thesis and write its report "
+                                         "(Markdown + PNGs); --list shows them")
+    p.add_argument("name", nargs="?", metavar="NAME", help="table-4.1, prop-4.2, fig-5.4, fig-6.1, table-6.1, fig-6.5 or all")
+    p.add_argument("-o", "--output", default=DEFAULT_REPRODUCE_DIR, metavar="DIR",
+                   help=f"where the report goes (default {DEFAULT_REPRODUCE_DIR}/NAME)")
+    p.add_argument("--list", action="store_true", help="list the reproductions")
+    p.add_argument("--quick", action="store_true", help="small sample sizes (a smoke test)")
+    p.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    p.add_argument("--force", action="store_true", help="overwrite an existing report")
+    p.set_defaults(func=cmd_reproduce)

@@ -1,0 +1,75 @@
+"""Statistics of a run's per-trajectory results (the columns of :func:`pe_jax.simulate.run`): the
+escape probability with its Wilson interval, escape-time quantiles and the S-empty rate
+(:func:`summarise`), and the Kaplan–Meier survival of the time to escape (:func:`kaplan_meier`).
+
+NumPy only: importing this module does not import JAX.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pe_jax.spec import RunSpec
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval for k successes in n trials (95 % by default)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def summarise(results: dict[str, np.ndarray], spec: RunSpec) -> dict:
+    """Escape probability with its Wilson 95 % interval, time-to-escape quantiles, S-empty rate."""
+    n = len(results["escaped"])
+    k = int(results["escaped"].sum())
+    lo, hi = wilson_interval(k, n)
+    times = results["escape_step"][results["escaped"]] * spec.dt
+    q = {f"q{int(p * 100)}": (float(np.quantile(times, p)) if len(times) else None) for p in (0.1, 0.25, 0.5, 0.75, 0.9)}
+    live_steps = np.where(results["escaped"], results["escape_step"], spec.steps).sum()
+    return {
+        "n": n,
+        "escaped": k,
+        "escape_prob": k / n if n else None,
+        "ci_low": lo,
+        "ci_high": hi,
+        "time_to_escape": q,
+        "s_empty_rate": float(results["s_empty_steps"].sum() / max(live_steps, 1)),
+        "los_lost": int((results["los_lost_step"] >= 0).sum()),
+    }
+
+
+def kaplan_meier(times, events) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Kaplan–Meier estimate of the survival function S(t) = P(T > t).
+
+    ``times`` are event or censoring times, ``events`` True where the event (escape) was observed.
+    A subject censored at t is still at risk at t. Returns (t, S, at_risk): t starts at 0 with S = 1,
+    then one entry per distinct event time with S just after it (a right-continuous step function)."""
+    t = np.asarray(times, dtype=float)
+    d = np.asarray(events, dtype=bool)
+    if t.shape != d.shape or t.ndim != 1:
+        raise ValueError("times and events must be 1-d arrays of the same length")
+    ev = np.unique(t[d])
+    at_risk = len(t) - np.searchsorted(np.sort(t), ev, side="left")  # #{t_i ≥ u}
+    deaths = np.array([np.count_nonzero(d & (t == u)) for u in ev], dtype=float)
+    s = np.cumprod(1.0 - deaths / np.maximum(at_risk, 1))
+    return (np.concatenate([[0.0], ev]), np.concatenate([[1.0], s]), np.concatenate([[len(t)], at_risk]))
+
+
+def km_quantile(t: np.ndarray, s: np.ndarray, p: float = 0.5) -> float | None:
+    """Least time at which the Kaplan–Meier survival is at most 1 − p (None if it never gets there)."""
+    hit = np.nonzero(s <= 1.0 - p + 1e-12)[0]
+    return float(t[hit[0]]) if len(hit) else None
+
+
+def escape_times(results: dict, dt: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """(time, escaped) per trajectory: escape_step·dt, or censored at the horizon steps·dt."""
+    escaped = np.asarray(results["escaped"], dtype=bool)
+    t = np.where(escaped, np.asarray(results["escape_step"], dtype=float) * dt, steps * dt)
+    return t, escaped
