@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pe_jax import geometry as G
+from pe_jax import tensors as PT
 from precompute.maptensors import MapTensors
 
 #: A visible corner keeps at least this weight, so a point on a cell side still uses its corners.
@@ -68,8 +69,6 @@ def with_field(t: MapTensors, tol: float, chunk: int = 2048, on_progress=None) -
     """``t`` (NumPy arrays, as precompute/ made it) with ``field_values`` and ``field_admissible``
     filled in by the exact kernel functions, in float64 if JAX has x64 enabled, else float32.
     ``on_progress(done, total)`` is called after each chunk of nodes."""
-    import pe_jax.tensors as PT
-
     if t.has_field:
         return t
     dev = PT.to_device(t)

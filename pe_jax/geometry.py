@@ -8,6 +8,7 @@ N regions, C regions per grid cell, S segments per Ω-border.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from precompute.maptensors import MapTensors
@@ -151,8 +152,6 @@ def segments_clear_from(p, Q, t: MapTensors, tol):
     The tests of :func:`_edge_blocks`, with a ``lax.scan`` over the edges that carries
     a blocked mask: batched, this keeps (B, R) arrays instead of materialising (B, R, E) ones, which
     was measured 4× faster (CALIBRATION.md)."""
-    import jax
-
     d = Q - p  # (R, 2)
     ld = jnp.sqrt((d * d).sum(-1)) + _tiny(d)
     u = d / ld[:, None]

@@ -1,8 +1,8 @@
 """The commands that simulate: ``simulate``, ``bench``, ``figures`` and ``reproduce``.
 
-JAX (through pe_jax.simulate and the kernel), matplotlib (sims.figures) and the reproductions are
-imported inside the commands, so that building the parser, ``--help`` and the geometry commands
-start without them.
+JAX (pe_jax.simulate and the kernel), matplotlib (sims.figures) and pyarrow are imported inside
+the commands that use them, so that building the parser, ``--help`` and the geometry commands start
+without them.
 """
 
 from __future__ import annotations
@@ -25,6 +25,11 @@ from pe_jax_cli.options import (add_map_argument, add_run_options, add_start_opt
                                 run_spec_from)
 from precompute.errors import PeJaxError
 from precompute.maptensors import load_tensors
+from precompute.omega import compute_omega
+from precompute.starts import random_starts
+from sims import reproduce as R
+from sims.reference import Reference
+from sims.stats import summarise
 
 DEFAULT_REPRODUCE_DIR = "out/reproduce"
 
@@ -55,7 +60,6 @@ def _tensors_for(args, geom, run: RunSpec):
 
 def cmd_simulate(args) -> int:
     from pe_jax.simulate import run, with_field
-    from sims.stats import summarise
 
     spec = load(args.map)
     run_spec = _run_spec(args, spec)
@@ -125,9 +129,6 @@ def cmd_bench(args) -> int:
 
     import pe_jax.kernel as K
     from pe_jax.simulate import cached_tensors, kernel_setup
-    from precompute.omega import compute_omega
-    from precompute.starts import random_starts
-    from sims.reference import Reference
 
     spec = load(args.map, quiet=args.json)
     geom = build(spec, quiet=args.json)
@@ -238,8 +239,6 @@ def cmd_figures(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from sims import reproduce as R
-
     if args.list or not args.name:
         for name, title in R.TITLES.items():
             print(f"{name:12s} {title}")

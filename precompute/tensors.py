@@ -6,6 +6,7 @@ between reflex vertices and to the borders, the grids of the region lookup and t
 from __future__ import annotations
 
 import numpy as np
+import shapely
 
 from precompute.build import MapGeometry
 from precompute.maptensors import MapTensors
@@ -137,8 +138,6 @@ def edge_wedges(edges: np.ndarray) -> np.ndarray:
 def region_grid(geom: MapGeometry, target_cells: int = 65536) -> tuple[np.ndarray, np.ndarray]:
     """A uniform grid over W's bounding box listing, per cell, the regions that overlap it (closed),
     so the kernel tests a handful of regions per point instead of all of them."""
-    import shapely
-
     xmin, ymin, xmax, ymax = geom.spec.polygon.bounds
     w, h = max(xmax - xmin, 1e-12), max(ymax - ymin, 1e-12)
     cell = float(np.sqrt(w * h / target_cells))
@@ -165,8 +164,6 @@ def field_grid(geom: MapGeometry, nodes: int) -> tuple[np.ndarray, np.ndarray, n
     (x0, y0, h, margin), which nodes lie in the closed W, and per cell the boundary edges that come
     within ``margin`` = h of it. A segment between two points of a cell, and a move of length ≤ h from
     a point of a cell, can only meet those edges, so the kernel tests a handful instead of all."""
-    import shapely
-
     xmin, ymin, xmax, ymax = geom.spec.polygon.bounds
     h = float(np.sqrt(max(xmax - xmin, 1e-12) * max(ymax - ymin, 1e-12) / nodes))
     x0, y0 = xmin - h, ymin - h

@@ -13,6 +13,7 @@ figure, sizes it to the map and writes the PNG.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,14 +24,16 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PatchCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Patch, PathPatch
+from matplotlib.patches import FancyArrowPatch, Patch, PathPatch
 from matplotlib.patches import Polygon as MplPolygon
 from matplotlib.path import Path as MplPath
+from matplotlib.transforms import offset_copy
 from shapely.geometry import Polygon
 from shapely.geometry.polygon import orient
 
 from precompute.build import MapGeometry
 from precompute.errors import PeJaxError
+from precompute.omega import DIR_INDEX, DIR_NAMES, REACH_TOL, EscapePath, refine_path, state_ray_index
 
 DPI = 150
 
@@ -391,8 +394,6 @@ def _mask_runs(mask: np.ndarray, xy: np.ndarray) -> list[np.ndarray]:
 
 def _offset(ax: Axes, dx_pt: float, dy_pt: float):
     """ax.transData shifted by (dx, dy) typographic points: offsets that survive layout changes."""
-    from matplotlib.transforms import offset_copy
-
     return offset_copy(ax.transData, fig=ax.figure, x=dx_pt, y=dy_pt, units="points")
 
 
@@ -489,8 +490,6 @@ def plot_omega(ax: Axes, result, *, state_labels: bool = True) -> list:
     green (a run of one sample as a green dot); an empty border as a red × on its ray just beside
     its reflex vertex. ``state_labels`` writes "v ccw" / "v cw" beside each ray.
     """
-    from precompute.omega import DIR_NAMES, state_ray_index
-
     geom = result.geom
     dense = geom.num_regions > 60
     lw = 2.0 if dense else 3.4
@@ -586,8 +585,6 @@ def parse_path(geom: MapGeometry, text: str):
     vertices not joined by an RVG edge (after the map's ``forbidden_rvg_edges``), or a vertex the
     path does not round in one direction (arrival ≠ departure).
     """
-    from precompute.omega import DIR_INDEX, EscapePath
-
     verts = parse_path_vertices(text)
     spec = f"--steps {','.join(map(str, verts))}"
     n = geom.num_reflex
@@ -650,8 +647,6 @@ def refinement_panels(path, legs, ratio: float, tol: float,
     value). Otherwise two panels: after the forward pass, with the reach areas that cut it, and
     after the backward pass, with the reach areas of the backward steps.
     """
-    from precompute.omega import refine_path
-
     ref = refine_path(path, legs, ratio, tol)
     states = list(path.states) + ([path.states[0]] if path.cycle else [])
     m = len(states)
@@ -763,8 +758,6 @@ def _plot_reach(ax: Axes, X, Y, F, radius: float, colour: str, clip: MplPath) ->
 
 
 def _plot_path(ax: Axes, geom: MapGeometry, verts: list[int]) -> None:
-    from matplotlib.patches import FancyArrowPatch
-
     for u, w in zip(verts, verts[1:]):
         ax.add_patch(FancyArrowPatch(geom.reflex[u].xy, geom.reflex[w].xy, arrowstyle="-|>", mutation_scale=14,
                                      lw=2.2, color=OMEGA_STYLE["path"], alpha=0.65, shrinkA=5, shrinkB=5, zorder=4))
@@ -773,8 +766,6 @@ def _plot_path(ax: Axes, geom: MapGeometry, verts: list[int]) -> None:
 def plot_refinement_panel(ax: Axes, geom: MapGeometry, path, legs, panel: RefinementPanel, X, Y, inside,
                           *, rvg: bool = False, labels: bool = False) -> list:
     """One panel of :func:`draw_steps` on ``ax``; returns its legend handles."""
-    from precompute.omega import DIR_NAMES, state_ray_index
-
     plot_map(ax, geom, rvg=rvg, labels=labels, rays=False, bitangent_extensions=False, scenarios=False,
              legend=False, title=panel.title)
     handles: list = []
@@ -826,8 +817,6 @@ def plot_refinement_panel(ax: Axes, geom: MapGeometry, path, legs, panel: Refine
 
 def _legend_ncol(labels: list[str], fontsize: float, width_pt: float, most: int = 3) -> int:
     """The most columns (≤ ``most``) whose column-major legend fits in ``width_pt``."""
-    import re
-
     def length(t: str) -> float:  # rough rendered width in points
         t = re.sub(r"\\Omega_\{([^}]*)\}", r"O\1", t)
         t = re.sub(r"[${}\\]|_", "", t)
@@ -850,8 +839,6 @@ def draw_steps(geom: MapGeometry, path, legs, ratio: float, out_path: str | Path
     """The forward/backward refinement of one escape path (thesis Algorithms 1–3, Fig. 5.5): a
     figure of :func:`refinement_panels`, each showing the path's prevention rays, the current masks
     in green and the reach areas Reach(Ω_i, r_i) shaded; written as a PNG."""
-    from precompute.omega import REACH_TOL
-
     tol = REACH_TOL * geom.spec.tol.scale
     panels, ref = refinement_panels(path, legs, ratio, tol, per_step=per_step)
     X, Y, inside = _reach_grid(geom)

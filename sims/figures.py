@@ -5,7 +5,10 @@ animated GIF of a run.
 Like :mod:`sims.draw`, nothing here touches matplotlib's global state (figures are
 :class:`~matplotlib.figure.Figure` objects rendered by ``FigureCanvasAgg``).
 
-The S set is evaluated with the kernel's own functions (:func:`s_set_mask`), so the shaded area is
+JAX is imported by the functions that run the kernel (the S set, :func:`run_one`) and pyarrow by the
+table reader, so that plotting threat times needs neither.
+
+The S set is evaluated with the kernel's own function (:func:`pe_jax.kernel.s_set_evaluation`), so the shaded area is
 exactly the set the simulated pursuer chooses from (in the run's geodesic mode), not a re-derivation.
 
 Which S set a panel shows: at step k ≥ 1 the pursuer moved from P_{k−1} to a candidate in
@@ -23,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import shapely
+from matplotlib.animation import PillowWriter
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -31,6 +35,7 @@ from matplotlib.patches import Patch, PathPatch
 
 from precompute.build import MapGeometry
 from precompute.errors import PeJaxError
+from precompute.omega import compute_omega
 from sims.draw import (DPI, STYLE, _label_reflex, _polygon_path, _save, figure_size, plot_map,
                        plot_omega)
 
@@ -393,7 +398,6 @@ class _Scene:
 
     def __init__(self, geom: MapGeometry, tensors, run_spec, grid: int):
         from pe_jax.simulate import kernel_setup
-        from precompute.omega import compute_omega
 
         self.geom = geom
         self.spec = run_spec
@@ -568,7 +572,6 @@ def animate(geom: MapGeometry, tensors, run_spec, E_path, P_path, out_path: str 
         import PIL  # noqa: F401
     except ImportError as e:
         raise PeJaxError("animate writes GIFs with Pillow, which is not installed: pip install pillow") from e
-    from matplotlib.animation import PillowWriter
 
     E_path = np.asarray(E_path, dtype=np.float64)
     P_path = np.asarray(P_path, dtype=np.float64)
