@@ -60,48 +60,37 @@ class SimConfig:
                 or self.evader_headings < 1):
             raise PeJaxError(f"invalid simulation configuration: {self}")
 
-    @property
-    def needs_reply(self) -> bool:
-        """Whether a step needs the S-set pursuer's reply context (its candidates and threat slots)."""
-        return EVADER_POLICIES[self.evader].needs_reply or PURSUER_POLICIES[self.pursuer].needs_reply
-
 
 # ----------------------------------------------------------------------------------------------
 # the policy registries: one function per policy, keyed by the names the reference uses too
 
-
-@dataclass(frozen=True)
-class Policy:
-    """A registered policy: its step function and whether it reads the S-set pursuer's reply context."""
-
-    fn: Callable
-    needs_reply: bool
-
-
-#: evader name → Policy; fn(cfg, prm, t, s, z, w, ctx) → (E_{t+1}, heading, goal)
-EVADER_POLICIES: dict[str, Policy] = {}
-#: pursuer name → Policy; fn(cfg, prm, t, s, E_new, ctx) → (P_{t+1}, S-empty flag, chosen min slack)
-PURSUER_POLICIES: dict[str, Policy] = {}
+#: evader name → fn(cfg, prm, t, s, z, w, ctx) → (E_{t+1}, heading, goal). ``ctx`` is the S-set
+#: pursuer's Reply at P_t (the adversary models that pursuer); z, w: this step's normal and uniform.
+EVADER_POLICIES: dict[str, Callable] = {}
+#: pursuer name → fn(cfg, prm, t, s, E_new, ctx, judged) → (P_{t+1}, its min slack or None). ``judged``
+#: = (region_ok, min slack) of ctx's candidates against E_{t+1}; None: the step computes the slack
+#: of P_{t+1} itself (for pursuers that do not choose among the candidates by slack).
+PURSUER_POLICIES: dict[str, Callable] = {}
 
 
-def _register(registry: dict, name: str, needs_reply: bool):
+def _register(registry: dict, name: str):
     def add(fn):
         if name in registry:
             raise ValueError(f"policy '{name}' registered twice")
-        registry[name] = Policy(fn, needs_reply)
+        registry[name] = fn
         return fn
 
     return add
 
 
-def evader_policy(name: str, needs_reply: bool = False):
+def evader_policy(name: str):
     """Register ``fn(cfg, prm, t, s, z, w, ctx) → (E_new, heading, goal)`` as evader ``name``."""
-    return _register(EVADER_POLICIES, name, needs_reply)
+    return _register(EVADER_POLICIES, name)
 
 
-def pursuer_policy(name: str, needs_reply: bool = False):
-    """Register ``fn(cfg, prm, t, s, E_new, ctx) → (P_new, s_empty, slack)`` as pursuer ``name``."""
-    return _register(PURSUER_POLICIES, name, needs_reply)
+def pursuer_policy(name: str):
+    """Register ``fn(cfg, prm, t, s, E_new, ctx, judged) → (P_new, slack or None)`` as pursuer ``name``."""
+    return _register(PURSUER_POLICIES, name)
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=["vp", "ve", "dt", "turn_sigma", "tol", "waypoints"],
@@ -119,7 +108,7 @@ class SimParams:
 
 
 _STATE_FIELDS = ["E", "P", "heading", "goal", "escaped", "escape_step", "los_lost_step", "first_s_empty_step",
-                 "s_empty_steps", "min_slack"]
+                 "s_empty_steps", "min_slack", "s_empty", "slack"]
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=_STATE_FIELDS, meta_fields=[])
@@ -137,19 +126,25 @@ class TrajState:
     first_s_empty_step: jax.Array  # () int32, −1 if none
     s_empty_steps: jax.Array  # () int32
     min_slack: jax.Array  # () float, +inf if never constrained
+    s_empty: jax.Array  # () bool: the last step taken was S-empty (False at the start)
+    slack: jax.Array  # () float: the min slack of the last step's P_{t+1} (+inf at the start)
 
 
-@partial(jax.tree_util.register_dataclass, data_fields=["E", "P", "threat", "t_e", "t_pe"], meta_fields=[])
+@partial(jax.tree_util.register_dataclass, data_fields=["E", "P", "threat", "t_e", "t_pe", "s_empty", "slack"],
+         meta_fields=[])
 @dataclass(frozen=True)
 class Trace:
-    """Every ``trace_stride``-th state after the step (batched: (B, n, ...)): positions and the most
-    urgent threat (flattened 2v + δ, −1 if none) with its t_e and t_pe (inf if none)."""
+    """Every ``trace_stride``-th state after the step (batched: (B, n, ...)): positions, the most
+    urgent threat (flattened 2v + δ, −1 if none) with its t_e and t_pe (inf if none), and the S-set
+    diagnostics of the step that led there (frozen after an escape, like the positions)."""
 
     E: jax.Array  # (n, 2)
     P: jax.Array  # (n, 2)
     threat: jax.Array  # (n,) int32
     t_e: jax.Array  # (n,)
     t_pe: jax.Array  # (n,)
+    s_empty: jax.Array  # (n,) bool
+    slack: jax.Array  # (n,)
 
 
 def initial_state(E0, P0, heading0) -> TrajState:
@@ -160,7 +155,8 @@ def initial_state(E0, P0, heading0) -> TrajState:
     return TrajState(E=E0, P=P0, heading=heading0, goal=minus1,
                      escaped=jnp.zeros(shape, bool), escape_step=minus1, los_lost_step=minus1,
                      first_s_empty_step=minus1, s_empty_steps=jnp.zeros(shape, jnp.int32),
-                     min_slack=jnp.full(shape, jnp.inf, heading0.dtype))
+                     min_slack=jnp.full(shape, jnp.inf, heading0.dtype), s_empty=jnp.zeros(shape, bool),
+                     slack=jnp.full(shape, jnp.inf, heading0.dtype))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -266,12 +262,15 @@ def ray_distances(cfg: SimConfig, t: MapTensors, c, slots: Slots, tol):
 def min_slacks(prm: SimParams, view: EvaderView, d_omega, slots: Slots):
     """min over the active constraints of d(E, v)·vp/ve − d(c, Ω) for each evader position and
     candidate: view fields (O, T), d_omega (C, T) → (O, C), +inf where nothing is constrained."""
-    bound = jnp.where(slots.valid & view.adm, view.dist * (prm.vp / prm.ve), jnp.inf)  # (O, T)
+    active = slots.valid & view.adm  # (O, T)
+    bound = view.dist * (prm.vp / prm.ve)
     # an unrolled min over the T slots of (O, C) planes: batched, this is elementwise work on whole
-    # planes instead of short reductions along the last axis (measured 6× faster on office58)
+    # planes instead of short reductions along the last axis (measured 6× faster on office58).
+    # Inactive slots are skipped, not given an infinite bound: an empty Ω(v, δ) has d = inf, and
+    # inf − inf would be NaN (an active slot with an empty border gives −inf: never satisfiable)
     acc = jnp.full((bound.shape[0], d_omega.shape[0]), jnp.inf, d_omega.dtype)
     for j in range(d_omega.shape[1]):
-        acc = jnp.minimum(acc, bound[:, j : j + 1] - d_omega[None, :, j])
+        acc = jnp.where(active[:, j : j + 1], jnp.minimum(acc, bound[:, j : j + 1] - d_omega[None, :, j]), acc)
     return acc
 
 
@@ -477,7 +476,7 @@ def rvg_tour(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, 
     return E_new, s.heading, goal
 
 
-@evader_policy("adversary", needs_reply=True)
+@evader_policy("adversary")
 def adversary(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, ctx: Reply):
     return adversary_step(cfg, prm, t, s, ctx), s.heading, s.goal
 
@@ -503,38 +502,36 @@ def follow_target(t: MapTensors, P, E_new, tol):
     return jnp.where(G.segment_clear(P, E_new, t, tol), E_new, t.reflex_xy[u])
 
 
-@pursuer_policy("s_set", needs_reply=True)
-def s_set(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx: Reply):
+@pursuer_policy("s_set")
+def s_set(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx: Reply, judged):
     """DESIGN §5: the member of S(E_{t+1}, P_t) of largest min slack."""
-    k, empty, slack = s_set_choice(*judge(cfg, prm, t, ctx, E_new), prm.tol)
-    return ctx.cands[k], empty, slack
+    k, _, slack = s_set_choice(*judged, prm.tol)
+    return ctx.cands[k], slack
 
 
 @pursuer_policy("static")
-def static_pursuer(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx):
-    return s.P, jnp.asarray(False), jnp.asarray(jnp.inf, s.P.dtype)
+def static_pursuer(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx, judged):
+    return s.P, None
 
 
 @pursuer_policy("follow")
-def follow(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx):
+def follow(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx, judged):
     """vp·dt along the geodesic P → E_{t+1}."""
-    P_new = straight_towards(s.P, follow_target(t, s.P, E_new, prm.tol), prm.vp * prm.dt)
-    return P_new, jnp.asarray(False), jnp.asarray(jnp.inf, s.P.dtype)
+    return straight_towards(s.P, follow_target(t, s.P, E_new, prm.tol), prm.vp * prm.dt), None
 
 
 @pursuer_policy("classic")
-def classic(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx):
+def classic(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx: Reply, judged):
     """Towards the prevention ray of the admissible threat the evader reaches first."""
-    cands = candidates(cfg, prm, t, s.P)
-    slots = threat_slots(cfg, t, s.P, prm.tol)
+    slots = ctx.slots
     view = evader_view(cfg, t, E_new, slots, prm.tol)
     active = slots.valid & view.adm
     d_threat = jnp.where(active, view.dist, jnp.inf)
     j = _lowest_within(d_threat, prm.tol)
     first = Slots(v=slots.v[j][None], d=slots.d[j][None], valid=jnp.ones(1, bool))
-    dist = jax.vmap(lambda c: ray_distances(cfg, t, c, first, prm.tol)[0])(cands)
+    dist = jax.vmap(lambda c: ray_distances(cfg, t, c, first, prm.tol)[0])(ctx.cands)
     k = jnp.where(active.any(), _lowest_within(dist, prm.tol), 0)
-    return cands[k], jnp.asarray(False), jnp.asarray(jnp.inf, s.P.dtype)
+    return ctx.cands[k], None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -543,9 +540,16 @@ def classic(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, 
 
 def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
     """One step t → t+1 (``n`` = t+1, the step number) of one trajectory. → new TrajState."""
-    ctx = reply_context(cfg, prm, t, s.P) if cfg.needs_reply else None
-    E_new, heading, goal = EVADER_POLICIES[cfg.evader].fn(cfg, prm, t, s, z, w, ctx)
-    P_new, s_empty, slack = PURSUER_POLICIES[cfg.pursuer].fn(cfg, prm, t, s, E_new, ctx)
+    # the S-set pursuer's view of this step, whoever pursues: the adversary models that pursuer, and
+    # every pursuer gets its S-set diagnostics (S-empty when no candidate is in S(E_{t+1}, P_t); the
+    # min slack of the point it moved to)
+    ctx = reply_context(cfg, prm, t, s.P)
+    E_new, heading, goal = EVADER_POLICIES[cfg.evader](cfg, prm, t, s, z, w, ctx)
+    judged = judge(cfg, prm, t, ctx, E_new)
+    P_new, slack = PURSUER_POLICIES[cfg.pursuer](cfg, prm, t, s, E_new, ctx, judged)
+    s_empty = ~(judged[0] & (judged[1] >= -prm.tol)).any()
+    if slack is None:
+        slack = judge(cfg, prm, t, context_for(cfg, prm, t, s.P, P_new[None]), E_new)[1][0]
     ids_E, ok_E = G.regions_of(E_new, t, prm.tol)
     ids_P, ok_P = G.regions_of(P_new, t, prm.tol)
     surveilled = G.mvg_adjacent(ids_P, ok_P, ids_E, ok_E, t)
@@ -564,6 +568,8 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
         first_s_empty_step=jnp.where(live & s_empty & (s.first_s_empty_step < 0), n, s.first_s_empty_step),
         s_empty_steps=s.s_empty_steps + (live & s_empty).astype(jnp.int32),
         min_slack=jnp.where(live, jnp.minimum(s.min_slack, slack), s.min_slack),
+        s_empty=keep(s_empty, s.s_empty),
+        slack=keep(slack, s.slack),
     )
 
 
@@ -598,7 +604,7 @@ def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajSt
 
     def block(s, xs):
         s2 = run(s, xs)
-        return s2, Trace(s2.E, s2.P, *most_urgent(cfg, prm, t, s2.E, s2.P))
+        return s2, Trace(s2.E, s2.P, *most_urgent(cfg, prm, t, s2.E, s2.P), s2.s_empty, s2.slack)
 
     s, trace = jax.lax.scan(block, s0, blocks)
     rest = jax.tree_util.tree_map(lambda x: x[n_rec * stride :], (z, w, ns))

@@ -184,7 +184,7 @@ def kernel_setup(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, on_field
     return t, cfg, prm, dtype
 
 
-TRACE_COLUMNS = ("E_x", "E_y", "P_x", "P_y", "threat", "t_e", "t_pe")
+TRACE_COLUMNS = ("E_x", "E_y", "P_x", "P_y", "threat", "t_e", "t_pe", "s_empty", "slack")
 
 
 def batch_shardings(devices=None):
@@ -240,7 +240,7 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
         if trace is not None:
             trace = jax.tree_util.tree_map(lambda x: np.asarray(x)[:m], jax.device_get(trace))
             for c, arr in zip(TRACE_COLUMNS, (trace.E[..., 0], trace.E[..., 1], trace.P[..., 0], trace.P[..., 1],
-                                               trace.threat, trace.t_e, trace.t_pe)):
+                                               trace.threat, trace.t_e, trace.t_pe, trace.s_empty, trace.slack)):
                 tr[c].append(arr)
         for c in ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps", "min_slack"):
             out[c].append(getattr(final, c))

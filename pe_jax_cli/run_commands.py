@@ -32,6 +32,8 @@ from sims.reference import Reference
 from sims.stats import summarise
 
 DEFAULT_REPRODUCE_DIR = "out/reproduce"
+#: What `simulate` writes in its directory (one table and traces, as Parquet or CSV, and the summary)
+RUN_OUTPUTS = ("trajectories.parquet", "trajectories.csv", "traces.parquet", "traces.csv", "summary.json")
 
 
 def _run_spec(args, spec) -> RunSpec:
@@ -66,8 +68,8 @@ def cmd_simulate(args) -> int:
     run_spec.validate()
     out = Path(args.output)
     table = out / ("trajectories.csv" if args.csv else "trajectories.parquet")
-    refuse_overwrite(table, args.force)
-    refuse_overwrite(out / "summary.json", args.force)
+    for name in RUN_OUTPUTS:  # any output of an earlier run: its traces would be read with this summary
+        refuse_overwrite(out / name, args.force)
     geom = build(spec)
     tensors, meta = _tensors_for(args, geom, run_spec)
     err = console()
@@ -81,12 +83,14 @@ def cmd_simulate(args) -> int:
         results = run(geom, tensors, run_spec, traces=traces,
                       on_progress=lambda done, total: progress.update(task, completed=done))
     out.mkdir(parents=True, exist_ok=True)
+    for name in RUN_OUTPUTS:  # --force: the earlier run's files go, so none is read with this run's
+        (out / name).unlink(missing_ok=True)
     _write_table(table, results)
     if traces:
         _write_table(out / ("traces.csv" if args.csv else "traces.parquet"), _trace_rows(traces, run_spec))
     summary = {
-        "map": spec.name, "map_sha256": spec.sha256, "pe_jax_version": pe_jax.__version__,
-        "parameters": run_spec.as_dict(), "tensors": meta, "seed": run_spec.seed,
+        "map": spec.name, "map_sha256": spec.sha256, "map_source": str(spec.source),
+        "pe_jax_version": pe_jax.__version__, "parameters": run_spec.as_dict(), "tensors": meta, "seed": run_spec.seed,
         **summarise(results, run_spec),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
@@ -211,31 +215,46 @@ def cmd_figures(args) -> int:
         outs.append(run_dir / f"run_{args.trajectory or 0}.gif")
     for o in outs:
         refuse_overwrite(o, args.force)
-    FG.plot_threat_times(traces, spec_run.dt, outs[0], trajectory=args.trajectory, escape_step=escape,
-                         stride=spec_run.trace_stride)
+    # every check before the first picture is written: a refused run writes nothing
+    k = args.trajectory or 0
+    steps = _snapshot_steps(args.snapshots) if args.snapshots else []
     if args.snapshots or args.gif:
         if spec_run.trace_stride != 1:
             raise PeJaxError("snapshots and GIFs need every step: rerun pe-jax simulate with --trace-stride 1")
-        cols = FG._read_table(table)
-        k = args.trajectory or 0
         if not 0 <= k < len(escape):
             raise PeJaxError(f"--trajectory {k}: the run has trajectories 0..{len(escape) - 1}")
+        # the map by its file where the run recorded one (a map of one's own), else by its name
+        source = summary.get("map_source")
+        geom = build(load(source if source and Path(source).is_file() else summary["map"]))
+        if geom.spec.sha256 != summary["map_sha256"]:
+            raise PeJaxError(f"the map '{summary['map']}' has changed since this run (its SHA-256 differs)")
+    FG.plot_threat_times(traces, spec_run.dt, outs[0], trajectory=args.trajectory, escape_step=escape,
+                         stride=spec_run.trace_stride)
+    if args.snapshots or args.gif:
+        cols = FG._read_table(table)
         order = np.argsort(np.asarray(cols["trajectory"]), kind="stable")
         E0 = np.stack([np.asarray(cols["E0_x"])[order], np.asarray(cols["E0_y"])[order]], axis=-1)
         P0 = np.stack([np.asarray(cols["P0_x"])[order], np.asarray(cols["P0_y"])[order]], axis=-1)
         E_path, P_path = FG.paths_from_traces(traces, E0, P0)
-        geom = build(load(summary["map"]))
-        if geom.spec.sha256 != summary["map_sha256"]:
-            raise PeJaxError(f"the map '{summary['map']}' has changed since this run (its SHA-256 differs)")
         tensors, _ = cached_tensors(geom, spec_run.vp, spec_run.ve)
         results = {c: np.asarray(cols[c])[order] for c in ("escaped", "escape_step", "s_empty_steps", "min_slack")}
         if args.snapshots:
-            steps = [int(x) for x in args.snapshots.split(",")]
             FG.draw_snapshots(geom, tensors, spec_run, E_path[k], P_path[k], steps, outs[1], results=results, which=k)
         if args.gif:
             FG.animate(geom, tensors, spec_run, E_path[k], P_path[k], outs[-1], results=results, which=k)
     print("wrote " + ", ".join(str(o) for o in outs))
     return 0
+
+
+def _snapshot_steps(text: str) -> list[int]:
+    """--snapshots '0,50,100' → [0, 50, 100]."""
+    try:
+        steps = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise PeJaxError(f"--snapshots: '{text}' is not comma-separated whole steps, e.g. 0,50,100") from None
+    if any(x < 0 for x in steps):
+        raise PeJaxError(f"--snapshots: steps must be ≥ 0, got {text}")
+    return steps
 
 
 def cmd_reproduce(args) -> int:

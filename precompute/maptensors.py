@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from pathlib import Path
 from typing import NamedTuple
 
@@ -129,7 +130,7 @@ def load_tensors(path: str | Path, expect: dict | None = None) -> tuple[MapTenso
             data = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise ArtifactError(f"tensor file not found: {p}") from None
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError):
+    except (zipfile.BadZipFile, zlib.error, ValueError, OSError, EOFError):
         raise ArtifactError(f"{p} is not a readable MapTensors file: corrupt, truncated or not an .npz archive") from None
     if "__metadata__" not in data:
         raise ArtifactError(f"{p} has no pe-jax metadata record; it was not written by `pe-jax precompute`")

@@ -699,7 +699,9 @@ class Reference:
         ``path`` [(E_t, P_t) for t = 0..T], ``evader_choice`` (one int per step taken, see the module
         docstring) and, when ``trace_stride`` = k > 0, ``trace``: arrays E (n, 2), P (n, 2), threat (n,)
         (flattened 2v + δ of the most urgent threat, −1 if none), t_e (n,), t_pe (n,) (inf if none),
-        recorded after steps k, 2k, … (n = T // k) from the state after the step."""
+        s_empty (n,) and slack (n,) of the step that led there, recorded after steps k, 2k, …
+        (n = T // k) from the state after the step; ``step_s_empty`` and ``step_slack`` hold those
+        of every step taken (up to the escape)."""
         T = self.spec.steps
         policy = self._evader
         if z is None:
@@ -731,17 +733,21 @@ class Reference:
         }
         path = [(E.copy(), P.copy())]
         choices = []
-        rows = []  # trace rows (E, P, threat, t_e, t_pe)
+        step_s_empty, step_slack = [], []  # per step taken: S-empty flag, min slack of P_{t+1}
+        rows = []  # trace rows (E, P, threat, t_e, t_pe, s_empty, slack)
+        s_empty, slack = False, math.inf  # "the last step's", before any step
 
         def record():
             idx, te, tpe = self.most_urgent(E, P)
-            rows.append((E.copy(), P.copy(), idx, te, tpe))
+            rows.append((E.copy(), P.copy(), idx, te, tpe, s_empty, slack))
 
         for t in range(1, T + 1):
             E, heading, state, choice = policy.fn(self, E, P, heading, state, z[t - 1] if policy.uses_z else 0.0,
                                                   float(w[t - 1]) if policy.uses_w else 0.0)
             choices.append(choice)
             P, s_empty, slack, _ = self.pursuer_step(E, P)
+            step_s_empty.append(bool(s_empty))
+            step_slack.append(float(slack))
             if s_empty:
                 res["s_empty_steps"] += 1
                 if res["first_s_empty_step"] < 0:
@@ -764,13 +770,15 @@ class Reference:
             n = T // k
             if len(rows) < n:
                 idx, te, tpe = self.most_urgent(E, P)
-                rows.extend([(E.copy(), P.copy(), idx, te, tpe)] * (n - len(rows)))
+                rows.extend([(E.copy(), P.copy(), idx, te, tpe, s_empty, slack)] * (n - len(rows)))
             res["trace"] = {
                 "E": np.array([r[0] for r in rows]).reshape(n, 2),
                 "P": np.array([r[1] for r in rows]).reshape(n, 2),
                 "threat": np.array([r[2] for r in rows], dtype=int).reshape(n),
                 "t_e": np.array([r[3] for r in rows], dtype=np.float64).reshape(n),
                 "t_pe": np.array([r[4] for r in rows], dtype=np.float64).reshape(n),
+                "s_empty": np.array([r[5] for r in rows], dtype=bool).reshape(n),
+                "slack": np.array([r[6] for r in rows], dtype=np.float64).reshape(n),
             }
         else:
             res["trace"] = None
@@ -779,5 +787,7 @@ class Reference:
         res["final_heading"] = heading
         res["final_evader_state"] = state
         res["evader_choice"] = np.array(choices, dtype=int)
+        res["step_s_empty"] = np.array(step_s_empty, dtype=bool)
+        res["step_slack"] = np.array(step_slack, dtype=np.float64)
         res["path"] = path
         return res

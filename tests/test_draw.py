@@ -6,7 +6,6 @@ import pytest
 import shapely
 from matplotlib.figure import Figure
 
-from helpers import geometry
 from pe_jax_cli import EXIT_USER_ERROR, main
 from precompute.errors import PeJaxError
 from sims.draw import draw_map, figure_size, label_points, plot_map
@@ -21,20 +20,20 @@ def _is_png(path) -> bool:
 
 @pytest.mark.parametrize("name", ["l_shape", "spike"])
 @pytest.mark.parametrize("options", [{}, {"mvg_of": 0, "rvg": True, "labels": True}])
-def test_draw_map_writes_png(tmp_path, name, options):
+def test_draw_map_writes_png(tmp_path, name, options, geometry):
     geom = geometry(name)
     out = draw_map(geom, tmp_path / "sub" / f"{name}.png", **options)
     assert out == tmp_path / "sub" / f"{name}.png"
     assert _is_png(out)
 
 
-def test_draw_map_every_region_of_spike(tmp_path):
+def test_draw_map_every_region_of_spike(tmp_path, geometry):
     geom = geometry("spike")
     for k in range(geom.num_regions):
         assert _is_png(draw_map(geom, tmp_path / f"mvg{k}.png", mvg_of=k, rvg=True, labels=True))
 
 
-def test_draw_map_onto_given_axes(tmp_path):
+def test_draw_map_onto_given_axes(tmp_path, geometry):
     geom = geometry("l_shape")
     fig = Figure(figsize=(4, 4))  # no canvas attached: savefig finds one for PNG
     ax = fig.add_subplot()
@@ -43,14 +42,14 @@ def test_draw_map_onto_given_axes(tmp_path):
     assert ax.get_title().startswith("l_shape")
 
 
-def test_plot_map_rejects_unknown_region():
+def test_plot_map_rejects_unknown_region(geometry):
     geom = geometry("l_shape")
     fig = Figure()
     with pytest.raises(PeJaxError, match="regions 0..2"):
         plot_map(fig.add_subplot(), geom, mvg_of=geom.num_regions)
 
 
-def test_label_points_inside_their_regions():
+def test_label_points_inside_their_regions(geometry):
     geom = geometry("zigzag4")
     xy, radius = label_points(geom)
     assert xy.shape == (geom.num_regions, 2) and (radius > 0).all()
@@ -58,7 +57,7 @@ def test_label_points_inside_their_regions():
         assert r.buffer(1e-9).contains(shapely.Point(x, y))
 
 
-def test_figure_size_follows_aspect_ratio():
+def test_figure_size_follows_aspect_ratio(geometry):
     w, h = figure_size(geometry("spike"))  # 14 x 10
     assert 1.2 < w / h < 1.6
     w, h = figure_size(geometry("comb"))  # 59 x 6
@@ -87,7 +86,7 @@ def test_cli_draw_force_overwrites(tmp_path, capsys):
 # Ω-borders and the refinement of one path
 
 
-def test_plot_map_hands_its_legend_entries_to_overlays():
+def test_plot_map_hands_its_legend_entries_to_overlays(geometry):
     from sims.draw import add_legend
 
     geom = geometry("spike")
@@ -103,7 +102,7 @@ def test_plot_map_hands_its_legend_entries_to_overlays():
 
 
 @pytest.mark.parametrize("ratio, empty", [(1.5, 0), (0.9, 2)])
-def test_plot_omega_returns_handles_and_marks_empty_borders(ratio, empty):
+def test_plot_omega_returns_handles_and_marks_empty_borders(ratio, empty, geometry):
     from precompute.omega import compute_omega
     from sims.draw import plot_omega
 
@@ -137,7 +136,7 @@ def test_cli_draw_omega_with_empty_borders(tmp_path, capsys):
     assert "10 of 10 Ω-borders empty" in capsys.readouterr().err
 
 
-def test_parse_path_follows_the_taut_legs():
+def test_parse_path_follows_the_taut_legs(geometry):
     from precompute.omega import DIR_INDEX
     from sims.draw import parse_path
 
@@ -158,7 +157,7 @@ def test_cli_draw_steps_writes_png(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("name, path", [("zigzag4", "3,0,2,1"), ("pillar5", "0,4,3,2,1,0")])
-def test_draw_steps_two_panels_and_cycles(tmp_path, name, path):
+def test_draw_steps_two_panels_and_cycles(tmp_path, name, path, geometry):
     from precompute.omega import leg_distances
     from sims.draw import draw_steps, parse_path
 
@@ -167,7 +166,7 @@ def test_draw_steps_two_panels_and_cycles(tmp_path, name, path):
     assert _is_png(out)
 
 
-def test_refinement_panels_match_refine_path():
+def test_refinement_panels_match_refine_path(geometry):
     import numpy as np
 
     from precompute.omega import REACH_TOL, leg_distances
@@ -187,7 +186,7 @@ def test_refinement_panels_match_refine_path():
     assert np.array_equal(steps[0].masks[2], np.ones_like(ref.forward[2]))
 
 
-def test_reach_field_agrees_with_sample_distances():
+def test_reach_field_agrees_with_sample_distances(geometry):
     import numpy as np
 
     from precompute.omega import compute_omega

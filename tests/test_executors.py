@@ -1,8 +1,11 @@
 """Sweep executors (sims/sweep/executors.py): chunked runs, local vs Dask tables, a killed worker, bad input.
 
-Every sweep here is l_shape, random_walk vs static (the cheapest pair to compile), N = 96, T = 20,
+Most sweeps here are l_shape, random_walk vs static (the cheapest pair to compile), N = 96, T = 20,
 Vp/Ve ∈ {1.0, 2.0}. One local sweep is the reference; one LocalCluster of two spawned worker processes
-serves every Dask test (each worker imports JAX and compiles the batch once: seconds).
+serves every Dask test (each worker imports JAX and compiles the batch once: seconds). One sweep is the
+case the identity must hold for beyond a static pursuer: spike at Vp = Ve, the adversary against the
+S-set pursuer in field mode, where trajectories escape, S empties and both players move (one compile of
+that pair here and one per worker: about 10 s each on idle cores).
 """
 
 import argparse
@@ -28,6 +31,8 @@ from sims.sweep import load_geometry, run_sweep, sweep_differences
 N, T = 96, 20
 PAIR = ("random_walk", "static")
 RATIOS = (1.0, 2.0)
+#: the planning case: spike, adversary vs s_set, field geodesics, Vp/Ve = 1, 32 trajectories × 60 steps
+HARD_MAP, HARD_PAIR, HARD_RATIOS, HARD_N, HARD_T = "spike", ("adversary", "s_set"), (1.0,), 32, 60
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the kill plugin travels to the workers by value
 
@@ -47,6 +52,18 @@ def local(tmp_path_factory):
     out = tmp_path_factory.mktemp("executors") / "local"
     rows = _sweep(out, chunk=16)
     return out, rows
+
+
+@pytest.fixture(scope="module")
+def local_hard(tmp_path_factory):
+    """The planning case's reference: the local executor in one kernel batch of 32."""
+    out = tmp_path_factory.mktemp("executors") / "local-hard"
+    return out, _hard_sweep(out, chunk=HARD_N)
+
+
+def _hard_sweep(out, **kw):
+    return run_sweep(HARD_MAP, list(HARD_RATIOS), [HARD_PAIR], HARD_N, HARD_T, out, geodesic="field", progress=False,
+                     plots=False, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -166,6 +183,29 @@ def test_dask_table_identical_to_local(local, cluster, tmp_path):
     rows = _sweep(resumed, ratios=(1.0, 1.5, 2.0), executor=X.DaskExecutor(client=cluster), chunk=32)
     last = json.loads((resumed / "manifest.json").read_text())["invocations"][-1]
     assert last["computed"] == 1 and last["skipped"] == 2 and [rows[0], rows[2]] == local[1]
+
+
+def test_dask_table_identical_to_local_s_set_field_adversary(local_hard, cluster, tmp_path):
+    out = tmp_path / "dask-hard"
+    rows = _hard_sweep(out, executor=X.DaskExecutor(client=cluster), chunk=16)  # 2 chunk tasks, batches of 16
+    assert rows == local_hard[1]
+    _assert_same_sweep(local_hard[0], out)
+    ex = json.loads((out / "manifest.json").read_text())["invocations"][-1]["executor"]
+    assert ex["kind"] == "dask" and ex["tasks"] == 1 + 2
+    # not vacuous (measured: 7 of 32 escape, at 7 different steps; S-empty steps on 17, line of sight
+    # lost on 2; most evaders and pursuers move more than 0.5)
+    (table,) = sorted((out / "runs").rglob("*.parquet"))
+    tab = pq.read_table(table).to_pydict()
+    tab = {c: np.asarray(v) for c, v in tab.items()}
+    moved_e = np.hypot(tab["E_x"] - tab["E0_x"], tab["E_y"] - tab["E0_y"])
+    moved_p = np.hypot(tab["P_x"] - tab["P0_x"], tab["P_y"] - tab["P0_y"])
+    print(rows, f"S-empty on {(tab['s_empty_steps'] > 0).sum()}, line of sight lost on "
+          f"{(tab['los_lost_step'] >= 0).sum()}, moved > 0.5: {(moved_e > 0.5).sum()} evaders, "
+          f"{(moved_p > 0.5).sum()} pursuers; escape steps {sorted(tab['escape_step'][tab['escaped']])}")
+    assert rows[0]["evader"] == "adversary" and rows[0]["pursuer"] == "s_set"
+    assert 0 < rows[0]["escaped"] < HARD_N and (tab["s_empty_steps"] > 0).sum() >= 5
+    assert rows[0]["s_empty_rate"] > 0 and len(set(tab["escape_step"][tab["escaped"]])) >= 3
+    assert (moved_e > 0.5).sum() >= HARD_N // 2 and (moved_p > 0.5).sum() >= HARD_N // 2
 
 
 class KillOnce(WorkerPlugin):

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import shapely
 
-from helpers import geometry
 from precompute.errors import PeJaxError
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -21,7 +20,7 @@ def _is_png(path) -> bool:
 
 
 @pytest.fixture(scope="module")
-def zz():
+def zz(geometry):
     """One small run on zigzag4: 8 random-walk trajectories, 60 steps, traced every step."""
     from pe_jax.simulate import kernel_setup, map_tensors, start_states
     from pe_jax.spec import RunSpec

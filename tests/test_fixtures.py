@@ -6,12 +6,12 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from helpers import FIXTURES, expected, geometry
+from helpers import FIXTURES
 from pe_jax_cli import main
 
 
 @pytest.mark.parametrize("name", FIXTURES)
-def test_counts_match_expected(name):
+def test_counts_match_expected(name, geometry, expected):
     g, exp = geometry(name), expected(name)
     c = exp["counts"]
     s = g.summary()
@@ -31,7 +31,7 @@ def test_counts_match_expected(name):
 
 
 @pytest.mark.parametrize("name", FIXTURES)
-def test_reflex_vertices_and_rays_match_expected(name):
+def test_reflex_vertices_and_rays_match_expected(name, geometry, expected):
     g, exp = geometry(name), expected(name)
     ours = {tuple(np.round(v.xy, 6)) for v in g.reflex}
     theirs = {tuple(np.round(p, 6)) for p in exp["reflex_vertices"]}
@@ -42,7 +42,7 @@ def test_reflex_vertices_and_rays_match_expected(name):
 
 
 @pytest.mark.parametrize("name", FIXTURES)
-def test_partition_covers_the_map(name):
+def test_partition_covers_the_map(name, geometry):
     g = geometry(name)
     areas = np.array([r.area for r in g.regions])
     assert areas.sum() == pytest.approx(g.spec.polygon.area, rel=1e-9)
@@ -51,7 +51,7 @@ def test_partition_covers_the_map(name):
 
 
 @pytest.mark.parametrize("name", ["l_shape", "spike", "zigzag4", "office58_tree"])
-def test_info_json_schema(name, capsys):
+def test_info_json_schema(name, capsys, expected):
     assert main(["info", name, "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     exp = expected(name)
@@ -75,7 +75,7 @@ def test_info_json_schema(name, capsys):
 
 
 @pytest.mark.parametrize("name", FIXTURES)
-def test_scenario_distances_match_expected(name):
+def test_scenario_distances_match_expected(name, geometry, expected):
     g, exp = geometry(name), expected(name)
     for chk in exp["scenario_checks"]:
         sc = g.spec.scenario(chk["name"])

@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 
-from helpers import geometry
 from precompute.geometry import SECTOR_A, SECTOR_B, SECTOR_M, SECTOR_OUTSIDE
 from precompute.threats import DIR_CCW, DIR_CW
 
@@ -16,7 +15,7 @@ def region_at(g, xy):
     return int(idx[0])
 
 
-def test_l_shape_frame_rays_regions():
+def test_l_shape_frame_rays_regions(geometry):
     g = geometry("l_shape")
     (v,) = g.reflex
     np.testing.assert_allclose(v.xy, [1, 1])
@@ -36,7 +35,7 @@ def test_l_shape_frame_rays_regions():
     assert edges == {frozenset((low, up)), frozenset((low, right))}
 
 
-def test_l_shape_threats():
+def test_l_shape_threats(geometry):
     g = geometry("l_shape")
     up, right, low = region_at(g, (0.5, 1.5)), region_at(g, (1.5, 0.5)), region_at(g, (0.5, 0.5))
     # from the upper arm, rounding (1,1) ccw enters the right arm, which the upper arm cannot see
@@ -49,7 +48,7 @@ def test_l_shape_threats():
     assert not g.threats[low].any()  # the lower-left square sees everything
 
 
-def test_l_shape_surveillance_ground_truth():
+def test_l_shape_surveillance_ground_truth(geometry):
     g = geometry("l_shape")
     assert g.surveillance_holds((0.5, 1.5), (0.5, 0.5))
     assert not g.surveillance_holds((0.5, 1.5), (1.5, 0.5))
@@ -57,7 +56,7 @@ def test_l_shape_surveillance_ground_truth():
     assert g.surveillance_holds((1.5, 0.5), (0.5, 1.0))
 
 
-def test_spike_reflex_vertices_and_distances():
+def test_spike_reflex_vertices_and_distances(geometry):
     g = geometry("spike")
     xy = {tuple(v.xy) for v in g.reflex}
     assert xy == {(-1.0, 4.0), (1.0, 4.0)}
@@ -71,7 +70,7 @@ def test_spike_reflex_vertices_and_distances():
     np.testing.assert_allclose(x, [-2.5, 2.5], atol=1e-12)
 
 
-def test_spike_leg_directions():
+def test_spike_leg_directions(geometry):
     g = geometry("spike")
     a = next(v.index for v in g.reflex if tuple(v.xy) == (-1.0, 4.0))
     b = next(v.index for v in g.reflex if tuple(v.xy) == (1.0, 4.0))
@@ -79,14 +78,14 @@ def test_spike_leg_directions():
     assert g.legs[(b, a)] == ("cw", "cw")
 
 
-def test_spike_geodesic_path_bends_at_reflex_vertex():
+def test_spike_geodesic_path_bends_at_reflex_vertex(geometry):
     g = geometry("spike")
     d, path = g.geodesic.path((-3.0, 7.0), (3.0, 7.0))
     np.testing.assert_allclose(path, [[-3, 7], [-1, 4], [1, 4], [3, 7]], atol=1e-12)
     assert d == pytest.approx(2 * math.hypot(2, 3) + 2, abs=1e-12)
 
 
-def test_l_shape_escapable_and_prevention_regions_eq_3_1():
+def test_l_shape_escapable_and_prevention_regions_eq_3_1(geometry):
     from precompute.threats import escapable_regions, prevention_regions
 
     g = geometry("l_shape")

@@ -9,7 +9,6 @@ from kernel_helpers import kernel_for, random_points, run_kernel, setup, spec_fo
 
 import pe_jax.geometry as G
 import pe_jax.kernel as K
-from sims.reference import Reference
 
 pytestmark = pytest.mark.x64  # the kernel in float64 against the float64 reference
 
@@ -94,52 +93,6 @@ def test_a_chord_from_a_wall_point_through_the_pillar_is_blocked():
     assert seen[1] and seen[2] and not seen[3]
     assert not bool(G.segment_clear(jnp.asarray(wall), t.reflex_xy[3], t, tol))
     assert not bool(G.segment_clear(t.reflex_xy[2], t.reflex_xy[0], t, tol))  # vertex to vertex across
-
-
-def _reference_runs(name, pursuer, E0, P0, z, dt):
-    g, res, _ = setup(name)
-    ref = Reference(g, res, spec_for(name, z.shape[1], dt, pursuer=pursuer))
-    return [ref.run(E0[i], P0[i], 0.0, z[i]) for i in range(len(E0))]
-
-
-AGREEMENT = [  # (map, pursuer, trajectories, steps): small enough for CI; the full grid is @slow
-    ("l_shape", "s_set", 16, 150),
-    ("spike", "s_set", 16, 150),
-    ("spike", "classic", 8, 150),
-    ("spike", "follow", 8, 150),
-    ("zigzag4", "s_set", 16, 150),
-    ("pillar5", "s_set", 8, 150),
-    ("office58", "s_set", 4, 40),
-]
-
-
-def _agreement(name, pursuer, n, steps, dt=0.05):
-    g, _, _ = setup(name)
-    E0, P0 = surveilled_starts(g, n, seed=3)
-    z = np.random.default_rng(4).standard_normal((n, steps))
-    final = run_kernel(name, pursuer, E0, P0, z, dt)
-    refs = _reference_runs(name, pursuer, E0, P0, z, dt)
-    k_steps = np.asarray(final.escape_step)
-    r_steps = np.array([r["escape_step"] for r in refs])
-    same = k_steps == r_steps
-    for i in np.flatnonzero(~same):
-        print(f"{name}/{pursuer} trajectory {i}: kernel escape step {k_steps[i]}, reference {r_steps[i]}, "
-              f"start E={E0[i]}, P={P0[i]}")
-    return same.mean()
-
-
-@pytest.mark.parametrize("name,pursuer,n,steps", AGREEMENT)
-def test_kernel_agrees_with_reference(name, pursuer, n, steps):
-    rate = _agreement(name, pursuer, n, steps)
-    # ≥ 99 % as the issue asks; a CI subset of n < 100 trajectories may differ on at most one
-    assert rate >= min(0.99, 1 - 1 / n)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("name", FIXTURES)
-@pytest.mark.parametrize("pursuer", list(K.PURSUER_POLICIES))
-def test_kernel_agrees_with_reference_full(name, pursuer):
-    assert _agreement(name, pursuer, 64, 300) >= 0.99
 
 
 def test_vmapped_equals_looped():

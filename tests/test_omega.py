@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 
-from helpers import geometry
 from precompute import omega as O
 from precompute.errors import PeJaxError
 
@@ -21,7 +20,7 @@ def border_ends(res, state):
     return seg
 
 
-def test_spike_by_hand_at_ratio_1_5():
+def test_spike_by_hand_at_ratio_1_5(geometry):
     g = geometry("spike")
     a, b = vertex(g, (-1, 4)), vertex(g, (1, 4))
     h = 0.01
@@ -39,7 +38,7 @@ def test_spike_by_hand_at_ratio_1_5():
     np.testing.assert_allclose(border_ends(res, (a, CCW)), [[-1, 4], [-2, 4]], atol=1e-9)
 
 
-def test_spike_borders_shrink_to_the_vertices_at_equal_speeds():
+def test_spike_borders_shrink_to_the_vertices_at_equal_speeds(geometry):
     g = geometry("spike")
     a, b = vertex(g, (-1, 4)), vertex(g, (1, 4))
     legs = O.leg_distances(g, spacing=0.01)
@@ -53,7 +52,7 @@ def test_spike_borders_shrink_to_the_vertices_at_equal_speeds():
         assert not res.empty_states()
 
 
-def test_l_shape_has_only_single_vertex_paths_and_full_rays():
+def test_l_shape_has_only_single_vertex_paths_and_full_rays(geometry):
     g = geometry("l_shape")
     paths = O.enumerate_paths(g, "tree")
     assert O.path_counts(paths) == {"total": 2, "single_vertex": 2, "sequences": 0, "cycles": 0, "longest": 1}
@@ -63,7 +62,7 @@ def test_l_shape_has_only_single_vertex_paths_and_full_rays():
             assert all(m.all() for m in res.masks.values())
 
 
-def test_pillar5_cycle_fixed_point_empties_when_the_evader_is_faster():
+def test_pillar5_cycle_fixed_point_empties_when_the_evader_is_faster(geometry):
     g = geometry("pillar5")
     legs = O.leg_distances(g)
     slow = O.compute_omega(g, 0.8, "fixedpoint", legs=legs)
@@ -73,7 +72,7 @@ def test_pillar5_cycle_fixed_point_empties_when_the_evader_is_faster():
     assert fast.iterations >= 1 and not fast.cap_hit
 
 
-def test_pillar5_per_path_cycles_terminate_and_report_iterations():
+def test_pillar5_per_path_cycles_terminate_and_report_iterations(geometry):
     g = geometry("pillar5")
     with pytest.raises(PeJaxError, match="tree"):
         O.enumerate_paths(g, "tree")
@@ -89,7 +88,7 @@ def test_pillar5_per_path_cycles_terminate_and_report_iterations():
 
 @pytest.mark.parametrize("name", ["zigzag4", "office58_tree"])
 @pytest.mark.parametrize("ratio", [1.0, 1.3])
-def test_fixed_point_is_inside_the_per_path_result(name, ratio):
+def test_fixed_point_is_inside_the_per_path_result(name, ratio, geometry):
     g = geometry(name)
     legs = O.leg_distances(g)
     fp = O.compute_omega(g, ratio, "fixedpoint", legs=legs)
@@ -101,7 +100,7 @@ def test_fixed_point_is_inside_the_per_path_result(name, ratio):
 
 
 @pytest.mark.parametrize("name", ["spike", "zigzag4", "pillar5"])
-def test_halving_the_spacing_moves_border_ends_by_less_than_the_spacing(name):
+def test_halving_the_spacing_moves_border_ends_by_less_than_the_spacing(name, geometry):
     g = geometry(name)
     h = O.default_spacing(g) * 2
     coarse = O.compute_omega(g, 1.3, "fixedpoint", spacing=h)
@@ -114,7 +113,7 @@ def test_halving_the_spacing_moves_border_ends_by_less_than_the_spacing(name):
 
 
 @pytest.mark.parametrize("name", ["spike", "zigzag4", "pillar5_with_corners", "office58_tree"])
-def test_critical_ratio_is_monotone(name):
+def test_critical_ratio_is_monotone(name, geometry):
     g = geometry(name)
     c = O.critical_ratio(g, "fixedpoint", resolution=1e-2)
     legs = O.leg_distances(g)
@@ -125,13 +124,13 @@ def test_critical_ratio_is_monotone(name):
         assert O.compute_omega(g, r, "fixedpoint", legs=legs).empty_states()
 
 
-def test_path_explosion_is_refused_with_a_clear_error():
+def test_path_explosion_is_refused_with_a_clear_error(geometry):
     g = geometry("comb")
     with pytest.raises(O.PathExplosion, match="cap of 1,000 paths"):
         O.enumerate_paths(g, "simple:10", cap=1000)
 
 
-def test_bad_modes_are_refused():
+def test_bad_modes_are_refused(geometry):
     g = geometry("spike")
     for mode in ("simple:0", "simple:x", "all"):
         with pytest.raises(PeJaxError):

@@ -1,11 +1,10 @@
-"""Every pursuer and evader policy of the kernel (geodesic="exact", float64) against the plain
-reference (sims/reference.py), both written from docs/step.md.
+"""The kernel's policies (geodesic="exact", float64) beyond the step-by-step agreement of
+tests/test_agreement.py: traces against the reference's, the most urgent threat, Prop. 4.2's runs,
+and float32 against float64 per map.
 
-The default run keeps a small subset; the full grid (every pursuer × random_walk/adversary × every
-bundled fixture, 64 trajectories × 300 steps) is ``@pytest.mark.slow``. Compiling a configuration
-costs ~3–10 s on CPU while running 64 trajectories costs ~1 s, so each default-run configuration is
-compiled once, run on 64 trajectories (cached below) and compared with the reference on the first
-few (the reference takes ~20 ms per adversary step); the float32 comparison reuses those runs.
+Compiling a configuration costs ~3–10 s on CPU while running 64 trajectories costs ~1 s, so each
+configuration is compiled once and run on 64 trajectories (cached below); the float32 comparison
+reuses those runs while a fresh process (x64 off) compiles and runs the float32 side.
 """
 
 from __future__ import annotations
@@ -21,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from kernel_helpers import (RATIO, describe_disagreements, kernel_for, make_reference, run_kernel_traced,
-                            run_reference, setup, surveilled_starts, trajectory_inputs)
+from kernel_helpers import RATIO, kernel_for, run_kernel_traced, run_reference, setup, surveilled_starts, trajectory_inputs
 
 import jax
 
@@ -64,92 +62,17 @@ def _reference(name, pursuer, evader, steps, idx, trace_stride=0):
                          trace_stride=trace_stride, **_knobs(evader))
 
 
-def _atol(name: str) -> float:
-    """Positions agree to rounding; 1e-7·scale tells a real divergence from float noise."""
-    return 1e-7 * setup(name)[0].spec.tol.scale
-
-
-def _agreement(name, pursuer, evader, n, steps, n_kernel=N_KERNEL, trace_stride=0):
-    """Escape-step agreement on the first n trajectories; every disagreement is printed with the first
-    step where the positions part (from a stride-1 trace of the kernel). → (number of disagreements, final, refs)"""
-    final, _ = _kernel(name, pursuer, evader, steps, trace_stride, n_kernel)
-    refs = _reference(name, pursuer, evader, steps, np.arange(n), trace_stride)
-    k_steps = np.asarray(final.escape_step)[:n]
-    r_steps = np.array([r["escape_step"] for r in refs])
-    bad = np.flatnonzero(k_steps != r_steps)
-    label = f"{name}/{pursuer}/{evader}"
-    if len(bad):
-        _, traced = _kernel(name, pursuer, evader, steps, 1, n_kernel)
-        E0, P0 = _inputs(name, steps, n_kernel)[:2]
-        ref = make_reference(name, pursuer, steps, DT, evader, **_knobs(evader))
-        for line in describe_disagreements(label, bad, k_steps, refs, E0, P0, traced, _atol(name), ref):
-            print(line)
-    print(f"{label}: {n - len(bad)}/{n} escape steps agree ({(k_steps > 0).sum()} kernel escapes)")
-    return len(bad), final, refs
-
-
-def _allowed(n: int) -> int:
-    """Disagreements allowed among n trajectories: ≤ 1 % (the issue's ≥ 99 %), or one when a small
-    default-run subset of 8 to 99 trajectories is compared."""
-    return max(int(0.01 * n), 1 if 8 <= n < 100 else 0)
-
-
 # ----------------------------------------------------------------------------------------------
-# escape-step agreement, random walk and adversary
-
-
-AGREEMENT = [  # (map, pursuer, evader, trajectories compared, steps); random walks: tests/test_kernel.py
-    ("spike", "s_set", "adversary", 2, 100),  # the reference takes ~25 ms per adversary step on spike
-    pytest.param("spike", "classic", "adversary", 2, 100, marks=pytest.mark.slow),  # 35 s; prop-4.2 covers it
-    ("zigzag4", "s_set", "adversary", 8, 100),
-]
-
-
-@pytest.mark.parametrize("name,pursuer,evader,n,steps", AGREEMENT)
-def test_escape_steps_agree(name, pursuer, evader, n, steps):
-    bad, _, _ = _agreement(name, pursuer, evader, n, steps)
-    assert bad <= _allowed(n)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("name", FIXTURES)
-@pytest.mark.parametrize("evader", ["random_walk", "adversary"])
-@pytest.mark.parametrize("pursuer", PURSUERS)
-def test_escape_steps_agree_full(name, pursuer, evader):
-    bad, _, _ = _agreement(name, pursuer, evader, 64, 300)
-    assert bad / 64 <= 0.01
-
-
-# ----------------------------------------------------------------------------------------------
-# the planning evaders
+# the planning evaders' traces (step-by-step agreement of every pair: tests/test_agreement.py)
 
 
 PLANNERS = [  # (map, pursuer, evader, trajectories, steps, trace stride)
-    ("zigzag4", "classic", "shortest_escape", 8, 100, 0),
-    ("zigzag4", "follow", "waypoints", 8, 100, 0),
-    ("zigzag4", "follow", "rvg_tour", 8, 100, 7),  # also the trace test below
+    ("zigzag4", "follow", "rvg_tour", 8, 100, 7),
 ]
 
 
-@pytest.mark.parametrize("name,pursuer,evader,n,steps,stride", PLANNERS)
-def test_planning_evaders_agree(name, pursuer, evader, n, steps, stride):
-    bad, final, refs = _agreement(name, pursuer, evader, n, steps, trace_stride=stride)
-    assert bad <= _allowed(n)
-    # deterministic policies: the final positions and the evader's state (waypoint index, target
-    # vertex) agree too, not just the escape steps
-    E_ok = np.array([np.linalg.norm(np.asarray(final.E)[i] - r["final_E"]) <= _atol(name) for i, r in enumerate(refs)])
-    state_ok = np.ones(n, bool)
-    if evader in ("waypoints", "rvg_tour"):
-        goal = np.asarray(final.goal)[:n]
-        state_ok = goal == np.array([r["final_evader_state"] for r in refs])
-        assert (goal > 0).any()  # not vacuous: some evader moved on to a later waypoint / another vertex
-    print(f"{name}/{pursuer}/{evader}: {E_ok.sum()}/{n} final evader positions and {state_ok.sum()}/{n} "
-          f"final evader states agree")
-    assert (~(E_ok & state_ok)).sum() <= _allowed(n)
-
-
 def test_traces():
-    name, pursuer, evader, n, steps, stride = PLANNERS[2]
+    name, pursuer, evader, n, steps, stride = PLANNERS[0]
     final, trace = _kernel(name, pursuer, evader, steps, stride)
     rows = steps // stride
     for f in ("E", "P", "threat", "t_e", "t_pe"):
@@ -258,7 +181,12 @@ def test_l_shape_static_pursuer_at_the_reflex_vertex_never_loses_the_adversary()
 # float32 (x64 off, in a fresh process that compiles while this one runs the other tests)
 
 
-F32_CASES = [("spike", "classic", "adversary", 100), ("zigzag4", "s_set", "adversary", 100)]
+#: (map, pursuer, evader, steps, measured share of equal escape flags float32 vs float64 over 64 trajectories)
+#: (measured 2026-12: escape steps equal on 82.8 / 90.6 / 92.2 / 98.4 %; a random walk's escape step is
+#: chaotic in the rounding, its flag much less so)
+F32_CASES = [("l_shape", "static", "random_walk", 100, 0.953), ("spike", "classic", "adversary", 100, 0.953),
+             ("zigzag4", "s_set", "adversary", 100, 0.953), ("pillar5", "s_set", "random_walk", 100, 1.0)]
+F32_MARGIN = 0.05  # the rate may fall this far below its measured value (a few trajectories of 64)
 F32_TEST = "test_float32_escape_flags_agree_with_float64"
 
 _F32_SCRIPT = textwrap.dedent("""
@@ -295,7 +223,7 @@ class _Float32Job:
 
     def __init__(self, tmp: Path):
         cases = []
-        for name, pursuer, evader, steps in F32_CASES:
+        for name, pursuer, evader, steps, _ in F32_CASES:
             E0, P0, h0, z, w = _inputs(name, steps)
             npz = tmp / f"{name}.npz"
             np.savez(npz, E0=E0, P0=P0, h0=h0, z=z, w=w)
@@ -342,11 +270,13 @@ def test_float32_escape_flags_agree_with_float64(case, float32_job):
     # measured (64 trajectories × 100 steps): spike classic/adversary 93.8 % (33 escapes in float32, 35 in
     # float64); zigzag4 s_set/adversary 98.4 % (36 against 35). With the float64 angle tolerance (1e-9
     # rad) in float32 too, zigzag4 gave 46.9 %: rounding steps land on sector boundaries.
-    name, pursuer, evader, steps = case
+    name, pursuer, evader, steps, measured = case
     final, _ = _kernel(name, pursuer, evader, steps)
-    e64 = np.asarray(final.escape_step) > 0
-    e32 = np.asarray(float32_job.result()[name]) > 0
+    s64 = np.asarray(final.escape_step)
+    s32 = np.asarray(float32_job.result()[name])
+    e64, e32 = s64 > 0, s32 > 0
     rate = (e64 == e32).mean()
-    print(f"float32 vs float64, {name}/{pursuer}/{evader}: escape flags agree on {rate:.1%} "
-          f"({e32.sum()} float32 / {e64.sum()} float64 escapes of {len(e64)})")
-    assert rate >= 0.9
+    print(f"float32 vs float64, {name}/{pursuer}/{evader}: escape flags agree on {rate:.1%}, escape steps on "
+          f"{(s64 == s32).mean():.1%} ({e32.sum()} float32 / {e64.sum()} float64 escapes of {len(e64)})")
+    assert e64.any(), "vacuous: no escape in float64"
+    assert rate >= measured - F32_MARGIN

@@ -8,16 +8,29 @@ profile of conftest.py) and a long ``@pytest.mark.slow`` variant (``pytest -m sl
 from __future__ import annotations
 
 import itertools
+import os
+from collections import defaultdict
 
 import numpy as np
 import pytest
 import shapely
-from hypothesis import example, given, note, settings
-from hypothesis.control import currently_in_test_context
+from hypothesis import event, example, given, note, settings
 from hypothesis import strategies as st
+from hypothesis.control import currently_in_test_context
+from polygons import (
+    MAX_VERTICES,
+    any_maps,
+    exterior_reflex_count,
+    is_clean,
+    maps_with_holes,
+    maps_without_holes,
+    oriented,
+    reflex_count,
+    spec_of,
+    vertex_count,
+)
 from shapely.geometry import LineString, Point
 
-from polygons import any_maps, maps_with_holes, maps_without_holes, oriented, spec_of
 from precompute.build import MapGeometry, build_geometry
 
 REL = 1e-9  # relative tolerance on areas, lengths and distances
@@ -33,9 +46,23 @@ def slow(f):
     return pytest.mark.slow(f)
 
 
+#: test name → (exterior reflex vertices, holes, vertices) of every map its examples built; read by
+#: test_generator_statistics at the end of the module (a run of that test alone finds it empty)
+SEEN: dict[str, list[tuple[int, int, int]]] = defaultdict(list)
+
+
+def map_stats(rings) -> tuple[int, int, int]:
+    return exterior_reflex_count(rings), len(rings) - 1, vertex_count(rings)
+
+
 def build(rings) -> MapGeometry:
     if currently_in_test_context():
         note(f"rings = {rings!r}")
+        n_reflex, n_holes, _ = stats = map_stats(rings)
+        event("exterior reflex vertices", "none" if n_reflex == 0 else "1" if n_reflex == 1 else "2+")
+        event("holes", str(n_holes))
+        test = os.environ.get("PYTEST_CURRENT_TEST", "?").split("::")[-1].split(" ")[0]
+        SEEN[test].append(stats)
     return build_geometry(spec_of(rings))
 
 
@@ -325,9 +352,15 @@ def test_geodesic_to_segments_slow(rings, seed):
 def test_generated_maps_are_clean(rings):
     spec = spec_of(rings)
     assert spec.warnings == (), spec.warnings  # nothing to repair: valid by construction
-    assert len(spec.exterior) == len(rings[0]) <= 16
+    assert len(spec.exterior) == len(rings[0])
     assert [len(h) for h in spec.holes] == [len(h) for h in rings[1:]]
+    assert vertex_count(rings) <= MAX_VERTICES
     assert np.array_equal(spec.exterior, np.asarray(rings[0]))  # already ccw, no closing point
+    for h, sh in zip(rings[1:], spec.holes):
+        assert np.array_equal(sh, np.asarray(h))  # already cw
+    # far from degenerate: turns, edge lengths and clearances (polygons.py's thresholds)
+    assert is_clean(rings)
+    assert spec.polygon.is_valid
 
 
 SIMILARITIES = {
@@ -431,3 +464,60 @@ def test_geometry_invariant_under_similarities_slow(rings, name):
 @given(any_maps(), seeds)
 def test_maps_far_from_origin_slow(rings, seed):
     test_maps_far_from_origin.hypothesis.inner_test(rings, seed)
+
+
+# ----------------------------------------------------------------------------------------------
+# the generators' statistics (issue 15): most maps not convex, some with holes, all small
+
+MIN_SHARE_REFLEX = 0.8  # maps whose exterior has a reflex vertex (holes aside)
+MIN_SHARE_HOLES = 0.15  # maps with at least one hole
+
+
+def shares(stats: list[tuple[int, int, int]]) -> dict:
+    a = np.asarray(stats).reshape(-1, 3)
+    return {
+        "maps": len(a),
+        "reflex": float(np.mean(a[:, 0] > 0)),
+        "holes": float(np.mean(a[:, 1] > 0)),
+        "two holes": float(np.mean(a[:, 1] > 1)),
+        "vertices": (int(a[:, 2].min()), float(a[:, 2].mean()), int(a[:, 2].max())),
+    }
+
+
+def fmt_shares(d: dict) -> str:
+    lo, mean, hi = d["vertices"]
+    return (
+        f"{d['maps']} maps: exterior reflex {d['reflex']:.0%}, holes {d['holes']:.0%} (two {d['two holes']:.0%}),"
+        f" vertices {lo}..{hi} (mean {mean:.1f})"
+    )
+
+
+def test_generator_statistics():
+    """Measure the maps the property tests get (the loaded profile: ``ci``, 60 derandomized examples).
+
+    A @given sample of :func:`any_maps` of its own (derandomized, no database: the same maps every
+    run) must have ≥ 80 % maps with a reflex exterior vertex, ≥ 15 % with holes and ≤ MAX_VERTICES
+    vertices; so must the pool of maps the property tests above built, when they ran first in this
+    session (pytest -s prints both)."""
+    drawn: list[tuple[int, int, int]] = []
+
+    @settings(database=None, derandomize=True)
+    @given(any_maps())
+    def sample(rings):
+        drawn.append(map_stats(rings))
+        assert reflex_count(rings) >= exterior_reflex_count(rings) + sum(len(h) > 0 for h in rings[1:])
+
+    sample()
+    own = shares(drawn)
+    print(f"\nany_maps() sample: {fmt_shares(own)}")
+    pooled = [s for test in SEEN for s in SEEN[test]]
+    for test in sorted(SEEN):
+        print(f"  {test}: {fmt_shares(shares(SEEN[test]))}")
+    checks = [("sample", own)]
+    if pooled:
+        checks.append(("property tests", shares(pooled)))
+        print(f"  all property tests: {fmt_shares(checks[-1][1])}")
+    for what, d in checks:
+        assert d["reflex"] >= MIN_SHARE_REFLEX, f"{what}: only {d['reflex']:.0%} of the maps are non-convex"
+        assert d["holes"] >= MIN_SHARE_HOLES, f"{what}: only {d['holes']:.0%} of the maps have holes"
+        assert d["vertices"][2] <= MAX_VERTICES, f"{what}: a map has {d['vertices'][2]} vertices"

@@ -7,7 +7,6 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
-from helpers import geometry
 
 from pe_jax.spec import RunSpec
 from precompute.geometry import SECTOR_A, SECTOR_B, SECTOR_M
@@ -16,19 +15,30 @@ from sims import reference as reference_module
 from sims.reference import Reference
 
 
-@lru_cache(maxsize=None)
-def _omega(name: str, ratio: float):
-    return compute_omega(geometry(name), ratio)
+@pytest.fixture(scope="module")
+def reference(geometry):
+    """reference(name, vp, ve, dt, steps, **kw) → a Reference on that map (Ω-borders built once per ratio)."""
+
+    @lru_cache(maxsize=None)
+    def omega(name: str, ratio: float):
+        return compute_omega(geometry(name), ratio)
+
+    def build(name: str, vp: float = 1.0, ve: float = 1.0, dt: float = 0.05, steps: int = 100, **kw) -> Reference:
+        return Reference(geometry(name), omega(name, vp / ve), RunSpec(vp=vp, ve=ve, dt=dt, steps=steps, **kw))
+
+    return build
 
 
-def reference(name: str, vp: float = 1.0, ve: float = 1.0, dt: float = 0.05, steps: int = 100, **kw) -> Reference:
-    return Reference(geometry(name), _omega(name, vp / ve), RunSpec(vp=vp, ve=ve, dt=dt, steps=steps, **kw))
+@pytest.fixture(scope="module")
+def spike(geometry, reference):
+    """spike(**kw) → (the Reference of the spike's slower_evader scenario, the scenario)."""
 
+    def build(**kw) -> tuple[Reference, object]:
+        sc = geometry("spike").spec.scenario("slower_evader")
+        assert math.isclose(sc.vp, 5 * math.sqrt(2) / 4) and sc.ve == 1.0
+        return reference("spike", vp=sc.vp, ve=sc.ve, **kw), sc
 
-def spike(**kw) -> tuple[Reference, object]:
-    sc = geometry("spike").spec.scenario("slower_evader")
-    assert math.isclose(sc.vp, 5 * math.sqrt(2) / 4) and sc.ve == 1.0
-    return reference("spike", vp=sc.vp, ve=sc.ve, **kw), sc
+    return build
 
 
 def z_normals(steps: int, seed: int = 0) -> np.ndarray:
@@ -39,7 +49,7 @@ def z_normals(steps: int, seed: int = 0) -> np.ndarray:
 # whole trajectories
 
 
-def test_l_shape_pursuer_at_reflex_vertex_never_loses_the_evader():
+def test_l_shape_pursuer_at_reflex_vertex_never_loses_the_evader(geometry, reference):
     ref = reference("l_shape", dt=0.05, steps=300, pursuer="static")
     res = ref.run([0.5, 1.5], [1.0, 1.0], heading0=0.3, z=z_normals(300, seed=1))
     assert not res["escaped"] and res["escape_step"] == -1
@@ -53,7 +63,7 @@ def test_l_shape_pursuer_at_reflex_vertex_never_loses_the_evader():
     assert (xs[:, 1] > 1).any() and (xs[:, 0] > 1).any()
 
 
-def test_l_shape_pursuer_in_right_arm_evader_in_upper_arm_escapes_at_step_1():
+def test_l_shape_pursuer_in_right_arm_evader_in_upper_arm_escapes_at_step_1(reference):
     # Upper arm (A) and right arm (B) are not MVG-adjacent. docs/step.md checks surveillance only on
     # the states after a step (step numbers count from 1), so the start is not "escape step 0":
     # the evader moves 0.05 and stays in the upper arm, the static pursuer stays, the check fails.
@@ -68,7 +78,7 @@ def test_l_shape_pursuer_in_right_arm_evader_in_upper_arm_escapes_at_step_1():
     assert np.array_equal(res["final_E"], E1)
 
 
-def test_spike_s_set_pursuer_keeps_a_static_evader_for_200_steps():
+def test_spike_s_set_pursuer_keeps_a_static_evader_for_200_steps(spike):
     ref, sc = spike(dt=0.05, steps=200, evader="static", pursuer="s_set")
     res = ref.run(sc.evader, sc.pursuer)
     assert not res["escaped"] and res["escape_step"] == -1
@@ -78,7 +88,7 @@ def test_spike_s_set_pursuer_keeps_a_static_evader_for_200_steps():
     assert all(ref.surveillance(E, P) for E, P in res["path"])
 
 
-def test_spike_scenario_is_a_tie_at_the_start():
+def test_spike_scenario_is_a_tie_at_the_start(spike):
     # DESIGN §7: d(E, a) = 2 and the pursuer is 5/√2 = 2·Vp from the prevention ray: slack 0.
     ref, sc = spike()
     cons = ref.constraints(sc.evader, sc.pursuer)
@@ -88,7 +98,7 @@ def test_spike_scenario_is_a_tie_at_the_start():
     assert abs(ref.min_slack(sc.pursuer, cons)) < 1e-9
 
 
-def test_same_normals_same_results_different_normals_different_walk():
+def test_same_normals_same_results_different_normals_different_walk(reference):
     ref = reference("spike", vp=1.2, dt=0.1, steps=40, pursuer="s_set")
     z = z_normals(40, seed=7)
     a = ref.run([0.0, 2.0], [0.0, 0.0], heading0=1.0, z=z)
@@ -101,7 +111,7 @@ def test_same_normals_same_results_different_normals_different_walk():
 
 
 @pytest.mark.parametrize("pursuer", ["follow", "classic", "static", "s_set"])
-def test_every_pursuer_moves_at_most_vp_dt_and_stays_in_w(pursuer):
+def test_every_pursuer_moves_at_most_vp_dt_and_stays_in_w(pursuer, geometry, reference):
     ref = reference("spike", vp=1.3, dt=0.1, steps=40, pursuer=pursuer)
     res = ref.run([2.0, 2.0], [-2.0, 0.0], heading0=2.0, z=z_normals(40, seed=3))
     spec = geometry("spike").spec
@@ -113,7 +123,7 @@ def test_every_pursuer_moves_at_most_vp_dt_and_stays_in_w(pursuer):
         assert np.array_equal(res["final_P"], [-2.0, 0.0])
 
 
-def test_follow_reaches_a_static_evader_around_the_corner():
+def test_follow_reaches_a_static_evader_around_the_corner(reference):
     # (run() would stop at step 1: the two arms are not MVG-adjacent, so step the pursuer by hand)
     ref = reference("l_shape", vp=1.0, dt=0.1, pursuer="follow")
     E, P, path = np.array([1.5, 0.8]), np.array([0.8, 1.5]), []
@@ -126,7 +136,7 @@ def test_follow_reaches_a_static_evader_around_the_corner():
     assert math.isclose(np.linalg.norm(path[0] - [0.8, 1.5]), 0.1)
 
 
-def test_policy_registries_hold_the_kernels_names_and_reject_unknown_ones():
+def test_policy_registries_hold_the_kernels_names_and_reject_unknown_ones(reference):
     assert set(reference_module.EVADER_POLICIES) == {"random_walk", "static", "shortest_escape", "waypoints",
                                                      "rvg_tour", "adversary"}
     assert set(reference_module.PURSUER_POLICIES) == {"s_set", "static", "follow", "classic"}
@@ -143,7 +153,7 @@ def test_policy_registries_hold_the_kernels_names_and_reject_unknown_ones():
         reference("l_shape", evader="shortest_escape").evader_step([0.5, 0.5], 0.0, 0.0)
 
 
-def test_reference_tolerance_is_the_kernels():
+def test_reference_tolerance_is_the_kernels(geometry, reference):
     from precompute.tolerances import kernel_tolerance
 
     ref = reference("spike")
@@ -154,7 +164,7 @@ def test_reference_tolerance_is_the_kernels():
 # pieces
 
 
-def test_admissible_directions_on_the_l_shape():
+def test_admissible_directions_on_the_l_shape(reference):
     ref = reference("l_shape")
     assert ref.admissible([0.5, 1.5], 0) == (True, False)  # upper arm (A): only ccw
     assert ref.admissible([1.5, 0.5], 0) == (False, True)  # right arm (B): only cw
@@ -164,7 +174,7 @@ def test_admissible_directions_on_the_l_shape():
     assert ref.admissible([1.0, 1.0], 0) == (True, True)  # on v itself
 
 
-def test_admissible_uses_the_reflex_vertex_before_v_when_v_is_hidden():
+def test_admissible_uses_the_reflex_vertex_before_v_when_v_is_hidden(spike):
     ref, _ = spike()
     # from the right pocket the path to a = (−1, 4) bends at b = (1, 4): φ = a → b = e_b, B's end
     E = np.array([3.0, 6.0])
@@ -174,7 +184,7 @@ def test_admissible_uses_the_reflex_vertex_before_v_when_v_is_hidden():
 
 
 @pytest.mark.parametrize("name", ["l_shape", "spike", "zigzag4", "pillar5"])
-def test_sector_rule_agrees_with_sector_of_away_from_boundaries(name):
+def test_sector_rule_agrees_with_sector_of_away_from_boundaries(name, geometry, reference):
     ref = reference(name)
     rng = np.random.default_rng(0)
     expect = {SECTOR_A: (True, False), SECTOR_M: (True, True), SECTOR_B: (False, True)}
@@ -188,7 +198,7 @@ def test_sector_rule_agrees_with_sector_of_away_from_boundaries(name):
             assert ref.directions(v.index, d) == expect[int(sec)]
 
 
-def test_free_length_next_to_a_wall():
+def test_free_length_next_to_a_wall(reference):
     ref = reference("l_shape")
     tol = ref.tol
     assert math.isclose(ref.free_length([0.5, 0.5], [-1.0, 0.0], 5.0), 0.5)
@@ -205,7 +215,7 @@ def test_free_length_next_to_a_wall():
     assert not blocked and np.allclose(p, [0.2, 0.5])
 
 
-def test_random_walk_turns_back_when_blocked():
+def test_random_walk_turns_back_when_blocked(reference):
     ref = reference("l_shape", dt=1.0, evader="random_walk", turn_sigma=0.0)
     E, h = ref.evader_step([0.5, 0.5], math.pi, 0.0)
     assert math.isclose(h, 2 * math.pi) and math.isclose(E[0], 1000 * ref.tol)  # stopped short of x = 0
@@ -217,7 +227,7 @@ def test_random_walk_turns_back_when_blocked():
     ("l_shape", [[0.5, 0.5], [1.0, 1.0], [0.0, 0.0], [1.99, 0.5], [0.5, 1.0], [1.0, 1.9]]),
     ("spike", [[0.0, 0.0], [0.0, 3.99], [1.0, 4.0], [-0.2, 4.8], [0.25, 8.95], [6.95, -0.95]]),
 ])
-def test_candidates_lie_in_w_within_one_step(name, points):
+def test_candidates_lie_in_w_within_one_step(name, points, geometry, reference):
     ref = reference(name, vp=1.5, dt=0.1, n_headings=32)
     spec = geometry(name).spec
     for P in points:
@@ -233,7 +243,7 @@ def test_candidates_lie_in_w_within_one_step(name, points):
 SQ2 = math.sqrt(2)
 
 
-def test_spike_most_urgent_threat_matches_table_4_1():
+def test_spike_most_urgent_threat_matches_table_4_1(spike):
     # Table 4.1: both players straight up, t_e, t_pe = 2, 2 at t = 0; 1.5868, 1.64645 at 0.5;
     # 1.23931, 1.29289 at 1.0. By symmetry (b, ccw) and (a, cw) tie; the lowest flattened index wins.
     ref, sc = spike()
@@ -248,14 +258,14 @@ def test_spike_most_urgent_threat_matches_table_4_1():
         assert times[0][2:] == pytest.approx(times[1][2:], abs=1e-12)
 
 
-def test_most_urgent_without_threats():
+def test_most_urgent_without_threats(reference):
     ref = reference("l_shape")
     # P in the lower-left square, MVG-adjacent to both arms: its region has no threats
     assert ref.most_urgent([0.5, 1.5], [0.5, 0.5]) == (-1, math.inf, math.inf)
     assert ref.threat_times([0.5, 1.5], [0.5, 0.5]) == []
 
 
-def test_toward_goes_round_the_corner_one_leg_per_step():
+def test_toward_goes_round_the_corner_one_leg_per_step(reference):
     ref = reference("l_shape")
     E = np.array([0.5, 1.5])
     X = np.array([1.5, 0.8])  # hidden from E behind (1, 1)
@@ -272,7 +282,7 @@ def test_toward_goes_round_the_corner_one_leg_per_step():
     assert np.array_equal(ref.toward(X, X, 0.1), X)
 
 
-def test_rounding_step_leaves_the_reflex_vertex_along_the_far_wall_normal():
+def test_rounding_step_leaves_the_reflex_vertex_along_the_far_wall_normal(geometry, reference, spike):
     ref, _ = spike(dt=0.05)
     b, a = ref.geom.reflex[0].xy, ref.geom.reflex[1].xy
     # b = (1, 4), ccw: the left normal of edge b (0.2, 4.8) → b, i.e. (1, 1)/√2, into the right pocket
@@ -294,7 +304,7 @@ def test_rounding_step_leaves_the_reflex_vertex_along_the_far_wall_normal():
         assert geometry("l_shape").spec.contains(x)
 
 
-def test_shortest_escape_on_spike_heads_for_b_and_rounds_it():
+def test_shortest_escape_on_spike_heads_for_b_and_rounds_it(spike):
     # the static pursuer keeps (b, ccw) the most urgent: the evader walks straight to b = (1, 4),
     # 2 away (40 steps of 0.05), then the rounding step takes it into the right pocket
     ref, sc = spike(dt=0.05, steps=80, evader="shortest_escape", pursuer="static")
@@ -311,7 +321,7 @@ def test_shortest_escape_on_spike_heads_for_b_and_rounds_it():
     assert np.allclose(res["final_E"], b + 0.05 * np.array([1, 1]) / SQ2)
 
 
-def test_waypoints_are_visited_in_order_on_the_l_shape():
+def test_waypoints_are_visited_in_order_on_the_l_shape(geometry, reference):
     wps = ((0.5, 1.8), (0.2, 0.2), (1.8, 0.5), (0.5, 1.5))
     ref = reference("l_shape", dt=0.05, steps=160, evader="waypoints", pursuer="static", waypoints=wps)
     res = ref.run([0.5, 0.5], [1.0, 1.0])  # (1, 1) sees all of the L: no escape
@@ -331,7 +341,7 @@ def test_waypoints_are_visited_in_order_on_the_l_shape():
     assert all(geometry("l_shape").spec.contains(x) for x in E)
 
 
-def test_waypoints_on_zigzag4_follow_the_corridor():
+def test_waypoints_on_zigzag4_follow_the_corridor(geometry, reference):
     wps = ((3.0, 0.5), (5.5, 5.5), (10.5, 5.5), (14.5, 10.5), (0.5, 0.5))
     ref = reference("zigzag4", dt=0.1, evader="waypoints", waypoints=wps)
     E, i, reached = np.array([0.5, 0.5]), 0, []
@@ -343,7 +353,7 @@ def test_waypoints_on_zigzag4_follow_the_corridor():
     assert reached == list(range(len(wps)))
 
 
-def test_waypoints_need_waypoints():
+def test_waypoints_need_waypoints(reference):
     with pytest.raises(ValueError, match="waypoints"):
         reference("l_shape", evader="waypoints")
     with pytest.raises(ValueError, match="outside"):
@@ -353,7 +363,7 @@ def test_waypoints_need_waypoints():
 
 
 @pytest.mark.parametrize("name", ["pillar5", "zigzag4"])
-def test_rvg_tour_only_moves_on_to_rvg_neighbours(name):
+def test_rvg_tour_only_moves_on_to_rvg_neighbours(name, geometry, reference):
     ref = reference(name, dt=0.1, evader="rvg_tour")
     g = geometry(name)
     rng = np.random.default_rng(0)
@@ -371,7 +381,7 @@ def test_rvg_tour_only_moves_on_to_rvg_neighbours(name):
         assert g.rvg.has_edge(prev, nxt)
 
 
-def test_rvg_tour_in_run_uses_w():
+def test_rvg_tour_in_run_uses_w(geometry, reference):
     ref = reference("pillar5", dt=0.1, steps=200, evader="rvg_tour", pursuer="static")
     g = geometry("pillar5")
     E0 = np.array(g.reflex[0].xy) + [0.05, 0.0]
@@ -386,7 +396,7 @@ def test_rvg_tour_in_run_uses_w():
         ref.run(E0, E0, w=np.ones(200))
 
 
-def test_adversary_escapes_the_classic_pursuer_on_spike():
+def test_adversary_escapes_the_classic_pursuer_on_spike(spike):
     # thesis Prop. 4.2: the evader that does not simply take the shortest path escapes the classic
     # pursuer. (At dt = 0.05 the adversary escapes at step 46; the shortest-escape evader, zigzagging
     # between b and a as the most urgent threat flips, happens to escape it too, at step 48.)
@@ -399,7 +409,7 @@ def test_adversary_escapes_the_classic_pursuer_on_spike():
     assert not ref.surveillance(res["final_E"], res["final_P"])
 
 
-def test_adversary_against_the_s_set_pursuer_is_reported():
+def test_adversary_against_the_s_set_pursuer_is_reported(spike):
     # not asserted (the design does not promise a result): printed for the record
     ref, sc = spike(dt=0.05, steps=200, evader="adversary", pursuer="s_set")
     res = ref.run(sc.evader, sc.pursuer)
@@ -408,7 +418,7 @@ def test_adversary_against_the_s_set_pursuer_is_reported():
     assert len(res["evader_choice"]) == (res["escape_step"] if res["escaped"] else 200)
 
 
-def test_adversary_options_and_reply_values():
+def test_adversary_options_and_reply_values(spike):
     ref, sc = spike(dt=0.05, evader="adversary")
     E, P = np.array(sc.evader), np.array(sc.pursuer)
     # the reply value of staying is the S-set pursuer's best min slack for E' = E
@@ -420,7 +430,7 @@ def test_adversary_options_and_reply_values():
     assert np.linalg.norm(E1 - E) <= 0.05 + 1e-12
 
 
-def test_traces_have_the_documented_shapes():
+def test_traces_have_the_documented_shapes(spike):
     ref, sc = spike(dt=0.05, steps=10, evader="shortest_escape", pursuer="s_set")
     res = ref.run(sc.evader, sc.pursuer, trace_stride=3)
     tr = res["trace"]
@@ -437,7 +447,7 @@ def test_traces_have_the_documented_shapes():
     assert idx == 0 and t_e == pytest.approx(2.0, abs=1e-12) and t_pe == pytest.approx(2.0, abs=1e-12)
 
 
-def test_traces_after_an_escape_repeat_the_frozen_state():
+def test_traces_after_an_escape_repeat_the_frozen_state(spike):
     ref, sc = spike(dt=0.05, steps=50, evader="shortest_escape", pursuer="static")
     res = ref.run(sc.evader, sc.pursuer, trace_stride=1)
     tr = res["trace"]

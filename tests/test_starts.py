@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import shapely
 
-from helpers import geometry
 from precompute import starts
 from precompute.errors import PeJaxError
 from precompute.starts import distances_to_regions, eq31_margin, eq31_starts, escapes_at_once
@@ -40,7 +39,7 @@ def one(g, e, p, vp, ve=1.0) -> bool:
 
 
 @pytest.mark.parametrize("name,n", [("l_shape", 40), ("spike", 40), ("zigzag4", 40), ("pillar5", 30), ("office58", 12)])
-def test_region_distances_match_geodesic_to_segments(name, n):
+def test_region_distances_match_geodesic_to_segments(name, n, geometry):
     """d(p, R) = 0 inside R, else the exact geodesic distance to R's boundary segments."""
     g = geometry(name)
     pts = random_points(g, n, seed=7)
@@ -60,7 +59,7 @@ def test_region_distances_match_geodesic_to_segments(name, n):
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9 * g.spec.tol.scale)
 
 
-def test_l_shape_region_distances_by_hand():
+def test_l_shape_region_distances_by_hand(geometry):
     g = geometry("l_shape")
     low, up, right = region_at(g, (0.5, 0.5)), region_at(g, (0.5, 1.5)), region_at(g, (1.5, 0.5))
     d = distances_to_regions(g, np.array([[0.5, 1.9], [0.9, 0.1], [0.25, 1.75]]))
@@ -73,7 +72,7 @@ def test_l_shape_region_distances_by_hand():
 # hand cases
 
 
-def test_l_shape_pursuer_at_reflex_vertex_nothing_escapable():
+def test_l_shape_pursuer_at_reflex_vertex_nothing_escapable(geometry):
     g = geometry("l_shape")
     E = random_points(g, 200, seed=1)
     P = np.tile([1.0, 1.0], (len(E), 1))  # in all three closed regions
@@ -86,7 +85,7 @@ def test_l_shape_pursuer_at_reflex_vertex_nothing_escapable():
     assert not escapes_at_once(g, E, P, 1e-3, 1.0).any()
 
 
-def test_l_shape_pursuer_in_upper_arm():
+def test_l_shape_pursuer_in_upper_arm(geometry):
     g = geometry("l_shape")
     # escapable: the right arm; its prevention regions: the right arm and the lower-left square
     P = (0.5, 1.5)
@@ -104,7 +103,7 @@ def test_l_shape_pursuer_in_upper_arm():
     assert not one(g, (1.5, 0.5), (0.5, 1.0), vp=1e-3)
 
 
-def test_pursuer_on_shared_edge_uses_all_its_regions():
+def test_pursuer_on_shared_edge_uses_all_its_regions(geometry):
     """choice: P on an edge of two regions → escapable = adjacent to neither of them."""
     g = geometry("spike")
     # x = 0 ... the ray of a is x − y + 5 = 0; (−3, 2) lies on it, between regions 0 and 2 of the spike
@@ -126,7 +125,7 @@ def test_pursuer_on_shared_edge_uses_all_its_regions():
         assert not (both & ~single).any()
 
 
-def test_spike_table_4_1():
+def test_spike_table_4_1(geometry):
     """Thesis Table 4.1: at t = 0, t_e = t_pe = 2 (no immediate escape; a slightly slower pursuer loses);
     at t = 0.5 and 1.0 (both players moving straight up) t_e < t_pe by the tabulated amounts."""
     g = geometry("spike")
@@ -157,7 +156,7 @@ def test_spike_table_4_1():
 
 
 @pytest.mark.parametrize("name", ["zigzag4", "pillar5", "office58"])
-def test_escape_is_monotone_in_vp_and_matches_margin(name):
+def test_escape_is_monotone_in_vp_and_matches_margin(name, geometry):
     g = geometry(name)
     n = 100 if name == "office58" else 600
     E, P = random_points(g, n, seed=11), random_points(g, n, seed=12)
@@ -174,7 +173,7 @@ def test_escape_is_monotone_in_vp_and_matches_margin(name):
     assert not first.all() and (prev & ~first).any()  # the sweep really changes answers
 
 
-def test_escapes_when_surveillance_already_lost():
+def test_escapes_when_surveillance_already_lost(geometry):
     g = geometry("zigzag4")
     E, P = random_points(g, 400, seed=5), random_points(g, 400, seed=6)
     lost = ~g.surveillance_holds_many(E, P)
@@ -184,7 +183,7 @@ def test_escapes_when_surveillance_already_lost():
     assert escapes_at_once(g, E[lost], P[lost], 100.0, 1.0).all()
 
 
-def test_bad_inputs_raise():
+def test_bad_inputs_raise(geometry):
     g = geometry("l_shape")
     with pytest.raises(PeJaxError, match="outside the map"):
         escapes_at_once(g, np.array([[1.5, 1.5]]), np.array([[0.5, 0.5]]), 1.0, 1.0)
@@ -207,7 +206,7 @@ def check_starts(g, E, P, n, vp, ve):
     assert not escapes_at_once(g, E, P, vp, ve).any()
 
 
-def test_eq31_starts_zigzag4_quick():
+def test_eq31_starts_zigzag4_quick(geometry):
     g = geometry("zigzag4")
     E, P = eq31_starts(g, 512, 1.0, 1.0, np.random.default_rng(0))
     check_starts(g, E, P, 512, 1.0, 1.0)
@@ -218,13 +217,13 @@ def test_eq31_starts_zigzag4_quick():
     assert E[:, 0].std() > 1 and P[:, 1].std() > 1
 
 
-def test_eq31_starts_office58_small():
+def test_eq31_starts_office58_small(geometry):
     g = geometry("office58")
     E, P = eq31_starts(g, 64, 2.0, 1.0, 3)
     check_starts(g, E, P, 64, 2.0, 1.0)
 
 
-def test_eq31_starts_raises_when_too_few():
+def test_eq31_starts_raises_when_too_few(geometry):
     g = geometry("zigzag4")
     with pytest.raises(PeJaxError, match=r"found \d+ of 100 start pairs"):
         eq31_starts(g, 100, 1e-4, 1.0, np.random.default_rng(0), max_tries=5000)
@@ -234,7 +233,7 @@ def test_eq31_starts_raises_when_too_few():
 
 
 @pytest.mark.slow
-def test_eq31_starts_office58_4096():
+def test_eq31_starts_office58_4096(geometry):
     # speed is a benchmark's business, not a test's: this checks a full-size draw is valid
     g = geometry("office58")
     E, P = eq31_starts(g, 4096, 1.0, 1.0, np.random.default_rng(0))

@@ -234,3 +234,55 @@ def test_scenario_starts(tmp_path):
     m = json.loads((tmp_path / "sc" / "manifest.json").read_text())
     assert m["params"]["scenario"] == "slower_evader" and m["params"]["starts"] is None
     assert rows[0]["ve"] == 1.0 and rows[0]["vp"] == 1.25
+
+
+def test_interrupted_sweep_resumes_where_it_stopped(tmp_path, monkeypatch, counted):
+    """A sweep whose second point raises keeps its first point (table and manifest entry); run again,
+    it reuses that point, computes the rest, and writes the summary.csv of an uninterrupted sweep, byte
+    for byte. Spike, random_walk vs static (CHEAP, N, T: the compile the resume test above makes)."""
+    from sims.sweep import sweep_differences
+
+    ratios, pairs = (1.0, 1.5, 2.5), (CHEAP,)
+    first_key = "1.0|random_walk|static"
+    out = tmp_path / "interrupted"
+    real = S.run  # the counting wrapper
+    attempts = []
+
+    def fail_second(geom, tensors, spec, **kw):
+        attempts.append(spec.vp / spec.ve)
+        if len(attempts) == 2:
+            raise RuntimeError("injected failure in the second point")
+        return real(geom, tensors, spec, **kw)
+
+    with monkeypatch.context() as mp:
+        mp.setattr(S, "run", fail_second)
+        with pytest.raises(RuntimeError, match="injected failure"):
+            _sweep(out, ratios=ratios, pairs=pairs)
+    assert attempts == [1.0, 1.5] and counted == [(1.0, *CHEAP)]
+    m = json.loads((out / "manifest.json").read_text())
+    assert list(m["points"]) == [first_key]  # the finished point is recorded, the failed one is not
+    assert (out / table_path(1.0, *CHEAP)).exists() and not (out / table_path(1.5, *CHEAP)).exists()
+    assert not (out / "summary.csv").exists()
+    first = m["points"][first_key]
+    first_mtime = (out / table_path(1.0, *CHEAP)).stat().st_mtime_ns
+
+    counted.clear()
+    rows = _sweep(out, ratios=ratios, pairs=pairs)  # no failure this time
+    assert counted == [(1.5, *CHEAP), (2.5, *CHEAP)]  # the first point is not simulated again
+    m = json.loads((out / "manifest.json").read_text())
+    last = m["invocations"][-1]
+    assert (last["computed"], last["skipped"]) == (2, 1)
+    assert m["points"][first_key] == first  # reused as it was (row, wall time, finish time)
+    assert (out / table_path(1.0, *CHEAP)).stat().st_mtime_ns == first_mtime
+    assert sorted(m["points"]) == sorted(f"{r}|random_walk|static" for r in ("1.0", "1.5", "2.5"))
+
+    counted.clear()
+    whole = tmp_path / "whole"
+    rows_whole = _sweep(whole, ratios=ratios, pairs=pairs)
+    assert len(counted) == 3
+    last = json.loads((whole / "manifest.json").read_text())["invocations"][-1]
+    assert (last["computed"], last["skipped"]) == (3, 0)
+    assert (out / "summary.csv").read_bytes() == (whole / "summary.csv").read_bytes()
+    assert len(_csv(out / "summary.csv")) == 3
+    assert rows == rows_whole
+    assert sweep_differences(out, whole) == []  # every table too

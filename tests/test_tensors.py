@@ -3,14 +3,13 @@
 import numpy as np
 import pytest
 
-from helpers import geometry
 from precompute import omega as O
 from precompute import maptensors as MT
 from precompute import tensors as T
 
 
 @pytest.fixture(scope="module")
-def spike_tensors():
+def spike_tensors(geometry):
     g = geometry("spike")
     return g, T.build_tensors(g, O.compute_omega(g, 1.5))
 
