@@ -16,6 +16,7 @@ T threat slots, O adversary options.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -108,7 +109,15 @@ class SimParams:
 
 
 _STATE_FIELDS = ["E", "P", "heading", "goal", "escaped", "escape_step", "los_lost_step", "first_s_empty_step",
-                 "s_empty_steps", "min_slack", "s_empty", "slack"]
+                 "s_empty_steps", "min_slack", "s_empty", "slack", "start_in_s", "first_s_empty_cause", "escape_kind",
+                 "escape_region", "in_s_before_escape"]
+
+#: escape_kind codes (docs/step.md "Escape accounting"): thesis §5.1's type 1 (touches no reflex
+#: vertex) and type 2 (goes around one)
+ESCAPE_KINDS = ("none", "type1", "type2")
+#: first_s_empty_cause codes: no candidate keeps MVG adjacency with E' (region), or some do and each
+#: of them violates an eq. 5.1 constraint (threat)
+S_EMPTY_CAUSES = ("none", "region", "threat")
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=_STATE_FIELDS, meta_fields=[])
@@ -128,6 +137,11 @@ class TrajState:
     min_slack: jax.Array  # () float, +inf if never constrained
     s_empty: jax.Array  # () bool: the last step taken was S-empty (False at the start)
     slack: jax.Array  # () float: the min slack of the last step's P_{t+1} (+inf at the start)
+    start_in_s: jax.Array  # () bool: P_0 ∈ S(E_0, P_0) (set by rollout)
+    first_s_empty_cause: jax.Array  # () int32: S_EMPTY_CAUSES code of the first S-empty step (0: none)
+    escape_kind: jax.Array  # () int32: ESCAPE_KINDS code (0: no escape)
+    escape_region: jax.Array  # () int32: the region escaped into (−1: no escape)
+    in_s_before_escape: jax.Array  # () bool: the step before the escape was not S-empty (t = 0: start_in_s)
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=["E", "P", "threat", "t_e", "t_pe", "s_empty", "slack"],
@@ -156,7 +170,9 @@ def initial_state(E0, P0, heading0) -> TrajState:
                      escaped=jnp.zeros(shape, bool), escape_step=minus1, los_lost_step=minus1,
                      first_s_empty_step=minus1, s_empty_steps=jnp.zeros(shape, jnp.int32),
                      min_slack=jnp.full(shape, jnp.inf, heading0.dtype), s_empty=jnp.zeros(shape, bool),
-                     slack=jnp.full(shape, jnp.inf, heading0.dtype))
+                     slack=jnp.full(shape, jnp.inf, heading0.dtype), start_in_s=jnp.zeros(shape, bool),
+                     first_s_empty_cause=jnp.zeros(shape, jnp.int32), escape_kind=jnp.zeros(shape, jnp.int32),
+                     escape_region=minus1, in_s_before_escape=jnp.zeros(shape, bool))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -552,10 +568,15 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
         slack = judge(cfg, prm, t, context_for(cfg, prm, t, s.P, P_new[None]), E_new)[1][0]
     ids_E, ok_E = G.regions_of(E_new, t, prm.tol)
     ids_P, ok_P = G.regions_of(P_new, t, prm.tol)
-    surveilled = G.mvg_adjacent(ids_P, ok_P, ids_E, ok_E, t)
+    # (CrE,) regions of E_{t+1} MVG-adjacent to some region of P_{t+1}: surveillance holds iff any
+    seen = (t.mvg[jnp.maximum(ids_P, 0)[:, None], jnp.maximum(ids_E, 0)[None, :]] & ok_P[:, None]).any(axis=0)
+    surveilled = (seen & ok_E).any()
     los = G.segment_clear(E_new, P_new, t, prm.tol)
     live = ~s.escaped  # escape is absorbing: nothing moves or counts afterwards
     escaped_now = live & ~surveilled
+    kind, region = escape_kind(prm, t, s.E, E_new, ids_E, ok_E & ~seen)
+    cause = jnp.where(judged[0].any(), 2, 1).astype(jnp.int32)  # S_EMPTY_CAUSES: threat, else region
+    first_empty = live & s_empty & (s.first_s_empty_step < 0)
     keep = lambda new, old: jnp.where(live, new, old)  # noqa: E731
     return TrajState(
         E=keep(E_new, s.E),
@@ -565,12 +586,34 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
         escaped=s.escaped | escaped_now,
         escape_step=jnp.where(escaped_now, n, s.escape_step),
         los_lost_step=jnp.where(live & ~los & (s.los_lost_step < 0), n, s.los_lost_step),
-        first_s_empty_step=jnp.where(live & s_empty & (s.first_s_empty_step < 0), n, s.first_s_empty_step),
+        first_s_empty_step=jnp.where(first_empty, n, s.first_s_empty_step),
         s_empty_steps=s.s_empty_steps + (live & s_empty).astype(jnp.int32),
         min_slack=jnp.where(live, jnp.minimum(s.min_slack, slack), s.min_slack),
         s_empty=keep(s_empty, s.s_empty),
         slack=keep(slack, s.slack),
+        start_in_s=s.start_in_s,
+        first_s_empty_cause=jnp.where(first_empty, cause, s.first_s_empty_cause),
+        escape_kind=jnp.where(escaped_now, kind, s.escape_kind),
+        escape_region=jnp.where(escaped_now, region, s.escape_region),
+        in_s_before_escape=jnp.where(escaped_now, jnp.where(n == 1, s.start_in_s, ~s.s_empty),
+                                     s.in_s_before_escape),
     )
+
+
+def escape_kind(prm: SimParams, t: MapTensors, E_prev, E_new, ids, escape_ok):
+    """The kind of an escape by the move E_prev → E_new into the regions ``ids`` where ``escape_ok``
+    (regions of E_new that no region of the pursuer sees), and the lowest such region (−1 if none):
+    type 2 (code 2) if the move passes within ve·Δt of a reflex vertex that touches one of those
+    regions (it went around that vertex), else type 1 (docs/step.md "Escape accounting")."""
+    v = t.reflex_xy  # (R, 2)
+    d = E_new - E_prev
+    along = jnp.clip(((v - E_prev) @ d) / jnp.maximum(d @ d, jnp.finfo(d.dtype).tiny), 0.0, 1.0)
+    near = jnp.sqrt((((E_prev + along[:, None] * d) - v) ** 2).sum(-1)) <= prm.ve * prm.dt + prm.tol  # (R,)
+    touched = t.region_reflex[jnp.maximum(ids, 0)] & escape_ok[:, None]  # (Cr, R)
+    kind = jnp.where((touched & near[None, :]).any(), 2, 1).astype(jnp.int32)
+    big = jnp.iinfo(jnp.int32).max
+    region = jnp.min(jnp.where(escape_ok, ids, big))
+    return kind, jnp.where(region == big, -1, region).astype(jnp.int32)
 
 
 def rollout(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, key):
@@ -588,6 +631,8 @@ def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajSt
     """As :func:`rollout` with the per-step normals z (steps,) and uniforms w (steps,) given."""
     w = jnp.zeros_like(z) if w is None else w
     ns = jnp.arange(1, cfg.steps + 1, dtype=jnp.int32)
+    region_ok, slack = s_set_evaluation(cfg, prm, t, s0.E, s0.P, s0.P[None])
+    s0 = dataclasses.replace(s0, start_in_s=region_ok[0] & (slack[0] >= -prm.tol))
 
     def run(s, xs):
         def body(s, x):

@@ -35,7 +35,10 @@ from precompute.tensors import build_tensors
 from precompute.tolerances import kernel_tolerance
 
 RESULT_COLUMNS = ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps",
-                  "min_slack", "E_x", "E_y", "P_x", "P_y", "E0_x", "E0_y", "P0_x", "P0_y")
+                  "min_slack", "E_x", "E_y", "P_x", "P_y", "E0_x", "E0_y", "P0_x", "P0_y", "start_in_s",
+                  "first_s_empty_cause", "escape_kind", "escape_region", "in_s_before_escape")
+#: the kernel's codes of these columns, written as their names ("" for code 0: none)
+CODED_COLUMNS = {"escape_kind": K.ESCAPE_KINDS, "first_s_empty_cause": K.S_EMPTY_CAUSES}
 
 
 def map_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoint", paths: str = "tree",
@@ -242,8 +245,11 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
             for c, arr in zip(TRACE_COLUMNS, (trace.E[..., 0], trace.E[..., 1], trace.P[..., 0], trace.P[..., 1],
                                                trace.threat, trace.t_e, trace.t_pe, trace.s_empty, trace.slack)):
                 tr[c].append(arr)
-        for c in ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps", "min_slack"):
+        for c in ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps", "min_slack",
+                  "start_in_s", "escape_region", "in_s_before_escape"):
             out[c].append(getattr(final, c))
+        for c, names in CODED_COLUMNS.items():
+            out[c].append(np.array([""] + list(names[1:]))[getattr(final, c)])
         out["E_x"].append(final.E[:, 0])
         out["E_y"].append(final.E[:, 1])
         out["P_x"].append(final.P[:, 0])

@@ -25,7 +25,7 @@ import numpy as np
 
 from precompute.errors import PeJaxError
 
-FORMAT_VERSION = 6  # 6: field values from the fixed segment test (chords from wall points)
+FORMAT_VERSION = 7  # 7: region_reflex (escape kinds)
 
 
 class ArtifactError(PeJaxError):
@@ -64,6 +64,7 @@ class MapTensors(NamedTuple):
     #                         previous vertex; free space near w is the ccw sweep from the first to the second
     region_grid: np.ndarray  # (GX, GY, C) int32 regions overlapping each grid cell, −1 padded
     region_grid_frame: np.ndarray  # (4,) x0, y0, cell width, cell height
+    region_reflex: np.ndarray  # (N, R) bool: reflex vertex v touches region j (its rays or edges bound j)
     # the distance field (pe_jax/fields.py): a square grid of nodes with spacing h over W's bounding box
     field_frame: np.ndarray  # (4,) x0, y0, h, occluder margin (= h)
     field_node_inside: np.ndarray  # (GX, GY) bool, node in the closed W
@@ -91,6 +92,7 @@ class MapTensors(NamedTuple):
             "omega_segments": (R, 2, None, 2, 2), "omega_segment_valid": (R, 2, None),
             "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R), "rvg_adjacent": (R, R), "ray_from_reflex": (R, R, 2), "max_threats": (),
             "edge_wedge": (None, 2, 2), "region_grid": (None, None, None), "region_grid_frame": (4,),
+            "region_reflex": (N, R),
             "field_frame": (4,), "field_node_inside": (None, None), "field_cell_edges": (None, None, None),
             "field_values": (None, None, 5 * R), "field_admissible": (None, None, R),
         }

@@ -99,6 +99,7 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
         edge_wedge=edge_wedges(geom.edges),
         region_grid=grid,
         region_grid_frame=frame,
+        region_reflex=region_reflex(geom),
         field_frame=field_frame,
         field_node_inside=inside,
         field_cell_edges=cell_edges,
@@ -107,6 +108,15 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
     )
     t.validate()
     return t
+
+
+def region_reflex(geom: MapGeometry) -> np.ndarray:
+    """(N, R) bool: reflex vertex v touches region j (the regions around v, from the incidence table)."""
+    out = np.zeros((geom.num_regions, geom.num_reflex), dtype=bool)
+    for v, pairs in enumerate(geom.incidence):
+        for r, _ in pairs:
+            out[r, v] = True
+    return out
 
 
 def rvg_matrix(geom: MapGeometry) -> np.ndarray:

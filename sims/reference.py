@@ -688,6 +688,31 @@ class Reference:
         """Some region of P is MVG-adjacent to some region of E."""
         return self._adjacent(self.regions(P), self.regions(E))
 
+    def start_in_s(self, E, P) -> bool:
+        """P ∈ S(E, P): the pursuer starts in the S set of its own start (docs/step.md "Escape accounting")."""
+        E = np.asarray(E, dtype=np.float64)
+        P = np.asarray(P, dtype=np.float64)
+        return self._adjacent(self.regions(P), self.regions(E)) and self.min_slack(P, self.constraints(E, P)) >= -self.tol
+
+    def escape_kind(self, E_prev, E_new, P_new) -> tuple[str, int]:
+        """The kind of an escape by the move E_prev → E_new with the pursuer at P_new, and the region
+        escaped into (the lowest-index region of E_new that no region of P_new sees): "type2" if the
+        move passes within ve·Δt (+ tol) of a reflex vertex touching one of those regions, else "type1"."""
+        rp = self.regions(P_new)
+        esc = [int(r) for r in self.regions(E_new) if not (len(rp) and self.geom.mvg_mat[rp, r].any())]
+        if not esc:
+            return "", -1
+        a, b = np.asarray(E_prev, dtype=np.float64), np.asarray(E_new, dtype=np.float64)
+        reach = self.spec.ve * self.spec.dt + self.tol
+        for v, pairs in enumerate(self.geom.incidence):
+            if any(r in esc for r, _ in pairs):
+                xy = self.geom.reflex[v].xy
+                d = b - a
+                along = 0.0 if not d.any() else min(max(float(np.dot(xy - a, d) / np.dot(d, d)), 0.0), 1.0)
+                if np.linalg.norm(a + along * d - xy) <= reach:
+                    return "type2", esc[0]
+        return "type1", esc[0]
+
     def line_of_sight(self, E, P) -> bool:
         return bool(self.geom.geodesic.visible(np.asarray(E, dtype=np.float64), np.asarray(P, dtype=np.float64))[0])
 
@@ -730,6 +755,11 @@ class Reference:
             "s_empty_steps": 0,
             "min_slack": math.inf,
             "start_surveilled": self.surveillance(E, P),  # not part of step.md: step 0 is never checked
+            "start_in_s": self.start_in_s(E, P),
+            "first_s_empty_cause": "",
+            "escape_kind": "",
+            "escape_region": -1,
+            "in_s_before_escape": False,
         }
         path = [(E.copy(), P.copy())]
         choices = []
@@ -745,13 +775,16 @@ class Reference:
             E, heading, state, choice = policy.fn(self, E, P, heading, state, z[t - 1] if policy.uses_z else 0.0,
                                                   float(w[t - 1]) if policy.uses_w else 0.0)
             choices.append(choice)
-            P, s_empty, slack, _ = self.pursuer_step(E, P)
+            E_prev = path[-1][0]
+            in_s_before = res["start_in_s"] if t == 1 else not s_empty
+            P, s_empty, slack, detail = self.pursuer_step(E, P)
             step_s_empty.append(bool(s_empty))
             step_slack.append(float(slack))
             if s_empty:
                 res["s_empty_steps"] += 1
                 if res["first_s_empty_step"] < 0:
                     res["first_s_empty_step"] = t
+                    res["first_s_empty_cause"] = "threat" if detail["region_ok"].any() else "region"
             res["min_slack"] = min(res["min_slack"], slack)
             path.append((E.copy(), P.copy()))
             if res["los_lost_step"] < 0 and not self.line_of_sight(E, P):
@@ -762,6 +795,8 @@ class Reference:
             if escaped:
                 res["escaped"] = True
                 res["escape_step"] = t
+                res["escape_kind"], res["escape_region"] = self.escape_kind(E_prev, E, P)
+                res["in_s_before_escape"] = bool(in_s_before)
                 break
         # escape is absorbing: E and P stay put for the remaining steps
         while len(path) < T + 1:

@@ -25,8 +25,17 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+#: the escape kinds of the per-trajectory tables (docs/step.md "Escape accounting")
+ESCAPE_KINDS = ("type1", "type2")
+#: the causes of a first S-empty step
+S_EMPTY_CAUSES = ("region", "threat")
+
+
 def summarise(results: dict[str, np.ndarray], spec: RunSpec) -> dict:
-    """Escape probability with its Wilson 95 % interval, time-to-escape quantiles, S-empty rate."""
+    """Escape probability with its Wilson 95 % interval, split by escape kind (``by_kind``: count,
+    probability and interval of type-1 and type-2 escapes), time-to-escape quantiles, S-empty rate
+    and its causes, and how many trajectories started with P_0 in S(E_0, P_0) and escaped right after
+    a step that was not S-empty."""
     n = len(results["escaped"])
     k = int(results["escaped"].sum())
     lo, hi = wilson_interval(k, n)
@@ -42,7 +51,17 @@ def summarise(results: dict[str, np.ndarray], spec: RunSpec) -> dict:
         "time_to_escape": q,
         "s_empty_rate": float(results["s_empty_steps"].sum() / max(live_steps, 1)),
         "los_lost": int((results["los_lost_step"] >= 0).sum()),
+        "by_kind": {kind: _share(int((results["escape_kind"] == kind).sum()), n) for kind in ESCAPE_KINDS},
+        "first_s_empty_cause": {c: int((results["first_s_empty_cause"] == c).sum()) for c in S_EMPTY_CAUSES},
+        "start_in_s": int(np.asarray(results["start_in_s"]).sum()),
+        "escaped_in_s_before": int((np.asarray(results["escaped"]) & np.asarray(results["in_s_before_escape"])).sum()),
+        "interval": "Wilson score, 95 %",
     }
+
+
+def _share(k: int, n: int) -> dict:
+    lo, hi = wilson_interval(k, n)
+    return {"escaped": k, "escape_prob": k / n if n else None, "ci_low": lo, "ci_high": hi}
 
 
 def kaplan_meier(times, events) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

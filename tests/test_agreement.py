@@ -12,6 +12,9 @@ evader cannot escape a static pursuer (nothing moves and surveillance holds at t
 follows it; against the S-set pursuer it did not escape in any case we tried (the pursuer keeps
 adjacency whenever it can), so there the test asserts S-empty steps and pursuer motion instead.
 
+Per trajectory the escape accounting agrees too: the escape kind, the region escaped into, the cause of
+the first S-empty step, whether P_0 ∈ S(E_0, P_0) and whether the step before the escape was S-empty.
+
 The CI grid is 8 trajectories × 80 steps per pair; ``-m slow`` runs 32 × 200.
 """
 
@@ -38,14 +41,16 @@ ZIGZAG_ROUTE = ((5.5, 0.5), (5.5, 5.5), (10.5, 5.5), (10.5, 10.5), (14.5, 10.5))
 SPIKE_ROUTE = ((-3.0, 7.0), (3.0, 7.0), (0.0, 3.0))
 
 #: evader → (map, Vp/Ve, Δt, waypoints): where every pursuer against it escapes sometimes and has
-#: S-empty steps (measured on the CI inputs: escapes out of 8 per pursuer s_set/static/follow/classic)
+#: S-empty steps. Measured on the CI inputs, escapes out of 8 against s_set/static/follow/classic (type 1
+#: + type 2): random_walk 2/2/1/1 (all type 1), waypoints 3/3/2/4 (all type 1), rvg_tour 2/3/3/3
+#: (1 type 1), adversary 6/7/5/7 (all type 2), shortest_escape 8/8/8/8 (1 type 1), static 0/0/0/2.
 CASES = {
-    "random_walk": ("zigzag4", 1.2, 0.05, ()),  # 2/2/2/2
-    "waypoints": ("spike", 1.0, 0.05, SPIKE_ROUTE),  # 3/3/2/4
-    "rvg_tour": ("zigzag4", 1.2, 0.05, ()),  # 2/3/3/3
-    "adversary": ("zigzag4", 1.2, 0.05, ()),  # 6/7/5/7
-    "shortest_escape": ("spike", 0.8, 0.15, ()),  # 8/8/8/8
-    "static": ("spike", 0.8, 0.15, ()),  # 0/0/0/2: see the module docstring
+    "random_walk": ("zigzag4", 1.2, 0.05, ()),
+    "waypoints": ("spike", 1.0, 0.05, SPIKE_ROUTE),
+    "rvg_tour": ("zigzag4", 1.2, 0.05, ()),
+    "adversary": ("zigzag4", 1.2, 0.05, ()),
+    "shortest_escape": ("spike", 0.8, 0.15, ()),  # below the critical ratio: some Ω-borders are empty
+    "static": ("spike", 0.8, 0.15, ()),  # see the module docstring
 }
 #: (evader, pursuer) pairs that cannot or did not escape in their case, with the reason
 NO_ESCAPE = {("static", "static"): "nothing moves", ("static", "follow"): "the pursuer closes in",
@@ -89,6 +94,16 @@ def step_disagreements(final, trace, refs, atol: float) -> list[tuple[int, str]]
         if int(final.escape_step[i]) != r["escape_step"]:
             out.append((i, f"escape step kernel {int(final.escape_step[i])}, reference {r['escape_step']}"))
             continue
+        accounting = {  # docs/step.md "Escape accounting"
+            "escape_kind": ("",) + K.ESCAPE_KINDS[1:], "first_s_empty_cause": ("",) + K.S_EMPTY_CAUSES[1:],
+            "escape_region": None, "start_in_s": None, "in_s_before_escape": None}
+        for f, names in accounting.items():
+            k = np.asarray(getattr(final, f))[i]
+            k = names[int(k)] if names else k.item()
+            if k != r[f]:
+                out.append((i, f"{f}: kernel {k!r}, reference {r[f]!r}"))
+        if out and out[-1][0] == i:
+            continue
         taken = len(r["step_s_empty"])  # steps taken: up to the escape, or all
         E_r = np.array([e for e, _ in r["path"][1 : taken + 1]])
         P_r = np.array([p for _, p in r["path"][1 : taken + 1]])
@@ -118,8 +133,9 @@ def _check(evader: str, pursuer: str, n: int, steps: int):
     assert not bad, f"{evader} vs {pursuer}: {len(bad)}/{n} trajectories differ, first: {bad[0]}"
     escapes = int(np.asarray(final.escaped).sum())
     s_empty_steps = int(np.asarray(final.s_empty_steps).sum())
-    print(f"{evader} vs {pursuer} on {CASES[evader][0]}: {n} trajectories agree on every step; {escapes} escapes, "
-          f"{s_empty_steps} S-empty steps")
+    kinds = np.bincount(np.asarray(final.escape_kind), minlength=3)
+    print(f"{evader} vs {pursuer} on {CASES[evader][0]}: {n} trajectories agree on every step; {escapes} escapes "
+          f"({kinds[1]} type 1, {kinds[2]} type 2), {s_empty_steps} S-empty steps")
     assert s_empty_steps > 0, "vacuous: no S-empty step"
     if (evader, pursuer) in NO_ESCAPE:
         moved = np.linalg.norm(np.asarray(final.P) - _inputs(CASES[evader][0], n, steps)[1], axis=1)

@@ -42,7 +42,8 @@ def _save(fig, path: Path) -> None:
 
 def plot_escape_probability(rows: list[dict], out: Path, critical: dict | None = None) -> None:
     """Escape probability against Vp/Ve, one line per (evader, pursuer) pair with its Wilson 95 %
-    interval as a band; the environment-only critical ratio as a dashed vertical line."""
+    interval as a band and, dotted, the share of type-1 escapes (the rest are type 2); the
+    environment-only critical ratio as a dashed vertical line."""
     fig = _figure(7.5, 4.8)
     ax = fig.add_subplot()
     pairs = list(dict.fromkeys((r["evader"], r["pursuer"]) for r in rows))
@@ -58,6 +59,9 @@ def plot_escape_probability(rows: list[dict], out: Path, critical: dict | None =
             ax.errorbar(x, y, yerr=[y - lo, hi - y], color=c, capsize=4, linewidth=1)
         ax.plot(x, y, color=c, marker=_PAIR_MARKERS[i % len(_PAIR_MARKERS)], markersize=4, linewidth=1.6,
                 label=f"{e} vs {p}")
+        if all(r.get("escape_prob_type1") is not None for r in mine):  # rows of sweeps before escape kinds lack it
+            ax.plot(x, [r["escape_prob_type1"] for r in mine], color=c, linestyle=":", linewidth=1.4,
+                    label=f"{e} vs {p}: type-1 escapes (no reflex vertex rounded)")
     xs = [r["ratio"] for r in rows]
     note = None
     if critical is not None:

@@ -26,6 +26,9 @@ SUMMARY_COLUMNS = (
     "map", "ratio", "vp", "ve", "evader", "pursuer", "n", "escaped", "escape_prob", "ci_low", "ci_high",
     "median_escape_time", "q10_escape_time", "q25_escape_time", "q75_escape_time", "q90_escape_time",
     "km_median_escape_time", "s_empty_rate", "los_lost", "seed", "steps", "dt", "horizon",
+    "escaped_type1", "escape_prob_type1", "ci_low_type1", "ci_high_type1",
+    "escaped_type2", "escape_prob_type2", "ci_low_type2", "ci_high_type2",
+    "start_in_s", "escaped_in_s_before", "s_empty_first_region", "s_empty_first_threat",
 )
 
 
@@ -52,6 +55,10 @@ def summary_row(map_name: str, r: float, evader: str, pursuer: str, results: dic
         "km_median_escape_time": ft(km_quantile(kt, ks, 0.5)), "s_empty_rate": f(summary["s_empty_rate"]),
         "los_lost": int(summary["los_lost"]), "seed": int(spec.seed), "steps": int(spec.steps),
         "dt": float(spec.dt), "horizon": float(spec.steps * spec.dt),
+        **{f"{k}_{kind}": f(v) if k != "escaped" else int(v)
+           for kind, share in summary["by_kind"].items() for k, v in share.items()},
+        "start_in_s": int(summary["start_in_s"]), "escaped_in_s_before": int(summary["escaped_in_s_before"]),
+        **{f"s_empty_first_{c}": int(v) for c, v in summary["first_s_empty_cause"].items()},
     }
 
 
