@@ -59,6 +59,8 @@ def test_field_error_at_its_measured_level(name):
     xmin, ymin, xmax, ymax = g.spec.polygon.bounds
     h = float(np.asarray(t.field_frame)[2])
     assert h == pytest.approx(math.sqrt((xmax - xmin) * (ymax - ymin) / 65536), rel=0.05)  # the README's h
+    if name == "office58":
+        assert round(h, 3) == 0.096  # README: "0.096 m on office58"
     pts = random_points(g, 10_000, np.random.default_rng(12))  # tests/test_fields.py's points and batches
     out = [jax.device_get(_field_and_exact(pts[i:i + 2500], t, tol)) for i in range(0, len(pts), 2500)]
     field, exact = (np.concatenate(x) for x in list(zip(*out))[:2])

@@ -81,14 +81,20 @@ def test_sharded_run_equals_one_device():
     got = _sharded_vs_one(map="l_shape", vp=1.0, ve=1.0, dt=0.05, steps=20, n=37, seed=3, evader="random_walk",
                           pursuer="static", trace_stride=5)
     assert got["seen"] == [[2, 2, 2, 38], [1, 1, 1, 37]]  # sharded over both (padded to 38), then on one
-    assert got["differ"] == [] and got["differ_traces"] == [], got["gaps"]
     assert got["rows"] == got["trace_rows"] == 37
+    # positions bit for bit (a static pursuer: only moves and checks); the min slack, which every
+    # pursuer now reports, to float32 rounding (measured 1.2e-7, traced 2.4e-7: see the xfail below)
+    assert not {"E_x", "E_y", "P_x", "P_y"} & set(got["differ"]), got["gaps"]
+    differ = set(got["differ"]) | {"trace " + c for c in got["differ_traces"]}
+    assert not differ & set(DISCRETE), got["gaps"]
+    assert all(g <= 1e-5 for g in got["gaps"].values()), got["gaps"]
 
 
 #: Columns that are decisions or counts (escape, line of sight, S-empty steps, the traced threat): the
 #: sharded run must take every decision the one-device run takes.
 DISCRETE = ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps", "E0_x", "E0_y",
-            "P0_x", "P0_y", "trace threat", "trace s_empty")
+            "P0_x", "P0_y", "start_in_s", "first_s_empty_cause", "escape_kind", "escape_region", "in_s_before_escape",
+            "trace threat", "trace s_empty")
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +121,7 @@ def test_sharded_s_set_field_adversary_matches_one_device(s_set_case):
     assert all(g <= 1e-5 for g in got["gaps"].values()), got["gaps"]
 
 
-@pytest.mark.xfail(strict=True, reason="README: sharded runs give 'the same numbers as one device'; measured "
+@pytest.mark.xfail(strict=True, reason="sharded runs are not bit-identical to one device; measured "
                    "(float32, at HEAD d3d49ad too; x64 too, by 1e-15): final E, min_slack and the traced E, t_e and "
                    "slack differ in the last bits on 3 of 21 trajectories (≤ 1.2e-6), every decision the same")
 def test_sharded_s_set_field_adversary_bit_identical(s_set_case):
