@@ -15,7 +15,8 @@ adjacency whenever it can), so there the test asserts S-empty steps and pursuer 
 Per trajectory the escape accounting agrees too: the escape kind, the region escaped into, the cause of
 the first S-empty step, whether P_0 ∈ S(E_0, P_0) and whether the step before the escape was S-empty.
 
-The CI grid is 8 trajectories × 80 steps per pair; ``-m slow`` runs 32 × 200.
+The CI run compares 11 pairs (:data:`CI_PAIRS`: every evader and every pursuer) on 8 trajectories × 80
+steps; ``-m slow`` adds the other 13 pairs and runs all 24 on 32 × 200.
 """
 
 from __future__ import annotations
@@ -57,6 +58,11 @@ NO_ESCAPE = {("static", "static"): "nothing moves", ("static", "follow"): "the p
              ("static", "s_set"): "the S-set pursuer keeps adjacency (measured: 0 escapes)"}
 
 PAIRS = [(e, p) for e in K.EVADER_POLICIES for p in K.PURSUER_POLICIES]
+#: the CI subset: every evader (the S-set pursuer against all but the static one) and every pursuer
+#: at least once; compiling a pair costs 5–10 s, so the other 13 pairs run with ``-m slow``
+CI_PAIRS = [("random_walk", "s_set"), ("random_walk", "classic"), ("adversary", "s_set"), ("adversary", "follow"),
+            ("shortest_escape", "s_set"), ("shortest_escape", "static"), ("waypoints", "s_set"),
+            ("waypoints", "classic"), ("rvg_tour", "s_set"), ("rvg_tour", "follow"), ("static", "classic")]
 
 
 @lru_cache(maxsize=None)
@@ -144,7 +150,8 @@ def _check(evader: str, pursuer: str, n: int, steps: int):
         assert escapes > 0, "vacuous: no escape"
 
 
-@pytest.mark.parametrize("evader,pursuer", PAIRS)
+@pytest.mark.parametrize("evader,pursuer", [p if p in CI_PAIRS else pytest.param(*p, marks=pytest.mark.slow)
+                                             for p in PAIRS])
 def test_every_step_agrees(evader, pursuer):
     _check(evader, pursuer, 8, 80)
 

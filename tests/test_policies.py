@@ -142,7 +142,8 @@ def _spike_scenario_run(pursuer: str, steps: int):
     return jax.device_get(final), ref
 
 
-@pytest.mark.parametrize("steps", [100, pytest.param(300, marks=pytest.mark.slow)])
+@pytest.mark.slow  # the CI run asserts these escape steps in tests/test_reproduce.py (the prop-4.2 bracket)
+@pytest.mark.parametrize("steps", [100, 300])
 def test_prop_4_2_adversary_escapes_the_classic_pursuer(steps):
     final, ref = _spike_scenario_run("classic", steps)
     esc = np.asarray(final.escape_step)
@@ -151,7 +152,8 @@ def test_prop_4_2_adversary_escapes_the_classic_pursuer(steps):
     assert esc[0] > 0 and esc[0] == ref["escape_step"]  # 46 at dt = 0.05
 
 
-@pytest.mark.parametrize("steps", [100, pytest.param(300, marks=pytest.mark.slow)])
+@pytest.mark.slow  # as above: tests/test_reproduce.py asserts the holding bracket in the CI run
+@pytest.mark.parametrize("steps", [100, 300])
 def test_prop_4_2_adversary_against_the_s_set_pursuer(steps):
     # recorded, not promised by the design: on both the kernel and the reference the adversary does
     # not escape the S-set pursuer within 300 steps, although S is empty on most steps (reference:

@@ -77,6 +77,7 @@ def _sharded_vs_one(**case) -> dict:
     return got
 
 
+@pytest.mark.slow  # the CI run shards the harder case below (s_set, field, adversary)
 def test_sharded_run_equals_one_device():
     got = _sharded_vs_one(map="l_shape", vp=1.0, ve=1.0, dt=0.05, steps=20, n=37, seed=3, evader="random_walk",
                           pursuer="static", trace_stride=5)

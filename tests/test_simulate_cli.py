@@ -62,6 +62,7 @@ def test_bench_json(capsys):
     assert out["updates_per_s"] > 0 and np.isfinite(out["ratio"])
 
 
+@pytest.mark.slow  # simulate, sweep and bench run float32 in the test process now (x64 only by marker)
 def test_float32_kernel_in_a_fresh_process(tmp_path):
     """The default (float32) kernel path, in its own process: other tests switch JAX to x64."""
     import os
