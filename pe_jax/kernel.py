@@ -369,6 +369,12 @@ def judge_many(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
     return region_ok, min_slacks(prm, view, ctx.d_omega, ctx.slots)
 
 
+def start_in_s(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
+    """P ∈ S(E, P): the pursuer at P is a member of the S set of the state (E, P). → () bool"""
+    region_ok, slack = s_set_evaluation(cfg, prm, t, E, P, P[None])
+    return region_ok[0] & (slack[0] >= -prm.tol)
+
+
 def s_set_choice(region_ok, min_slack, tol):
     """DESIGN §5's choice: index of the chosen candidate, S-empty flag, its min slack."""
     in_s = region_ok & (min_slack >= -tol)
@@ -631,8 +637,7 @@ def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajSt
     """As :func:`rollout` with the per-step normals z (steps,) and uniforms w (steps,) given."""
     w = jnp.zeros_like(z) if w is None else w
     ns = jnp.arange(1, cfg.steps + 1, dtype=jnp.int32)
-    region_ok, slack = s_set_evaluation(cfg, prm, t, s0.E, s0.P, s0.P[None])
-    s0 = dataclasses.replace(s0, start_in_s=region_ok[0] & (slack[0] >= -prm.tol))
+    s0 = dataclasses.replace(s0, start_in_s=start_in_s(cfg, prm, t, s0.E, s0.P))
 
     def run(s, xs):
         def body(s, x):

@@ -137,12 +137,15 @@ def _span(spec: RunSpec, lo: int, hi: int | None) -> tuple[int, int]:
     return lo, hi
 
 
-def run_starts(geom: MapGeometry, spec: RunSpec, lo: int = 0, hi: int | None = None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def run_starts(geom: MapGeometry, spec: RunSpec, lo: int = 0, hi: int | None = None,
+               tensors: MapTensors | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(E, P, heading) at t = 0 of trajectories [lo, hi) of the run, as :func:`run` draws them: the
     scenario's or fixed start, or drawn as ``spec.starts`` says, block by block (:data:`START_BLOCK`).
-    → (m, 2), (m, 2), (m,) with m = hi − lo."""
+    ``starts="s_set"`` decides P_0 ∈ S(E_0, P_0) with the kernel on ``tensors`` (required then), in
+    the run's own mode and float width. → (m, 2), (m, 2), (m,) with m = hi − lo."""
     lo, hi = _span(spec, lo, hi)
+    keep = _s_set_filter(geom, tensors, spec) if spec.starts == "s_set" and spec.start is None \
+        and spec.scenario is None else None
     fixed = None
     if spec.start is not None:
         E, P = (np.asarray(x, dtype=np.float64) for x in spec.start)
@@ -159,6 +162,8 @@ def run_starts(geom: MapGeometry, spec: RunSpec, lo: int = 0, hi: int | None = N
             E, P = np.tile(fixed[0], (START_BLOCK, 1)), np.tile(fixed[1], (START_BLOCK, 1))
         elif spec.starts == "eq31":
             E, P = eq31_starts(geom, START_BLOCK, spec.vp, spec.ve, rng)
+        elif keep is not None:
+            E, P = _starts_in_s(geom, START_BLOCK, rng, keep)
         else:
             E, P = random_starts(geom, START_BLOCK, rng)
         h = rng.uniform(0, 2 * np.pi, size=START_BLOCK)
@@ -169,9 +174,32 @@ def run_starts(geom: MapGeometry, spec: RunSpec, lo: int = 0, hi: int | None = N
     return np.concatenate(Es), np.concatenate(Ps), np.concatenate(hs)
 
 
-def start_states(geom: MapGeometry, spec: RunSpec) -> tuple[np.ndarray, np.ndarray]:
+def start_states(geom: MapGeometry, spec: RunSpec, tensors: MapTensors | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """The (E, P) start of every trajectory of the run (:func:`run_starts`). → (n, 2), (n, 2)"""
-    return run_starts(geom, spec)[:2]
+    return run_starts(geom, spec, tensors=tensors)[:2]
+
+
+def _s_set_filter(geom: MapGeometry, tensors: MapTensors | None, spec: RunSpec):
+    """(E, P) arrays → bool array: P ∈ S(E, P), by the kernel in the run's configuration."""
+    if tensors is None:
+        raise PeJaxError("starts 's_set' are decided by the kernel: give the map tensors")
+    t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
+    decide = jax.jit(jax.vmap(lambda e, p: K.start_in_s(cfg, prm, t, e, p)))
+    return lambda E, P: np.asarray(decide(E.astype(dtype), P.astype(dtype)))
+
+
+def _starts_in_s(geom: MapGeometry, n: int, rng: np.random.Generator, keep) -> tuple[np.ndarray, np.ndarray]:
+    """n pairs of :func:`random_starts` (from ``rng``) with ``keep(E, P)``, in the order drawn."""
+    E, P = np.empty((0, 2)), np.empty((0, 2))
+    for _ in range(100):
+        e, p = random_starts(geom, n, rng)
+        ok = keep(e, p)
+        E, P = np.vstack([E, e[ok]]), np.vstack([P, p[ok]])
+        if len(E) >= n:
+            return E[:n], P[:n]
+    raise PeJaxError(f"could not draw {n} start states with the pursuer in its S set in '{geom.spec.name}' "
+                     f"({len(E)} found in {100 * n} tries)")
 
 
 def kernel_setup(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, on_field_progress=None):
@@ -218,7 +246,7 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
     lo, hi = _span(spec, lo, hi)
     if chunk < 1:
         raise PeJaxError(f"chunk must be at least 1, got {chunk}")
-    E0, P0, heading0 = run_starts(geom, spec, lo, hi)
+    E0, P0, heading0 = run_starts(geom, spec, lo, hi, tensors)
     t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
     shard = batch_shardings(devices)
     ndev = 1

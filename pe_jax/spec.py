@@ -21,8 +21,9 @@ from precompute.errors import PeJaxError
 #: distance field, ``exact`` evaluates each by visibility against every boundary edge.
 GEODESIC_MODES = ("field", "exact")
 #: How start states are drawn without a scenario or a fixed start: uniform in W with surveillance
-#: holding, or also with eq. 3.1's condition that the evader cannot escape at once.
-START_MODES = ("random", "eq31")
+#: holding (random); also with eq. 3.1's condition that the evader cannot escape at once (eq31); or
+#: conditioned on the pursuer being in the S set of its start, P_0 ∈ S(E_0, P_0) (s_set).
+START_MODES = ("random", "eq31", "s_set")
 
 
 @dataclass(frozen=True)

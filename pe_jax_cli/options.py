@@ -76,8 +76,9 @@ def add_start_options(p: argparse.ArgumentParser, fixed_start: bool = True) -> N
         p.add_argument("--start", default=None, metavar="EX,EY,PX,PY",
                        help="start every trajectory at these evader and pursuer positions")
     p.add_argument("--starts", choices=START_MODES, default=default("starts"),
-                   help="without --scenario: random starts with surveillance holding, or eq31: also with eq. "
-                        "3.1's condition that the evader cannot escape at once")
+                   help="without --scenario: random starts with surveillance holding; eq31: also with eq. 3.1's "
+                        "condition that the evader cannot escape at once; s_set: with the pursuer in the S set of "
+                        "its start, P0 ∈ S(E0, P0)")
 
 
 def add_tensor_options(p: argparse.ArgumentParser) -> None:

@@ -381,7 +381,7 @@ def run_one(geom: MapGeometry, tensors, run_spec, *, which: int = 0):
     spec.validate()
     if not 0 <= which < spec.n:
         raise PeJaxError(f"which={which}: the run has trajectories 0..{spec.n - 1}")
-    E0, P0 = start_states(geom, spec)  # the run's own starts
+    E0, P0 = start_states(geom, spec, tensors)  # the run's own starts
     traces: dict = {}
     results = run(geom, tensors, spec, traces=traces)
     E_path, P_path = paths_from_traces(traces, E0, P0)

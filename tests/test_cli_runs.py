@@ -21,7 +21,9 @@ from helpers import geometry
 import pe_jax.simulate as S
 from pe_jax.spec import RunSpec
 from pe_jax_cli import main
+from precompute.omega import compute_omega
 from precompute.starts import escapes_at_once
+from sims.reference import Reference
 
 N, T, K = 128, 60, 7  # 60 is not a multiple of 7: traces hold 60 // 7 = 8 rows per trajectory
 VP, VE = 1.5, 1.0
@@ -194,6 +196,31 @@ def test_eq31_starts_cannot_escape_at_once(tmp_path):
     Er, Pr = S.start_states(geom, spec)
     assert escapes_at_once(geom, Er, Pr, VP, VE).any()
     np.testing.assert_array_equal(E, S.start_states(geom, spec.replace(starts="eq31"))[0])
+
+
+def test_s_set_starts_put_the_pursuer_in_s(tmp_path):
+    """--starts s_set: every start has P_0 ∈ S(E_0, P_0) by the kernel (the table's start_in_s) and by
+    the reference; random starts of the same seed include some that are not; any split of the run
+    draws the same starts."""
+    out = tmp_path / "s_set"
+    assert simulate("--starts", "s_set", "--seed", "4", "-o", str(out)) == 0
+    t = _table(out / "trajectories.parquet")
+    assert t["start_in_s"].all()
+    E = np.stack([t["E0_x"], t["E0_y"]], -1)
+    P = np.stack([t["P0_x"], t["P0_y"]], -1)
+    assert len({tuple(e) for e in E}) == N  # drawn, not fixed
+    geom = geometry("spike")
+    spec = RunSpec(vp=VP, ve=VE, n=N, steps=T, seed=4, starts="s_set", pursuer="static")
+    tensors, _ = S.cached_tensors(geom, VP, VE)
+    ref = Reference(geom, compute_omega(geom, VP / VE), spec)
+    agree = np.array([ref.start_in_s(e, p) for e, p in zip(E, P)])
+    # float32 kernel against the float64 reference: a start within rounding of the S border may differ
+    print(f"s_set starts: the reference agrees that P_0 ∈ S(E_0, P_0) on {agree.mean():.1%} of {N}")
+    assert agree.mean() >= 0.98, agree.mean()
+    Er, Pr = S.start_states(geom, spec.replace(starts="random"))
+    assert not all(ref.start_in_s(e, p) for e, p in zip(Er[:32], Pr[:32]))  # the condition has teeth
+    E2, P2, _ = S.run_starts(geom, spec, 100, N, tensors)
+    np.testing.assert_array_equal(E2, E[100:])
 
 
 # ----------------------------------------------------------------------------------------------

@@ -45,7 +45,8 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
     ``map_ref``: a map file, a bundled map's name, a MapSpec or a MapGeometry. ``ratios``: a sequence
     of numbers or a ``--ratios`` string. ``ve``: the evader speed (None: the scenario's, else 1);
     vp = ratio·ve. ``scenario``: start every trajectory at that scenario's positions; otherwise
-    ``starts`` is "random" (surveillance holds at t = 0) or "eq31" (and eq. 3.1: no immediate escape).
+    ``starts`` is "random" (surveillance holds at t = 0), "eq31" (and eq. 3.1: no immediate escape) or
+    "s_set" (P_0 ∈ S(E_0, P_0)).
     The other run settings are :class:`pe_jax.spec.RunSpec`'s (and default to its defaults).
     ``executor``: "local" (this process), "dask" (a Dask cluster: the one at ``scheduler``, else a
     LocalCluster of ``workers`` processes started and closed here) or an executor object
