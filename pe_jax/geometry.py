@@ -140,10 +140,10 @@ def regions_of(p, t: MapTensors, tol):
     return ids, inside & (ids >= 0)
 
 
-def mvg_adjacent(ids_a, ok_a, ids_b, ok_b, t: MapTensors):
-    """Whether some region of list a is MVG-adjacent to some region of list b. → bool."""
-    m = t.mvg[jnp.maximum(ids_a, 0)[:, None], jnp.maximum(ids_b, 0)[None, :]]
-    return (m & ok_a[:, None] & ok_b[None, :]).any()
+def regions_seen(ids_a, ok_a, ids_b, t: MapTensors):
+    """For each region of list b, whether some (valid) region of list a is MVG-adjacent to it. → (Cb,)
+    bool; surveillance holds iff it is true for some valid region of b."""
+    return (t.mvg[jnp.maximum(ids_a, 0)[:, None], jnp.maximum(ids_b, 0)[None, :]] & ok_a[:, None]).any(axis=0)
 
 
 def segments_clear_from(p, Q, t: MapTensors, tol):

@@ -27,7 +27,7 @@ import numpy as np
 
 from pe_jax import fields as F
 from pe_jax import geometry as G
-from pe_jax.spec import GEODESIC_MODES, RunSpec
+from pe_jax.spec import ESCAPE_KINDS, GEODESIC_MODES, S_EMPTY_CAUSES, RunSpec
 from precompute.errors import PeJaxError
 from precompute.maptensors import MapTensors
 from precompute.tolerances import kernel_tolerance
@@ -69,8 +69,8 @@ class SimConfig:
 #: pursuer's Reply at P_t (the adversary models that pursuer); z, w: this step's normal and uniform.
 EVADER_POLICIES: dict[str, Callable] = {}
 #: pursuer name → fn(cfg, prm, t, s, E_new, ctx, judged) → (P_{t+1}, its min slack or None). ``judged``
-#: = (region_ok, min slack) of ctx's candidates against E_{t+1}; None: the step computes the slack
-#: of P_{t+1} itself (for pursuers that do not choose among the candidates by slack).
+#: = (region_ok, min slack) of ctx's candidates against E_{t+1}: a pursuer that moves to a candidate
+#: returns that candidate's slack; None (a pursuer off the candidates): the step evaluates P_{t+1}.
 PURSUER_POLICIES: dict[str, Callable] = {}
 
 
@@ -112,12 +112,9 @@ _STATE_FIELDS = ["E", "P", "heading", "goal", "escaped", "escape_step", "los_los
                  "s_empty_steps", "min_slack", "s_empty", "slack", "start_in_s", "first_s_empty_cause", "escape_kind",
                  "escape_region", "in_s_before_escape"]
 
-#: escape_kind codes (docs/step.md "Escape accounting"): thesis §5.1's type 1 (touches no reflex
-#: vertex) and type 2 (goes around one)
-ESCAPE_KINDS = ("none", "type1", "type2")
-#: first_s_empty_cause codes: no candidate keeps MVG adjacency with E' (region), or some do and each
-#: of them violates an eq. 5.1 constraint (threat)
-S_EMPTY_CAUSES = ("none", "region", "threat")
+#: the codes of escape_kind and first_s_empty_cause: 1 + the index in pe_jax.spec's name tuples, 0 none
+TYPE1, TYPE2 = 1 + ESCAPE_KINDS.index("type1"), 1 + ESCAPE_KINDS.index("type2")
+CAUSE_REGION, CAUSE_THREAT = 1 + S_EMPTY_CAUSES.index("region"), 1 + S_EMPTY_CAUSES.index("threat")
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=_STATE_FIELDS, meta_fields=[])
@@ -138,8 +135,8 @@ class TrajState:
     s_empty: jax.Array  # () bool: the last step taken was S-empty (False at the start)
     slack: jax.Array  # () float: the min slack of the last step's P_{t+1} (+inf at the start)
     start_in_s: jax.Array  # () bool: P_0 ∈ S(E_0, P_0) (set by rollout)
-    first_s_empty_cause: jax.Array  # () int32: S_EMPTY_CAUSES code of the first S-empty step (0: none)
-    escape_kind: jax.Array  # () int32: ESCAPE_KINDS code (0: no escape)
+    first_s_empty_cause: jax.Array  # () int32: CAUSE_* code of the first S-empty step (0: none)
+    escape_kind: jax.Array  # () int32: TYPE1 or TYPE2 (0: no escape)
     escape_region: jax.Array  # () int32: the region escaped into (−1: no escape)
     in_s_before_escape: jax.Array  # () bool: the step before the escape was not S-empty (t = 0: start_in_s)
 
@@ -533,7 +530,7 @@ def s_set(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ct
 
 @pursuer_policy("static")
 def static_pursuer(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx, judged):
-    return s.P, None
+    return s.P, judged[1][0]  # P_t is candidate 0
 
 
 @pursuer_policy("follow")
@@ -553,7 +550,7 @@ def classic(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, 
     first = Slots(v=slots.v[j][None], d=slots.d[j][None], valid=jnp.ones(1, bool))
     dist = jax.vmap(lambda c: ray_distances(cfg, t, c, first, prm.tol)[0])(ctx.cands)
     k = jnp.where(active.any(), _lowest_within(dist, prm.tol), 0)
-    return ctx.cands[k], None
+    return ctx.cands[k], judged[1][k]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -574,14 +571,13 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
         slack = judge(cfg, prm, t, context_for(cfg, prm, t, s.P, P_new[None]), E_new)[1][0]
     ids_E, ok_E = G.regions_of(E_new, t, prm.tol)
     ids_P, ok_P = G.regions_of(P_new, t, prm.tol)
-    # (CrE,) regions of E_{t+1} MVG-adjacent to some region of P_{t+1}: surveillance holds iff any
-    seen = (t.mvg[jnp.maximum(ids_P, 0)[:, None], jnp.maximum(ids_E, 0)[None, :]] & ok_P[:, None]).any(axis=0)
+    seen = G.regions_seen(ids_P, ok_P, ids_E, t)  # (CrE,): the regions of E_{t+1} that P_{t+1} sees
     surveilled = (seen & ok_E).any()
     los = G.segment_clear(E_new, P_new, t, prm.tol)
     live = ~s.escaped  # escape is absorbing: nothing moves or counts afterwards
     escaped_now = live & ~surveilled
     kind, region = escape_kind(prm, t, s.E, E_new, ids_E, ok_E & ~seen)
-    cause = jnp.where(judged[0].any(), 2, 1).astype(jnp.int32)  # S_EMPTY_CAUSES: threat, else region
+    cause = jnp.where(judged[0].any(), CAUSE_THREAT, CAUSE_REGION).astype(jnp.int32)
     first_empty = live & s_empty & (s.first_s_empty_step < 0)
     keep = lambda new, old: jnp.where(live, new, old)  # noqa: E731
     return TrajState(
@@ -609,14 +605,14 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
 def escape_kind(prm: SimParams, t: MapTensors, E_prev, E_new, ids, escape_ok):
     """The kind of an escape by the move E_prev → E_new into the regions ``ids`` where ``escape_ok``
     (regions of E_new that no region of the pursuer sees), and the lowest such region (−1 if none):
-    type 2 (code 2) if the move passes within ve·Δt of a reflex vertex that touches one of those
-    regions (it went around that vertex), else type 1 (docs/step.md "Escape accounting")."""
+    TYPE2 if the move passes within ve·Δt of a reflex vertex that touches one of those
+    regions (it went around that vertex), else TYPE1 (docs/step.md "Escape accounting")."""
     v = t.reflex_xy  # (R, 2)
     d = E_new - E_prev
     along = jnp.clip(((v - E_prev) @ d) / jnp.maximum(d @ d, jnp.finfo(d.dtype).tiny), 0.0, 1.0)
     near = jnp.sqrt((((E_prev + along[:, None] * d) - v) ** 2).sum(-1)) <= prm.ve * prm.dt + prm.tol  # (R,)
     touched = t.region_reflex[jnp.maximum(ids, 0)] & escape_ok[:, None]  # (Cr, R)
-    kind = jnp.where((touched & near[None, :]).any(), 2, 1).astype(jnp.int32)
+    kind = jnp.where((touched & near[None, :]).any(), TYPE2, TYPE1).astype(jnp.int32)
     big = jnp.iinfo(jnp.int32).max
     region = jnp.min(jnp.where(escape_ok, ids, big))
     return kind, jnp.where(region == big, -1, region).astype(jnp.int32)

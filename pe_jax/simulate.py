@@ -25,7 +25,7 @@ import pe_jax
 import pe_jax.kernel as K
 import pe_jax.tensors as PT
 from pe_jax import fields
-from pe_jax.spec import RunSpec
+from pe_jax.spec import ESCAPE_KINDS, S_EMPTY_CAUSES, RunSpec
 from precompute.build import MapGeometry
 from precompute.errors import PeJaxError
 from precompute.omega import compute_omega
@@ -37,8 +37,8 @@ from precompute.tolerances import kernel_tolerance
 RESULT_COLUMNS = ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps",
                   "min_slack", "E_x", "E_y", "P_x", "P_y", "E0_x", "E0_y", "P0_x", "P0_y", "start_in_s",
                   "first_s_empty_cause", "escape_kind", "escape_region", "in_s_before_escape")
-#: the kernel's codes of these columns, written as their names ("" for code 0: none)
-CODED_COLUMNS = {"escape_kind": K.ESCAPE_KINDS, "first_s_empty_cause": K.S_EMPTY_CAUSES}
+#: the kernel's coded columns, written as their names ("" for code 0: none)
+CODED_COLUMNS = {"escape_kind": ESCAPE_KINDS, "first_s_empty_cause": S_EMPTY_CAUSES}
 
 
 def map_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoint", paths: str = "tree",
@@ -138,14 +138,18 @@ def _span(spec: RunSpec, lo: int, hi: int | None) -> tuple[int, int]:
 
 
 def run_starts(geom: MapGeometry, spec: RunSpec, lo: int = 0, hi: int | None = None,
-               tensors: MapTensors | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               tensors: MapTensors | None = None, *, kernel=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(E, P, heading) at t = 0 of trajectories [lo, hi) of the run, as :func:`run` draws them: the
     scenario's or fixed start, or drawn as ``spec.starts`` says, block by block (:data:`START_BLOCK`).
-    ``starts="s_set"`` decides P_0 ∈ S(E_0, P_0) with the kernel on ``tensors`` (required then), in
-    the run's own mode and float width. → (m, 2), (m, 2), (m,) with m = hi − lo."""
+    ``starts="s_set"`` decides P_0 ∈ S(E_0, P_0) with the kernel on ``tensors`` (required then; or
+    ``kernel``, :func:`kernel_setup`'s result, when the caller has it), in the run's own mode and float
+    width. → (m, 2), (m, 2), (m,) with m = hi − lo."""
     lo, hi = _span(spec, lo, hi)
-    keep = _s_set_filter(geom, tensors, spec) if spec.starts == "s_set" and spec.start is None \
-        and spec.scenario is None else None
+    keep = None
+    if spec.starts == "s_set" and spec.start is None and spec.scenario is None:
+        if kernel is None and tensors is None:
+            raise PeJaxError("starts 's_set' are decided by the kernel: give the map tensors")
+        keep = _s_set_filter(kernel or kernel_setup(geom, tensors, spec))
     fixed = None
     if spec.start is not None:
         E, P = (np.asarray(x, dtype=np.float64) for x in spec.start)
@@ -180,11 +184,9 @@ def start_states(geom: MapGeometry, spec: RunSpec, tensors: MapTensors | None = 
     return run_starts(geom, spec, tensors=tensors)[:2]
 
 
-def _s_set_filter(geom: MapGeometry, tensors: MapTensors | None, spec: RunSpec):
-    """(E, P) arrays → bool array: P ∈ S(E, P), by the kernel in the run's configuration."""
-    if tensors is None:
-        raise PeJaxError("starts 's_set' are decided by the kernel: give the map tensors")
-    t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
+def _s_set_filter(kernel):
+    """(E, P) arrays → bool array: P ∈ S(E, P), by the kernel set up as :func:`kernel_setup` returns it."""
+    t, cfg, prm, dtype = kernel
     decide = jax.jit(jax.vmap(lambda e, p: K.start_in_s(cfg, prm, t, e, p)))
     return lambda E, P: np.asarray(decide(E.astype(dtype), P.astype(dtype)))
 
@@ -246,8 +248,9 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
     lo, hi = _span(spec, lo, hi)
     if chunk < 1:
         raise PeJaxError(f"chunk must be at least 1, got {chunk}")
-    E0, P0, heading0 = run_starts(geom, spec, lo, hi, tensors)
-    t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
+    kernel = kernel_setup(geom, tensors, spec)
+    t, cfg, prm, dtype = kernel
+    E0, P0, heading0 = run_starts(geom, spec, lo, hi, kernel=kernel)
     shard = batch_shardings(devices)
     ndev = 1
     if shard is not None:
@@ -277,7 +280,7 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
                   "start_in_s", "escape_region", "in_s_before_escape"):
             out[c].append(getattr(final, c))
         for c, names in CODED_COLUMNS.items():
-            out[c].append(np.array([""] + list(names[1:]))[getattr(final, c)])
+            out[c].append(np.array(("",) + names)[getattr(final, c)])
         out["E_x"].append(final.E[:, 0])
         out["E_y"].append(final.E[:, 1])
         out["P_x"].append(final.P[:, 0])

@@ -24,6 +24,13 @@ GEODESIC_MODES = ("field", "exact")
 #: holding (random); also with eq. 3.1's condition that the evader cannot escape at once (eq31); or
 #: conditioned on the pursuer being in the S set of its start, P_0 ∈ S(E_0, P_0) (s_set).
 START_MODES = ("random", "eq31", "s_set")
+#: The escape kinds of the per-trajectory results (docs/step.md "Escape accounting"): thesis §5.1's
+#: type 1 (the escape rounds no reflex vertex) and type 2 (it goes around one). The kernel codes
+#: them 1 and 2 (0: no escape); tables hold the names ("" for none).
+ESCAPE_KINDS = ("type1", "type2")
+#: The causes of a first S-empty step, coded likewise: no candidate keeps MVG adjacency with E'
+#: (region), or some do and each of them violates an eq. 5.1 constraint (threat).
+S_EMPTY_CAUSES = ("region", "threat")
 
 
 @dataclass(frozen=True)

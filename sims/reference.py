@@ -115,16 +115,6 @@ class EvaderPolicy:
     start_state: int = -1
 
 
-@dataclass(frozen=True)
-class PursuerPolicy:
-    """A registered pursuer: ``fn(ref, E_new, P, s: SSet) → (P_new, k)``, k the candidate moved to or
-    None. ``candidate_slack``: the recorded min slack is the chosen candidate's, read from ``s``
-    (else it is evaluated at P_new)."""
-
-    fn: Callable
-    candidate_slack: bool = False
-
-
 class SSet(NamedTuple):
     """The S-set diagnostics of one pursuer step, computed for every pursuer: the K+1 candidates,
     region_ok and min slack per candidate, membership of S, whether S is empty, and the active
@@ -140,8 +130,9 @@ class SSet(NamedTuple):
 
 #: evader name → EvaderPolicy (the kernel's names, pe_jax.kernel.EVADER_POLICIES)
 EVADER_POLICIES: dict[str, EvaderPolicy] = {}
-#: pursuer name → PursuerPolicy (the kernel's names, pe_jax.kernel.PURSUER_POLICIES)
-PURSUER_POLICIES: dict[str, PursuerPolicy] = {}
+#: pursuer name → fn(ref, E_new, P, s: SSet) → (P_new, k): k the candidate moved to (its min slack is
+#: the step's), or None (the min slack is evaluated at P_new); the kernel's names
+PURSUER_POLICIES: dict[str, Callable] = {}
 
 
 def _register(registry: dict, name: str, record):
@@ -160,9 +151,9 @@ def evader_policy(name: str, *, plans: bool = False, uses_z: bool = False, uses_
     return _register(EVADER_POLICIES, name, lambda fn: EvaderPolicy(fn, plans, uses_z, uses_w, start_state))
 
 
-def pursuer_policy(name: str, *, candidate_slack: bool = False):
+def pursuer_policy(name: str):
     """Register ``fn(ref, E_new, P, s: SSet) → (P_new, k or None)`` as pursuer ``name``."""
-    return _register(PURSUER_POLICIES, name, lambda fn: PursuerPolicy(fn, candidate_slack))
+    return _register(PURSUER_POLICIES, name, lambda fn: fn)
 
 
 def _lookup(registry: dict, side: str, name: str):
@@ -423,14 +414,13 @@ class Reference:
         s_empty = not in_s.any()
         detail = {"candidates": cands, "region_ok": region_ok, "min_slack": slack, "in_s": in_s,
                   "constraints": cons}
-        policy = self._pursuer
-        P_new, k = policy.fn(self, E_new, P, SSet(cands, region_ok, slack, in_s, s_empty, cons))
+        P_new, k = self._pursuer(self, E_new, P, SSet(cands, region_ok, slack, in_s, s_empty, cons))
         if k is not None:
             detail["chosen"] = k
-        chosen = float(slack[k]) if policy.candidate_slack else self.min_slack(P_new, cons)
+        chosen = float(slack[k]) if k is not None else self.min_slack(P_new, cons)
         return P_new, s_empty, chosen, detail
 
-    @pursuer_policy("s_set", candidate_slack=True)
+    @pursuer_policy("s_set")
     def _pursue_s_set(self, E_new, P, s: SSet):
         """The member of S with the largest min slack, or any candidate's if S is empty; ties within
         tol go to the lowest index (mirror-image candidates tie up to rounding)."""
@@ -440,8 +430,8 @@ class Reference:
 
     @pursuer_policy("static")
     def _pursue_static(self, E_new, P, s: SSet):
-        """Stays at P."""
-        return P.copy(), None
+        """Stays at P: candidate 0."""
+        return P.copy(), 0
 
     @pursuer_policy("follow")
     def _pursue_follow(self, E_new, P, s: SSet):

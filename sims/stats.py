@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from pe_jax.spec import RunSpec
+from pe_jax.spec import ESCAPE_KINDS, S_EMPTY_CAUSES, RunSpec
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -23,12 +23,6 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
     return (max(0.0, centre - half), min(1.0, centre + half))
-
-
-#: the escape kinds of the per-trajectory tables (docs/step.md "Escape accounting")
-ESCAPE_KINDS = ("type1", "type2")
-#: the causes of a first S-empty step
-S_EMPTY_CAUSES = ("region", "threat")
 
 
 def summarise(results: dict[str, np.ndarray], spec: RunSpec) -> dict:

@@ -30,6 +30,7 @@ from kernel_helpers import describe_disagreements, kernel_for, setup, spec_for, 
 import jax
 
 import pe_jax.kernel as K
+from pe_jax.spec import ESCAPE_KINDS, S_EMPTY_CAUSES
 from sims.reference import Reference
 
 pytestmark = pytest.mark.x64  # the kernel in float64 against the float64 reference
@@ -101,7 +102,7 @@ def step_disagreements(final, trace, refs, atol: float) -> list[tuple[int, str]]
             out.append((i, f"escape step kernel {int(final.escape_step[i])}, reference {r['escape_step']}"))
             continue
         accounting = {  # docs/step.md "Escape accounting"
-            "escape_kind": ("",) + K.ESCAPE_KINDS[1:], "first_s_empty_cause": ("",) + K.S_EMPTY_CAUSES[1:],
+            "escape_kind": ("",) + ESCAPE_KINDS, "first_s_empty_cause": ("",) + S_EMPTY_CAUSES,
             "escape_region": None, "start_in_s": None, "in_s_before_escape": None}
         for f, names in accounting.items():
             k = np.asarray(getattr(final, f))[i]

@@ -323,38 +323,38 @@ def _no_metadata(raw, path, geom):
     return buf.getvalue()
 
 
-def _old_format(raw, path, geom):
-    """A sound archive whose metadata says another tensor format."""
+def _archive(path) -> dict:
     with np.load(path) as z:
-        data = {k: z[k] for k in z.files}
-    meta = json.loads(data["__metadata__"].tobytes().decode())
-    meta["format_version"] -= 1
-    data["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    tmp = path.with_name("old.npz")
-    np.savez_compressed(tmp, **data)
+        return {k: z[k] for k in z.files}
+
+
+def _bytes_of(path, write) -> bytes:
+    """The bytes ``write(tmp)`` puts in a temporary file beside ``path``."""
+    tmp = path.with_name("rewritten.npz")
+    write(tmp)
     out = tmp.read_bytes()
     tmp.unlink()
     return out
+
+
+def _old_format(raw, path, geom):
+    """A sound archive whose metadata says another tensor format."""
+    data = _archive(path)
+    meta = json.loads(data["__metadata__"].tobytes().decode())
+    meta["format_version"] -= 1
+    data["__metadata__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    return _bytes_of(path, lambda tmp: np.savez_compressed(tmp, **data))
 
 
 def _stale_speeds(raw, path, geom):
     """A sound file built for other speeds, lying at this address."""
     t, meta = S.map_tensors(geom, 2.0, VE)
-    tmp = path.with_name("stale.npz")
-    save_tensors(tmp, t, meta)
-    out = tmp.read_bytes()
-    tmp.unlink()
-    return out
+    return _bytes_of(path, lambda tmp: save_tensors(tmp, t, meta))
 
 
 def _missing_array(raw, path, geom):
-    with np.load(path) as z:
-        data = {k: z[k] for k in z.files if k != "reflex_dist"}
-    tmp = path.with_name("missing.npz")
-    np.savez_compressed(tmp, **data)
-    out = tmp.read_bytes()
-    tmp.unlink()
-    return out
+    data = {k: v for k, v in _archive(path).items() if k != "reflex_dist"}
+    return _bytes_of(path, lambda tmp: np.savez_compressed(tmp, **data))
 
 
 def _deflate_garbage(raw, path, geom):
