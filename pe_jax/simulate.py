@@ -14,6 +14,7 @@ import json
 import os
 import socket
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -184,11 +185,16 @@ def start_states(geom: MapGeometry, spec: RunSpec, tensors: MapTensors | None = 
     return run_starts(geom, spec, tensors=tensors)[:2]
 
 
+@partial(jax.jit, static_argnums=0)
+def _starts_in_s_batch(cfg, prm, t, E, P):
+    """K.start_in_s over (n, 2) arrays E, P: jitted once per configuration, for every run and chunk."""
+    return jax.vmap(lambda e, p: K.start_in_s(cfg, prm, t, e, p))(E, P)
+
+
 def _s_set_filter(kernel):
     """(E, P) arrays → bool array: P ∈ S(E, P), by the kernel set up as :func:`kernel_setup` returns it."""
     t, cfg, prm, dtype = kernel
-    decide = jax.jit(jax.vmap(lambda e, p: K.start_in_s(cfg, prm, t, e, p)))
-    return lambda E, P: np.asarray(decide(E.astype(dtype), P.astype(dtype)))
+    return lambda E, P: np.asarray(_starts_in_s_batch(cfg, prm, t, E.astype(dtype), P.astype(dtype)))
 
 
 def _starts_in_s(geom: MapGeometry, n: int, rng: np.random.Generator, keep) -> tuple[np.ndarray, np.ndarray]:
