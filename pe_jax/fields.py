@@ -94,6 +94,43 @@ def with_field(t: MapTensors, tol: float, chunk: int = 2048, on_progress=None) -
     return t._replace(field_values=values.reshape(gx, gy, 5 * R), field_admissible=bits.reshape(gx, gy, R))
 
 
+def _guard_node_values(x, t: MapTensors, tol):
+    """Exact d(x, R) and d(x, Prev(R)) for every region R at one node. → (2N,)"""
+    ids, ok = G.regions_of(x, t, tol)
+    seen = (t.mvg[jnp.maximum(ids, 0)] & ok[:, None]).any(axis=0)
+    d, _, _ = G.distances_to_regions(x, G.reflex_direct(x, t, tol), seen, t, tol)
+    return jnp.concatenate([d, G.prevention_distances(d, t)])
+
+
+@jax.jit
+def _guard_chunk(xs, t: MapTensors, tol):
+    return jax.vmap(lambda x: _guard_node_values(x, t, tol))(xs)
+
+
+def guard_field(t: MapTensors, tol: float, chunk: int = 1024, on_progress=None) -> np.ndarray:
+    """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes: exact d(·, R) at [0, N)
+    and d(·, Prev(R)) at N + R (docs/step.md "The eq. 3.1 guard"), inf at nodes outside W; float64
+    with x64, else float32. They do not depend on the speeds: one per map and float width."""
+    dev = PT.to_device(t)
+    x0, y0, h = (float(v) for v in np.asarray(t.field_frame)[:3])
+    gx, gy = t.field_node_inside.shape
+    X, Y = np.meshgrid(x0 + h * np.arange(gx), y0 + h * np.arange(gy), indexing="ij")
+    inside = np.asarray(t.field_node_inside).ravel()
+    pts = np.stack([X.ravel(), Y.ravel()], axis=1)[inside]
+    N = t.num_regions
+    values = np.full((gx * gy, 2 * N), np.inf, dtype=np.float32 if dev.edges.dtype == jnp.float32 else np.float64)
+    rows = np.flatnonzero(inside)
+    tol_ = jnp.asarray(tol, dev.edges.dtype)
+    for start in range(0, len(pts), chunk):
+        block = pts[start : start + chunk]
+        pad = chunk - len(block)
+        xs = jnp.asarray(np.concatenate([block, np.repeat(block[-1:], pad, axis=0)]), dev.edges.dtype)
+        values[rows[start : start + len(block)]] = np.asarray(_guard_chunk(xs, dev, tol_))[: len(block)]
+        if on_progress is not None:
+            on_progress(min(start + chunk, len(pts)), len(pts))
+    return values.reshape(gx, gy, 2 * N)
+
+
 # ----------------------------------------------------------------------------------------------
 # queries (inside the kernel)
 
@@ -125,9 +162,11 @@ def corners(x, t: MapTensors, tol) -> Corners:
     return Corners(i=ci, j=cj, w=jnp.where(seen, w + MIN_WEIGHT, 0.0))
 
 
-def interpolate(c: Corners, cols, t: MapTensors):
-    """Field values at columns ``cols`` (T,) for the point of ``c``; inf if it sees no corner. → (T,)"""
-    vals = t.field_values[c.i[:, None], c.j[:, None], cols[None, :]]  # (4, T)
+def interpolate(c: Corners, cols, t: MapTensors, values=None):
+    """Field values at columns ``cols`` (T,) for the point of ``c`` (from ``values``, default
+    ``t.field_values``; or ``t.guard_values``); inf if it sees no corner. → (T,)"""
+    values = t.field_values if values is None else values
+    vals = values[c.i[:, None], c.j[:, None], cols[None, :]]  # (4, T)
     total = c.w.sum()
     num = jnp.where(c.w[:, None] > 0, c.w[:, None] * vals, 0.0).sum(0)
     return jnp.where(total > 0, num / jnp.where(total > 0, total, 1.0), jnp.inf)

@@ -251,3 +251,38 @@ def distance_to_prevention_ray(p, direct, v_idx, d_idx, t: MapTensors, tol):
     segs = t.prevention_ray[v_idx, d_idx][:, None]  # (T, 1, 2, 2)
     ok = jnp.ones(segs.shape[:2], dtype=bool)
     return distance_to_segments(p, direct, segs, ok, t.ray_from_reflex[:, v_idx, d_idx], t, tol)
+
+
+def closest_points_of_regions(p, t: MapTensors, tol):
+    """The Euclidean closest point x0 of each closed region to p (p itself inside it, within tol)
+    and whether p is inside. → (N, 2), (N,) bool"""
+    hp = t.region_halfplanes
+    inside = (hp[..., 0] * p[0] + hp[..., 1] * p[1] <= hp[..., 2] + tol).all(-1)
+    a, b = t.region_edges[..., 0, :], t.region_edges[..., 1, :]  # (N, M, 2)
+    ab = b - a
+    s = jnp.clip(((p - a) * ab).sum(-1) / jnp.maximum((ab * ab).sum(-1), _tiny(ab)), 0.0, 1.0)
+    foot = a + s[..., None] * ab
+    d2 = jnp.where(t.region_valid, ((foot - p) ** 2).sum(-1), jnp.inf)
+    k = jnp.argmin(d2, axis=1)
+    x0 = jnp.take_along_axis(foot, k[:, None, None], axis=1)[:, 0]
+    return jnp.where(inside[:, None], p[None, :], x0), inside
+
+
+def distances_to_regions(p, direct, seen, t: MapTensors, tol):
+    """Geodesic d(p, R) to every closed region R (docs/step.md "The eq. 3.1 guard"): 0 inside R, else
+    min(|p x0| if p sees x0, min over visible reflex w of |p w| + d(w, R)); ``seen`` (N,) marks the
+    regions some region of p is MVG-adjacent to (p sees all of them), ``direct`` = reflex_direct(p)
+    (visible vertices within tol of p excluded where the caller needs a first bend).
+    → distances (N,), x0 (N, 2), straight (N,) bool (the straight leg to x0 is the geodesic)"""
+    x0, inside = closest_points_of_regions(p, t, tol)
+    sees = seen | inside | segments_clear_from(p, x0, t, tol)
+    straight_len = jnp.where(sees, jnp.sqrt(((x0 - p) ** 2).sum(-1)), jnp.inf)
+    via = jnp.min(direct[:, None] + t.reflex_region_dist, axis=0) if t.reflex_xy.shape[0] else jnp.full(
+        straight_len.shape, jnp.inf, straight_len.dtype)
+    dist = jnp.where(inside, 0.0, jnp.minimum(straight_len, via))
+    return dist, x0, inside | (straight_len <= via + tol)
+
+
+def prevention_distances(d_regions, t: MapTensors):
+    """d(p, Prev(R)) = min over the regions R' MVG-adjacent to R of d(p, R'), from d_regions (N,). → (N,)"""
+    return jnp.min(jnp.where(t.mvg, d_regions[:, None], jnp.inf), axis=0)

@@ -27,13 +27,15 @@ import numpy as np
 
 from pe_jax import fields as F
 from pe_jax import geometry as G
-from pe_jax.spec import ESCAPE_KINDS, GEODESIC_MODES, S_EMPTY_CAUSES, RunSpec
+from pe_jax.spec import ESCAPE_KINDS, GEODESIC_MODES, GUARDS, S_EMPTY_CAUSES, RunSpec
 from precompute.errors import PeJaxError
 from precompute.maptensors import MapTensors
 from precompute.tolerances import kernel_tolerance
 
 #: Blocked movers stop this many tolerances short of the wall (so they stay strictly inside W).
 WALL_MARGIN = 1000.0
+#: The guarded adversary's region dashes: towards this many escapable regions of least t_e − t_pe.
+REGION_DASHES = 4
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,7 @@ class SimConfig:
     trace_stride: int  # 0: no traces; k: record every k-th step
     evader_headings: int  # H headings of the adversary
     geodesic: str  # "exact" or "field"
+    guard: str  # "none" or "eq31": the S set judged by (pe_jax.spec.GUARDS)
     local_moves: bool = False  # moves test only the field cell's edges (needs every move ≤ the margin)
 
     def __post_init__(self):
@@ -57,6 +60,8 @@ class SimConfig:
                 raise PeJaxError(f"unknown {side} policy '{name}' (known: {', '.join(registry)})")
         if self.geodesic not in GEODESIC_MODES:
             raise PeJaxError(f"unknown geodesic mode '{self.geodesic}' (known: {', '.join(GEODESIC_MODES)})")
+        if self.guard not in GUARDS:
+            raise PeJaxError(f"unknown guard '{self.guard}' (known: {', '.join(GUARDS)})")
         if (self.steps < 1 or self.n_headings < 1 or self.max_threats < 1 or self.trace_stride < 0
                 or self.evader_headings < 1):
             raise PeJaxError(f"invalid simulation configuration: {self}")
@@ -109,12 +114,12 @@ class SimParams:
 
 
 _STATE_FIELDS = ["E", "P", "heading", "goal", "escaped", "escape_step", "los_lost_step", "first_s_empty_step",
-                 "s_empty_steps", "min_slack", "s_empty", "slack", "start_in_s", "first_s_empty_cause", "escape_kind",
-                 "escape_region", "in_s_before_escape"]
+                 "s_empty_steps", "min_slack", "s_empty", "slack", "start_in_s", "start_guarded",
+                 "first_s_empty_cause", "escape_kind", "escape_region", "in_s_before_escape", "slack_before_escape"]
 
 #: the codes of escape_kind and first_s_empty_cause: 1 + the index in pe_jax.spec's name tuples, 0 none
 TYPE1, TYPE2 = 1 + ESCAPE_KINDS.index("type1"), 1 + ESCAPE_KINDS.index("type2")
-CAUSE_REGION, CAUSE_THREAT = 1 + S_EMPTY_CAUSES.index("region"), 1 + S_EMPTY_CAUSES.index("threat")
+CAUSE_REGION, CAUSE_THREAT, CAUSE_GUARD = (1 + S_EMPTY_CAUSES.index(c) for c in ("region", "threat", "guard"))
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=_STATE_FIELDS, meta_fields=[])
@@ -133,12 +138,16 @@ class TrajState:
     s_empty_steps: jax.Array  # () int32
     min_slack: jax.Array  # () float, +inf if never constrained
     s_empty: jax.Array  # () bool: the last step taken was S-empty (False at the start)
-    slack: jax.Array  # () float: the min slack of the last step's P_{t+1} (+inf at the start)
+    slack: jax.Array  # () float: the min slack (score, guarded) of the last step's P_{t+1}; at the start P_0's (set
+    #                   by rollout; +inf before)
     start_in_s: jax.Array  # () bool: P_0 ∈ S(E_0, P_0) (set by rollout)
+    start_guarded: jax.Array  # () bool: also the exact eq. 3.1 guard holds at the start (set by rollout)
     first_s_empty_cause: jax.Array  # () int32: CAUSE_* code of the first S-empty step (0: none)
     escape_kind: jax.Array  # () int32: TYPE1 or TYPE2 (0: no escape)
     escape_region: jax.Array  # () int32: the region escaped into (−1: no escape)
-    in_s_before_escape: jax.Array  # () bool: the step before the escape was not S-empty (t = 0: start_in_s)
+    in_s_before_escape: jax.Array  # () bool: the step before the escape was not S-empty (t = 0: start_in_s, or
+    #                                start_guarded with the guard)
+    slack_before_escape: jax.Array  # () float: ``slack`` of the state before the escape (NaN: no escape)
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=["E", "P", "threat", "t_e", "t_pe", "s_empty", "slack"],
@@ -168,8 +177,10 @@ def initial_state(E0, P0, heading0) -> TrajState:
                      first_s_empty_step=minus1, s_empty_steps=jnp.zeros(shape, jnp.int32),
                      min_slack=jnp.full(shape, jnp.inf, heading0.dtype), s_empty=jnp.zeros(shape, bool),
                      slack=jnp.full(shape, jnp.inf, heading0.dtype), start_in_s=jnp.zeros(shape, bool),
-                     first_s_empty_cause=jnp.zeros(shape, jnp.int32), escape_kind=jnp.zeros(shape, jnp.int32),
-                     escape_region=minus1, in_s_before_escape=jnp.zeros(shape, bool))
+                     start_guarded=jnp.zeros(shape, bool), first_s_empty_cause=jnp.zeros(shape, jnp.int32),
+                     escape_kind=jnp.zeros(shape, jnp.int32), escape_region=minus1,
+                     in_s_before_escape=jnp.zeros(shape, bool),
+                     slack_before_escape=jnp.full(shape, jnp.nan, heading0.dtype))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -316,7 +327,8 @@ def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
 # the pursuer's reply (shared by the S-set pursuer and the adversary that models it)
 
 
-@partial(jax.tree_util.register_dataclass, data_fields=["cands", "slots", "d_omega", "mvg_rows"], meta_fields=[])
+@partial(jax.tree_util.register_dataclass, data_fields=["cands", "slots", "d_omega", "mvg_rows", "d_prev"],
+         meta_fields=[])
 @dataclass(frozen=True)
 class Reply:
     """The pursuer's candidates from P_t and what does not depend on the evader's next position."""
@@ -325,6 +337,7 @@ class Reply:
     slots: Slots
     d_omega: jax.Array  # (C, T)
     mvg_rows: jax.Array  # (C, N) bool: the regions MVG-adjacent to some region of each candidate
+    d_prev: jax.Array | None  # (C, N) d(c, Prev(R)) with the guard, else None
 
 
 def reply_context(cfg: SimConfig, prm: SimParams, t: MapTensors, P) -> Reply:
@@ -340,7 +353,39 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts) -> Reply:
     ids, ok = jax.vmap(lambda c: G.regions_of(c, t, prm.tol))(pts)
     # one (N,) row per candidate, so each evader position costs C·Cr lookups instead of C·Cr²
     mvg_rows = (t.mvg[jnp.maximum(ids, 0)] & ok[..., None]).any(axis=1)
-    return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_rows=mvg_rows)
+    d_prev = None
+    if cfg.guard == "eq31":
+        d_prev = jax.vmap(lambda c, seen: prevention_distances(cfg.geodesic, t, c, seen, prm.tol))(pts, mvg_rows)
+    return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_rows=mvg_rows, d_prev=d_prev)
+
+
+def region_distances(mode: str, t: MapTensors, X, seen, tol):
+    """d(X, R) for every region (docs/step.md "The eq. 3.1 guard"), from the guard's field columns in
+    the ``field`` geodesic mode; ``seen`` (N,): the regions MVG-adjacent to a region of X. → (N,)"""
+    if mode == "field":
+        return F.interpolate(F.corners(X, t, tol), jnp.arange(t.mvg.shape[0]), t, t.guard_values)
+    return G.distances_to_regions(X, G.reflex_direct(X, t, tol), seen, t, tol)[0]
+
+
+def prevention_distances(mode: str, t: MapTensors, c, seen, tol):
+    """d(c, Prev(R)) for every region R in geodesic ``mode``. → (N,)"""
+    N = t.mvg.shape[0]
+    if mode == "field":
+        return F.interpolate(F.corners(c, t, tol), N + jnp.arange(N), t, t.guard_values)
+    return G.prevention_distances(G.distances_to_regions(c, G.reflex_direct(c, t, tol), seen, t, tol)[0], t)
+
+
+def guard_slacks(prm: SimParams, d_E, d_prev, escapable):
+    """The guard slack min over escapable R of d(E', R)·vp/ve − d(c, Prev(R)) for each evader position
+    and candidate: d_E (O, N), d_prev (C, N), escapable (C, N) → (O, C), +inf where nothing is escapable."""
+    gap = d_E[:, None, :] * (prm.vp / prm.ve) - d_prev[None]
+    return jnp.where(escapable[None], gap, jnp.inf).min(axis=-1)
+
+
+def _seen_rows(t: MapTensors, Xs, tol):
+    """(O, N) bool: the regions MVG-adjacent to some region of each point of Xs (O, 2)."""
+    ids, ok = jax.vmap(lambda X: G.regions_of(X, t, tol))(Xs)
+    return (t.mvg[jnp.maximum(ids, 0)] & ok[..., None]).any(axis=1)
 
 
 def s_set_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, pts):
@@ -348,28 +393,61 @@ def s_set_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, pts):
     candidates: region_ok (C,) (some region of the point is MVG-adjacent to some region of E) and
     the min slack (C,) min over the threats of P's regions admissible from E of d(E, v)·Vp/Ve −
     d(point, Ω(v, δ)) (+inf where none constrains). A point is in S iff region_ok and slack ≥ −tol
-    (:func:`s_set_choice`). Unbatched; vmap or jit it as needed (``cfg`` static)."""
+    (:func:`s_set_choice`). With ``cfg.guard`` the min slack is the guarded score, min(eq. 5.1 slack,
+    guard slack). Unbatched; vmap or jit it as needed (``cfg`` static)."""
     return judge(cfg, prm, t, context_for(cfg, prm, t, P, pts), E)
 
 
 def judge(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, X):
-    """Each candidate against the evader at X: region_ok (C,) and min slack (C,)."""
-    region_ok, slack = judge_many(cfg, prm, t, ctx, X[None])
-    return region_ok[0], slack[0]
+    """Each candidate against the evader at X: region_ok (C,) and min slack (C,) (the score with the guard)."""
+    region_ok, score, _ = judge_parts(cfg, prm, t, ctx, X[None])
+    return region_ok[0], score[0]
 
 
 def judge_many(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
-    """Each candidate against each evader position of Xs (O, 2): region_ok (O, C), min slack (O, C)."""
+    """Each candidate against each evader position of Xs (O, 2): region_ok (O, C), min slack (O, C)
+    (the score with the guard)."""
+    return judge_parts(cfg, prm, t, ctx, Xs)[:2]
+
+
+def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
+    """:func:`judge_many` with the eq. 5.1 part apart: region_ok (O, C), score (O, C) (= eq. 5.1's min
+    slack without the guard; min(it, guard slack) with it) and eq. 5.1's min slack (O, C)."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, prm.tol))(Xs)  # (O, Cr)
     region_ok = (ctx.mvg_rows[:, jnp.maximum(ids, 0)] & ok[None]).any(axis=-1).T
     view = jax.vmap(lambda X: evader_view(cfg, t, X, ctx.slots, prm.tol))(Xs)
-    return region_ok, min_slacks(prm, view, ctx.d_omega, ctx.slots)
+    slack = min_slacks(prm, view, ctx.d_omega, ctx.slots)
+    if cfg.guard != "eq31":
+        return region_ok, slack, slack
+    seen = (t.mvg[jnp.maximum(ids, 0)] & ok[..., None]).any(axis=1)  # (O, N)
+    d_E = jax.vmap(lambda X, sn: region_distances(cfg.geodesic, t, X, sn, prm.tol))(Xs, seen)
+    return region_ok, jnp.minimum(slack, guard_slacks(prm, d_E, ctx.d_prev, ~ctx.mvg_rows)), slack
 
 
 def start_in_s(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
-    """P ∈ S(E, P): the pursuer at P is a member of the S set of the state (E, P). → () bool"""
-    region_ok, slack = s_set_evaluation(cfg, prm, t, E, P, P[None])
-    return region_ok[0] & (slack[0] >= -prm.tol)
+    """P ∈ S(E, P): the pursuer at P is a member of the S set of the state (E, P) (eq. 5.1's,
+    whatever the guard). → () bool"""
+    return start_evaluation(cfg, prm, t, E, P)[0]
+
+
+def exact_guard_slack(prm: SimParams, t: MapTensors, E, P):
+    """The guard slack of the point P against the evader at E with exact distances (any mode). → ()"""
+    seen_E, seen_P = _seen_rows(t, jnp.stack([E, P]), prm.tol)
+    d_E = region_distances("exact", t, E, seen_E, prm.tol)
+    d_prev = prevention_distances("exact", t, P, seen_P, prm.tol)
+    return guard_slacks(prm, d_E[None], d_prev[None], ~seen_P[None])[0, 0]
+
+
+def start_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
+    """The start's accounting (docs/step.md "Escape accounting"): start_in_s (P ∈ S(E, P), eq. 5.1),
+    start_guarded (also the exact guard slack ≥ −tol) and P's slack (eq. 5.1's; with ``cfg.guard``
+    the lesser of it and the exact guard slack). → () bool, () bool, () float"""
+    plain = dataclasses.replace(cfg, guard="none")
+    region_ok, slack = s_set_evaluation(plain, prm, t, E, P, P[None])
+    in_s = region_ok[0] & (slack[0] >= -prm.tol)
+    guard = exact_guard_slack(prm, t, E, P)
+    score = jnp.minimum(slack[0], guard) if cfg.guard == "eq31" else slack[0]
+    return in_s, in_s & (guard >= -prm.tol), score
 
 
 def s_set_choice(region_ok, min_slack, tol):
@@ -462,11 +540,51 @@ def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, 
     options = jnp.concatenate([s.E[None], moved, dashes], axis=0)  # (O, 2)
     view_E = evader_view(cfg, t, s.E, slots, prm.tol)
     option_ok = jnp.concatenate([jnp.ones(1 + cfg.evader_headings, bool), slots.valid & view_E.adm])
+    feasible = t_e < t_pe - time_tol(prm)
+    fallback = dashes[slot_of]
+    if cfg.guard == "eq31":
+        region_opts, region_ok_opts, region_escape, region_feasible = region_dashes(cfg, prm, t, s.E, ctx, direct, hop)
+        options = jnp.concatenate([options, region_opts])
+        option_ok = jnp.concatenate([option_ok, region_ok_opts])
+        fallback = jnp.where(feasible, fallback, region_escape)
+        feasible = feasible | region_feasible
 
     region_ok, slack = judge_many(cfg, prm, t, ctx, options)  # (O, C) each
     value = jnp.where(option_ok, jnp.where(region_ok, slack, -jnp.inf).max(axis=1), jnp.inf)
     best = options[_lowest_within(value, prm.tol)]
-    return jnp.where(t_e < t_pe - time_tol(prm), dashes[slot_of], best)
+    return jnp.where(feasible, fallback, best)
+
+
+def towards_region(prm: SimParams, t: MapTensors, E, r, hop_direct, seen):
+    """docs/step.md's region dash: one geodesic step from E towards the closed region r (stays in it)."""
+    if not t.reflex_xy.shape[0]:  # a convex map: every region sees every other, nothing is escapable
+        return E
+    x0_all, inside_all = G.closest_points_of_regions(E, t, prm.tol)
+    x0, inside = x0_all[r], inside_all[r]
+    via = hop_direct + t.reflex_region_dist[:, r]  # (R,)
+    w = jnp.argmin(via)
+    clear = seen[r] | G.segment_clear(E, x0, t, prm.tol)
+    straight = clear & (jnp.sqrt(((x0 - E) ** 2).sum()) <= via[w] + prm.tol)
+    f = jnp.where(straight, x0, t.reflex_xy[w])
+    return jnp.where(inside, E, straight_towards(E, f, prm.ve * prm.dt))
+
+
+def region_dashes(cfg: SimConfig, prm: SimParams, t: MapTensors, E, ctx: Reply, direct, hop):
+    """The guarded adversary's region options (docs/step.md "The eq. 3.1 guard"): dashes towards the
+    REGION_DASHES escapable regions of P_t (candidate 0) of least gap d(E, R)/ve − d(P_t, Prev(R))/vp,
+    in region order, with their validity, and the dash of a feasible escape (least gap below −time
+    tolerance) with whether there is one. → (G, 2), (G,) bool, (2,), () bool"""
+    seen_E = _seen_rows(t, E[None], prm.tol)[0]
+    d_E = region_distances(cfg.geodesic, t, E, seen_E, prm.tol)
+    escapable = ~ctx.mvg_rows[0]
+    gap = jnp.where(escapable, d_E / prm.ve - ctx.d_prev[0] / prm.vp, jnp.inf)
+    G_ = min(REGION_DASHES, gap.shape[0])
+    _, chosen = jax.lax.top_k(-gap, G_)
+    chosen = jnp.sort(chosen)
+    dash_to = jax.vmap(lambda r: towards_region(prm, t, E, r, hop, seen_E))
+    j = _lowest_within(gap, time_tol(prm))
+    return (dash_to(chosen), jnp.isfinite(gap[chosen]), dash_to(j[None])[0],
+            gap[j] < -time_tol(prm))
 
 
 @evader_policy("random_walk")
@@ -564,9 +682,10 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
     # min slack of the point it moved to)
     ctx = reply_context(cfg, prm, t, s.P)
     E_new, heading, goal = EVADER_POLICIES[cfg.evader](cfg, prm, t, s, z, w, ctx)
-    judged = judge(cfg, prm, t, ctx, E_new)
+    region_ok, score, slack51 = (x[0] for x in judge_parts(cfg, prm, t, ctx, E_new[None]))
+    judged = (region_ok, score)
     P_new, slack = PURSUER_POLICIES[cfg.pursuer](cfg, prm, t, s, E_new, ctx, judged)
-    s_empty = ~(judged[0] & (judged[1] >= -prm.tol)).any()
+    s_empty = ~(region_ok & (score >= -prm.tol)).any()
     if slack is None:
         slack = judge(cfg, prm, t, context_for(cfg, prm, t, s.P, P_new[None]), E_new)[1][0]
     ids_E, ok_E = G.regions_of(E_new, t, prm.tol)
@@ -577,8 +696,10 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
     live = ~s.escaped  # escape is absorbing: nothing moves or counts afterwards
     escaped_now = live & ~surveilled
     kind, region = escape_kind(prm, t, s.E, E_new, ids_E, ok_E & ~seen)
-    cause = jnp.where(judged[0].any(), CAUSE_THREAT, CAUSE_REGION).astype(jnp.int32)
+    cause = jnp.where(~region_ok.any(), CAUSE_REGION,
+                      jnp.where((region_ok & (slack51 >= -prm.tol)).any(), CAUSE_GUARD, CAUSE_THREAT)).astype(jnp.int32)
     first_empty = live & s_empty & (s.first_s_empty_step < 0)
+    start_member = s.start_guarded if cfg.guard == "eq31" else s.start_in_s
     keep = lambda new, old: jnp.where(live, new, old)  # noqa: E731
     return TrajState(
         E=keep(E_new, s.E),
@@ -594,11 +715,12 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
         s_empty=keep(s_empty, s.s_empty),
         slack=keep(slack, s.slack),
         start_in_s=s.start_in_s,
+        start_guarded=s.start_guarded,
         first_s_empty_cause=jnp.where(first_empty, cause, s.first_s_empty_cause),
         escape_kind=jnp.where(escaped_now, kind, s.escape_kind),
         escape_region=jnp.where(escaped_now, region, s.escape_region),
-        in_s_before_escape=jnp.where(escaped_now, jnp.where(n == 1, s.start_in_s, ~s.s_empty),
-                                     s.in_s_before_escape),
+        in_s_before_escape=jnp.where(escaped_now, jnp.where(n == 1, start_member, ~s.s_empty), s.in_s_before_escape),
+        slack_before_escape=jnp.where(escaped_now, s.slack, s.slack_before_escape),
     )
 
 
@@ -633,7 +755,8 @@ def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajSt
     """As :func:`rollout` with the per-step normals z (steps,) and uniforms w (steps,) given."""
     w = jnp.zeros_like(z) if w is None else w
     ns = jnp.arange(1, cfg.steps + 1, dtype=jnp.int32)
-    s0 = dataclasses.replace(s0, start_in_s=start_in_s(cfg, prm, t, s0.E, s0.P))
+    in_s, guarded, score = start_evaluation(cfg, prm, t, s0.E, s0.P)
+    s0 = dataclasses.replace(s0, start_in_s=in_s, start_guarded=guarded, slack=score)
 
     def run(s, xs):
         def body(s, x):
@@ -695,6 +818,9 @@ def config_for(t: MapTensors, spec: RunSpec, prm: SimParams | None = None) -> Si
     if prm is not None:
         longest = float(max(prm.vp, prm.ve) * prm.dt)
         local = spec.geodesic == "field" and longest <= float(np.asarray(t.field_frame)[3])
+    if spec.guard == "eq31" and spec.geodesic == "field" and not np.asarray(t.guard_values).shape[0]:
+        raise PeJaxError("the guard in the field mode needs the guard's field: pe_jax.fields.guard_field(tensors, tol)")
     return SimConfig(steps=spec.steps, n_headings=spec.n_headings, evader=spec.evader, pursuer=spec.pursuer,
                      max_threats=int(np.asarray(t.max_threats)), trace_stride=spec.trace_stride,
-                     evader_headings=spec.evader_headings, geodesic=spec.geodesic, local_moves=local)
+                     evader_headings=spec.evader_headings, geodesic=spec.geodesic, guard=spec.guard,
+                     local_moves=local)

@@ -37,7 +37,8 @@ from precompute.tolerances import kernel_tolerance
 
 RESULT_COLUMNS = ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps",
                   "min_slack", "E_x", "E_y", "P_x", "P_y", "E0_x", "E0_y", "P0_x", "P0_y", "start_in_s",
-                  "first_s_empty_cause", "escape_kind", "escape_region", "in_s_before_escape")
+                  "start_guarded", "first_s_empty_cause", "escape_kind", "escape_region", "in_s_before_escape",
+                  "slack_before_escape")
 #: the kernel's coded columns, written as their names ("" for code 0: none)
 CODED_COLUMNS = {"escape_kind": ESCAPE_KINDS, "first_s_empty_cause": S_EMPTY_CAUSES}
 
@@ -118,6 +119,43 @@ def with_field(geom: MapGeometry, tensors: MapTensors, on_progress: Callable[[in
 _FIELD_CACHE: dict = {}
 
 
+def with_guard_field(geom: MapGeometry, tensors: MapTensors,
+                     on_progress: Callable[[int, int], None] | None = None) -> MapTensors:
+    """``tensors`` with the eq. 3.1 guard's field columns (:func:`pe_jax.fields.guard_field`). They do
+    not depend on the speeds, so they are cached on disk once per map, field grid and float width
+    (next to the tensors, ``guard-*.npy``), and once per process."""
+    if tensors.has_guard_field:
+        return tensors
+    x64 = bool(jax.config.jax_enable_x64)
+    frame = np.asarray(tensors.field_frame, dtype=np.float64)
+    key = {"map_sha256": geom.spec.sha256, "frame": frame.tolist(), "grid": list(tensors.field_node_inside.shape),
+           "regions": tensors.num_regions, "x64": x64, "pe_jax_version": pe_jax.__version__}
+    digest = hashlib.sha256(json.dumps([key, FORMAT_VERSION], sort_keys=True).encode()).hexdigest()[:20]
+    if digest not in _GUARD_CACHE:
+        _GUARD_CACHE.clear()  # one map at a time: 2N columns per node
+        path = cache_dir() / f"guard-{geom.spec.name}-{digest}.npy"
+        values = None
+        if path.exists():
+            try:
+                values = np.load(path, allow_pickle=False)
+                if values.shape != (*tensors.field_node_inside.shape, 2 * tensors.num_regions):
+                    values = None
+            except (OSError, ValueError, EOFError):
+                values = None  # corrupt: the cache's own file, rebuilt
+        if values is None:
+            tol = kernel_tolerance(geom.spec.tol.scale, x64=x64)
+            values = fields.guard_field(tensors, tol, on_progress=on_progress)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".{socket.gethostname()}.{os.getpid()}.tmp.npy")
+            np.save(tmp, values)
+            os.replace(tmp, path)
+        _GUARD_CACHE[digest] = values
+    return tensors._replace(guard_values=_GUARD_CACHE[digest])
+
+
+_GUARD_CACHE: dict = {}
+
+
 #: Start states and initial headings are drawn in blocks of this many trajectories, block b from its
 #: own generator (:func:`block_rng`), always in full: a trajectory's start depends on the seed and its
 #: index alone, not on n nor on how a run is split into chunks, tasks or devices.
@@ -144,13 +182,14 @@ def run_starts(geom: MapGeometry, spec: RunSpec, lo: int = 0, hi: int | None = N
     scenario's or fixed start, or drawn as ``spec.starts`` says, block by block (:data:`START_BLOCK`).
     ``starts="s_set"`` decides P_0 ∈ S(E_0, P_0) with the kernel on ``tensors`` (required then; or
     ``kernel``, :func:`kernel_setup`'s result, when the caller has it), in the run's own mode and float
-    width. → (m, 2), (m, 2), (m,) with m = hi − lo."""
+    width; ``starts="guarded"`` also needs the exact eq. 3.1 guard (the kernel's ``start_guarded``).
+    → (m, 2), (m, 2), (m,) with m = hi − lo."""
     lo, hi = _span(spec, lo, hi)
     keep = None
-    if spec.starts == "s_set" and spec.start is None and spec.scenario is None:
+    if spec.starts in ("s_set", "guarded") and spec.start is None and spec.scenario is None:
         if kernel is None and tensors is None:
-            raise PeJaxError("starts 's_set' are decided by the kernel: give the map tensors")
-        keep = _s_set_filter(kernel or kernel_setup(geom, tensors, spec))
+            raise PeJaxError(f"starts '{spec.starts}' are decided by the kernel: give the map tensors")
+        keep = _s_set_filter(kernel or kernel_setup(geom, tensors, spec), guarded=spec.starts == "guarded")
     fixed = None
     if spec.start is not None:
         E, P = (np.asarray(x, dtype=np.float64) for x in spec.start)
@@ -187,14 +226,16 @@ def start_states(geom: MapGeometry, spec: RunSpec, tensors: MapTensors | None = 
 
 @partial(jax.jit, static_argnums=0)
 def _starts_in_s_batch(cfg, prm, t, E, P):
-    """K.start_in_s over (n, 2) arrays E, P: jitted once per configuration, for every run and chunk."""
-    return jax.vmap(lambda e, p: K.start_in_s(cfg, prm, t, e, p))(E, P)
+    """K.start_evaluation over (n, 2) arrays E, P: (start_in_s, start_guarded), jitted once per
+    configuration, for every run and chunk."""
+    return jax.vmap(lambda e, p: K.start_evaluation(cfg, prm, t, e, p)[:2])(E, P)
 
 
-def _s_set_filter(kernel):
-    """(E, P) arrays → bool array: P ∈ S(E, P), by the kernel set up as :func:`kernel_setup` returns it."""
+def _s_set_filter(kernel, guarded: bool = False):
+    """(E, P) arrays → bool array: P ∈ S(E, P) (``guarded``: also the exact eq. 3.1 guard), by the
+    kernel set up as :func:`kernel_setup` returns it."""
     t, cfg, prm, dtype = kernel
-    return lambda E, P: np.asarray(_starts_in_s_batch(cfg, prm, t, E.astype(dtype), P.astype(dtype)))
+    return lambda E, P: np.asarray(_starts_in_s_batch(cfg, prm, t, E.astype(dtype), P.astype(dtype))[int(guarded)])
 
 
 def _starts_in_s(geom: MapGeometry, n: int, rng: np.random.Generator, keep) -> tuple[np.ndarray, np.ndarray]:
@@ -206,14 +247,16 @@ def _starts_in_s(geom: MapGeometry, n: int, rng: np.random.Generator, keep) -> t
         E, P = np.vstack([E, e[ok]]), np.vstack([P, p[ok]])
         if len(E) >= n:
             return E[:n], P[:n]
-    raise PeJaxError(f"could not draw {n} start states with the pursuer in its S set in '{geom.spec.name}' "
-                     f"({len(E)} found in {100 * n} tries)")
+    raise PeJaxError(f"could not draw {n} start states with the pursuer in its (guarded) S set in "
+                     f"'{geom.spec.name}' ({len(E)} found in {100 * n} tries)")
 
 
 def kernel_setup(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, on_field_progress=None):
     """Device tensors, SimConfig and SimParams for a run (the field built first if the mode needs it)."""
     if spec.geodesic == "field":
         tensors = with_field(geom, tensors, on_field_progress)
+        if spec.guard == "eq31":
+            tensors = with_guard_field(geom, tensors, on_field_progress)
     t = PT.to_device(tensors)
     dtype = np.asarray(t.reflex_xy).dtype if t.reflex_xy.size else np.float32
     for w in spec.waypoints:
@@ -283,7 +326,7 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
                                                trace.threat, trace.t_e, trace.t_pe, trace.s_empty, trace.slack)):
                 tr[c].append(arr)
         for c in ("escaped", "escape_step", "los_lost_step", "first_s_empty_step", "s_empty_steps", "min_slack",
-                  "start_in_s", "escape_region", "in_s_before_escape"):
+                  "start_in_s", "start_guarded", "escape_region", "in_s_before_escape", "slack_before_escape"):
             out[c].append(getattr(final, c))
         for c, names in CODED_COLUMNS.items():
             out[c].append(np.array(("",) + names)[getattr(final, c)])

@@ -22,15 +22,20 @@ from precompute.errors import PeJaxError
 GEODESIC_MODES = ("field", "exact")
 #: How start states are drawn without a scenario or a fixed start: uniform in W with surveillance
 #: holding (random); also with eq. 3.1's condition that the evader cannot escape at once (eq31); or
-#: conditioned on the pursuer being in the S set of its start, P_0 ∈ S(E_0, P_0) (s_set).
-START_MODES = ("random", "eq31", "s_set")
+#: conditioned on the pursuer being in the S set of its start, P_0 ∈ S(E_0, P_0) (s_set); or in the
+#: guarded S set of its start (guarded: also eq. 3.1 holds, docs/step.md "The eq. 3.1 guard").
+START_MODES = ("random", "eq31", "s_set", "guarded")
+#: The S set the pursuers are judged by: eq. 5.1's (none, the thesis) or eq. 5.1's intersected with
+#: eq. 3.1's condition for every escapable region (eq31, the guarded S set; DESIGN §5b).
+GUARDS = ("none", "eq31")
 #: The escape kinds of the per-trajectory results (docs/step.md "Escape accounting"): thesis §5.1's
 #: type 1 (the escape rounds no reflex vertex) and type 2 (it goes around one). The kernel codes
 #: them 1 and 2 (0: no escape); tables hold the names ("" for none).
 ESCAPE_KINDS = ("type1", "type2")
 #: The causes of a first S-empty step, coded likewise: no candidate keeps MVG adjacency with E'
-#: (region), or some do and each of them violates an eq. 5.1 constraint (threat).
-S_EMPTY_CAUSES = ("region", "threat")
+#: (region), or some do and each of them violates an eq. 5.1 constraint (threat), or some of those
+#: satisfy eq. 5.1 and each of them fails the eq. 3.1 guard (guard).
+S_EMPTY_CAUSES = ("region", "threat", "guard")
 
 
 @dataclass(frozen=True)
@@ -42,7 +47,8 @@ class RunSpec:
     reference's registries); ``n_headings`` K pursuer headings (candidates: P and K moves);
     ``turn_sigma``, the random walk's heading noise per step (rad); ``scenario`` (a scenario of the
     map: its start positions) or ``start`` ((Ex, Ey), (Px, Py)) or else ``starts`` (see
-    :data:`START_MODES`); the kernel's ``geodesic`` mode; ``evader_headings`` H of the adversary;
+    :data:`START_MODES`); the kernel's ``geodesic`` mode; ``guard`` (see :data:`GUARDS`);
+    ``evader_headings`` H of the adversary;
     ``waypoints`` ((x, y), ...) of the waypoints evader; ``trace_stride`` (0: no traces)."""
 
     vp: float
@@ -62,6 +68,7 @@ class RunSpec:
     waypoints: tuple = ()
     trace_stride: int = 0
     start: tuple | None = None
+    guard: str = "none"
 
     def validate(self) -> None:
         """Raise PeJaxError naming the first bad setting (policy names are checked by the registries)."""
@@ -75,6 +82,8 @@ class RunSpec:
             raise PeJaxError(f"unknown start option '{self.starts}' (known: {', '.join(START_MODES)})")
         if self.geodesic not in GEODESIC_MODES:
             raise PeJaxError(f"unknown geodesic mode '{self.geodesic}' (known: {', '.join(GEODESIC_MODES)})")
+        if self.guard not in GUARDS:
+            raise PeJaxError(f"unknown guard '{self.guard}' (known: {', '.join(GUARDS)})")
         if self.evader == "waypoints" and not self.waypoints:
             raise PeJaxError("the waypoints evader needs --waypoints")
         if self.trace_stride < 0 or self.n_headings < 1 or self.evader_headings < 1:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from pe_jax.spec import GEODESIC_MODES, START_MODES, RunSpec, default
+from pe_jax.spec import GEODESIC_MODES, GUARDS, START_MODES, RunSpec, default
 from precompute.errors import PeJaxError
 
 MAP_HELP = "a .geojson/.wkt file, or the name of a bundled map (l_shape, spike, zigzag4, pillar5, office58, ...)"
@@ -65,6 +65,9 @@ def add_run_options(p: argparse.ArgumentParser, *, repeatable_policies: bool = F
     p.add_argument("--geodesic", choices=GEODESIC_MODES, default=d("geodesic"),
                    help="field: S-set geodesics from the distance field (error ≤ √2·h, fast; default); "
                         "exact: visibility against every edge (docs/step.md to the letter, slow)")
+    p.add_argument("--guard", choices=GUARDS, default=d("guard"),
+                   help="none: the thesis' S set of eq. 5.1 (default); eq31: the guarded S set, also eq. 3.1 for every "
+                        "escapable region (type-1 escapes; docs/step.md 'The eq. 3.1 guard')")
     p.add_argument("--waypoints", default=None, metavar="'X,Y X,Y ...'", help="the waypoints evader's route")
 
 
@@ -78,7 +81,7 @@ def add_start_options(p: argparse.ArgumentParser, fixed_start: bool = True) -> N
     p.add_argument("--starts", choices=START_MODES, default=default("starts"),
                    help="without --scenario: random starts with surveillance holding; eq31: also with eq. 3.1's "
                         "condition that the evader cannot escape at once; s_set: with the pursuer in the S set of "
-                        "its start, P0 ∈ S(E0, P0)")
+                        "its start, P0 ∈ S(E0, P0); guarded: in the guarded S set of its start (eq. 5.1 and eq. 3.1)")
 
 
 def add_tensor_options(p: argparse.ArgumentParser) -> None:
@@ -95,6 +98,7 @@ def run_spec_from(args, vp: float, ve: float, **overrides) -> RunSpec:
         "vp": vp, "ve": ve, "dt": args.dt, "steps": args.steps, "n": args.n, "seed": args.seed,
         "evader": args.evader, "pursuer": args.pursuer, "n_headings": args.n_headings,
         "turn_sigma": args.turn_sigma, "geodesic": args.geodesic, "evader_headings": args.evader_headings,
+        "guard": args.guard,
         "waypoints": parse_waypoints(args.waypoints),
         "scenario": getattr(args, "scenario", None), "starts": getattr(args, "starts", default("starts")),
         "trace_stride": getattr(args, "trace_stride", default("trace_stride")),

@@ -25,7 +25,7 @@ import numpy as np
 
 from precompute.errors import PeJaxError
 
-FORMAT_VERSION = 7  # 7: region_reflex (escape kinds)
+FORMAT_VERSION = 8  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values
 
 
 class ArtifactError(PeJaxError):
@@ -42,6 +42,7 @@ class MapTensors(NamedTuple):
     edges: np.ndarray  # (E, 2, 2) boundary edges, W on the left
     region_halfplanes: np.ndarray  # (N, M, 3) rows (nx, ny, c): x inside iff nx·x + ny·y ≤ c for all rows
     region_valid: np.ndarray  # (N, M) bool, real half-planes (padding rows are always satisfied)
+    region_edges: np.ndarray  # (N, M, 2, 2) the ccw edge (a, b) of each half-plane row (padding: zeros)
     region_bbox: np.ndarray  # (N, 4) xmin, ymin, xmax, ymax
     mvg: np.ndarray  # (N, N) bool, true diagonal
     threats: np.ndarray  # (N, R, 2) bool, threats[j, v, δ] for a pursuer in region j
@@ -65,6 +66,7 @@ class MapTensors(NamedTuple):
     region_grid: np.ndarray  # (GX, GY, C) int32 regions overlapping each grid cell, −1 padded
     region_grid_frame: np.ndarray  # (4,) x0, y0, cell width, cell height
     region_reflex: np.ndarray  # (N, R) bool: reflex vertex v touches region j (its rays or edges bound j)
+    reflex_region_dist: np.ndarray  # (R, N) geodesic d(v, R) from each reflex vertex to each closed region
     # the distance field (pe_jax/fields.py): a square grid of nodes with spacing h over W's bounding box
     field_frame: np.ndarray  # (4,) x0, y0, h, occluder margin (= h)
     field_node_inside: np.ndarray  # (GX, GY) bool, node in the closed W
@@ -72,6 +74,8 @@ class MapTensors(NamedTuple):
     field_values: np.ndarray  # (GX, GY, 5R) exact geodesic values at the nodes: d(·, v) [0, R),
     #   d(·, Ω(v, δ)) at R + 2v + δ, d(·, ρ(v, δ)) at 3R + 2v + δ; shape (0, 0, 5R) until pe_jax fills it
     field_admissible: np.ndarray  # (GX, GY, R) uint8 rounding directions at the nodes: bit 1 ccw, bit 2 cw
+    guard_values: np.ndarray  # (GX, GY, 2N) the eq. 3.1 guard's field: d(·, R) at [0, N), d(·, Prev(R)) at
+    #   N + R; shape (0, 0, 2N) unless a guarded run asked for it (pe_jax.fields.with_guard_field)
 
     @property
     def num_reflex(self) -> int:
@@ -92,7 +96,8 @@ class MapTensors(NamedTuple):
             "omega_segments": (R, 2, None, 2, 2), "omega_segment_valid": (R, 2, None),
             "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R), "rvg_adjacent": (R, R), "ray_from_reflex": (R, R, 2), "max_threats": (),
             "edge_wedge": (None, 2, 2), "region_grid": (None, None, None), "region_grid_frame": (4,),
-            "region_reflex": (N, R),
+            "region_reflex": (N, R), "region_edges": (N, None, 2, 2), "reflex_region_dist": (R, N),
+            "guard_values": (None, None, 2 * N),
             "field_frame": (4,), "field_node_inside": (None, None), "field_cell_edges": (None, None, None),
             "field_values": (None, None, 5 * R), "field_admissible": (None, None, R),
         }
@@ -105,7 +110,7 @@ class MapTensors(NamedTuple):
         gx, gy = self.field_node_inside.shape
         if self.field_cell_edges.shape[:2] != (gx - 1, gy - 1):
             raise ArtifactError(f"MapTensors.field_cell_edges has shape {self.field_cell_edges.shape} for a {gx}×{gy} grid")
-        for name in ("field_values", "field_admissible"):
+        for name in ("field_values", "field_admissible", "guard_values"):
             if getattr(self, name).shape[:2] not in ((gx, gy), (0, 0)):
                 raise ArtifactError(f"MapTensors.{name} has shape {getattr(self, name).shape} for a {gx}×{gy} grid")
 
@@ -113,6 +118,11 @@ class MapTensors(NamedTuple):
     def has_field(self) -> bool:
         """Whether the field values are filled in (pe_jax.fields.with_field)."""
         return self.field_values.shape[0] > 0
+
+    @property
+    def has_guard_field(self) -> bool:
+        """Whether the guard's field columns are filled in (pe_jax.fields.with_guard_field)."""
+        return self.guard_values.shape[0] > 0
 
 
 def save_tensors(path: str | Path, tensors: MapTensors, metadata: dict) -> None:

@@ -11,6 +11,7 @@ import shapely
 from precompute.build import MapGeometry
 from precompute.maptensors import MapTensors
 from precompute.omega import OmegaResult, state_ray_index
+from precompute.starts import distances_to_regions
 
 
 def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 65536) -> MapTensors:
@@ -22,6 +23,7 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
     M = max(len(r) for r in rings)
     hp = np.zeros((N, M, 3))
     hp[:, :, 2] = 1.0  # padding rows 0·x ≤ 1
+    region_edges = np.zeros((N, M, 2, 2))
     valid = np.zeros((N, M), dtype=bool)
     for j, ring in enumerate(rings):
         a, b = ring, np.roll(ring, -1, axis=0)
@@ -30,6 +32,7 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         hp[j, : len(ring), :2] = n
         hp[j, : len(ring), 2] = (n * a).sum(axis=1)
+        region_edges[j, : len(ring), 0], region_edges[j, : len(ring), 1] = a, b
         valid[j, : len(ring)] = True
     bbox = np.array([r.bounds for r in geom.regions]).reshape(N, 4)
 
@@ -78,6 +81,7 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
         edges=geom.edges.copy(),
         region_halfplanes=hp,
         region_valid=valid,
+        region_edges=region_edges,
         region_bbox=bbox,
         mvg=geom.mvg_mat.copy(),
         threats=geom.threats.copy(),
@@ -100,11 +104,14 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
         region_grid=grid,
         region_grid_frame=frame,
         region_reflex=region_reflex(geom),
+        reflex_region_dist=(distances_to_regions(geom, np.array([v.xy for v in geom.reflex]).reshape(R, 2))
+                            if R else np.zeros((0, N))),
         field_frame=field_frame,
         field_node_inside=inside,
         field_cell_edges=cell_edges,
         field_values=np.zeros((0, 0, 5 * R)),
         field_admissible=np.zeros((0, 0, R), dtype=np.uint8),
+        guard_values=np.zeros((0, 0, 2 * N)),
     )
     t.validate()
     return t
