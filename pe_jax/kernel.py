@@ -556,17 +556,21 @@ def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, 
 
 
 def towards_region(prm: SimParams, t: MapTensors, E, r, hop_direct, seen):
-    """docs/step.md's region dash: one geodesic step from E towards the closed region r (stays in it)."""
+    """docs/step.md's region dash: one geodesic step from E towards the closed region r (towards its
+    vertex average once E is in it)."""
     if not t.reflex_xy.shape[0]:  # a convex map: every region sees every other, nothing is escapable
         return E
     x0_all, inside_all = G.closest_points_of_regions(E, t, prm.tol)
     x0, inside = x0_all[r], inside_all[r]
+    valid = t.region_valid[r]
+    centre = jnp.where(valid[:, None], t.region_edges[r, :, 0], 0.0).sum(0) / valid.sum()
     via = hop_direct + t.reflex_region_dist[:, r]  # (R,)
     w = jnp.argmin(via)
     clear = seen[r] | G.segment_clear(E, x0, t, prm.tol)
     straight = clear & (jnp.sqrt(((x0 - E) ** 2).sum()) <= via[w] + prm.tol)
     f = jnp.where(straight, x0, t.reflex_xy[w])
-    return jnp.where(inside, E, straight_towards(E, f, prm.ve * prm.dt))
+    # E on R's boundary (inside, closed, yet surveilled): into the interior, where the escape happens
+    return straight_towards(E, jnp.where(inside, centre, f), prm.ve * prm.dt)
 
 
 def region_dashes(cfg: SimConfig, prm: SimParams, t: MapTensors, E, ctx: Reply, direct, hop):
@@ -578,9 +582,7 @@ def region_dashes(cfg: SimConfig, prm: SimParams, t: MapTensors, E, ctx: Reply, 
     d_E = region_distances(cfg.geodesic, t, E, seen_E, prm.tol)
     escapable = ~ctx.mvg_rows[0]
     gap = jnp.where(escapable, d_E / prm.ve - ctx.d_prev[0] / prm.vp, jnp.inf)
-    G_ = min(REGION_DASHES, gap.shape[0])
-    _, chosen = jax.lax.top_k(-gap, G_)
-    chosen = jnp.sort(chosen)
+    chosen = jnp.sort(jnp.argsort(gap, stable=True)[: min(REGION_DASHES, gap.shape[0])])
     dash_to = jax.vmap(lambda r: towards_region(prm, t, E, r, hop, seen_E))
     j = _lowest_within(gap, time_tol(prm))
     return (dash_to(chosen), jnp.isfinite(gap[chosen]), dash_to(j[None])[0],

@@ -98,6 +98,12 @@ def cmd_simulate(args) -> int:
     print(f"{spec.name}: {s['escaped']}/{s['n']} escaped, P(escape) = {s['escape_prob']:.4f} "
           f"[{s['ci_low']:.4f}, {s['ci_high']:.4f}], S-empty rate {s['s_empty_rate']:.4f}; wrote {table} and "
           f"{out / 'summary.json'}")
+    if s["escaped"]:
+        kinds = ", ".join(f"{v['escaped']} {k}" for k, v in s["by_kind"].items())
+        causes = ", ".join(f"{v} {c}" for c, v in s["first_s_empty_cause"].items() if v)
+        print(f"  escapes: {kinds}; {s['escaped_in_s_before']} right after a step in the "
+              f"{'guarded ' if run_spec.guard == 'eq31' else ''}S set, {s['counterexamples']} of them with every "
+              f"slack ≥ 0; first S-empty causes: {causes or 'none'}")
     return 0
 
 
@@ -143,19 +149,31 @@ def cmd_bench(args) -> int:
     rng = np.random.default_rng(args.seed)
     E0, P0 = random_starts(geom, args.n, rng)
     run_spec = run_spec_from(args, vp, ve)
-    t, cfg, prm, dtype = kernel_setup(geom, tensors, run_spec)
-    s0 = K.initial_state(E0.astype(dtype), P0.astype(dtype), np.zeros(args.n, dtype))
     keys = jax.random.split(jax.random.key(args.seed), args.n)
-    t0 = time.perf_counter()
-    jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(args.repeats):
+
+    def measure(spec_):
+        """(median run seconds, first call's seconds, kernel tensors) of the batch under ``spec_``."""
+        t, cfg, prm, dtype = kernel_setup(geom, tensors, spec_)
+        s0 = K.initial_state(E0.astype(dtype), P0.astype(dtype), np.zeros(args.n, dtype))
         t0 = time.perf_counter()
         jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
-        runs.append(time.perf_counter() - t0)
-    run_s = float(np.median(runs))
+        first_ = time.perf_counter() - t0
+        runs = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
+            runs.append(time.perf_counter() - t0)
+        return float(np.median(runs)), first_, t, dtype
+
+    run_s, first, t, dtype = measure(run_spec)
     updates = args.n * args.steps / run_s
+    guard = {}
+    if run_spec.guard == "eq31":
+        # the guard's cost, measured in the same process against the thesis' S set on the same starts
+        base_s, _, _, _ = measure(run_spec.replace(guard="none"))
+        guard = {"unguarded_updates_per_s": args.n * args.steps / base_s, "guard_cost": run_s / base_s,
+                 "guard_tensor_mb": (np.asarray(t.guard_values).nbytes + np.asarray(t.region_edges).nbytes
+                                     + np.asarray(t.reflex_region_dist).nbytes) / 2**20}
     # the reference on a few trajectories, same starts and speeds
     omega = compute_omega(geom, vp / ve)
     ref = Reference(geom, omega, run_spec.replace(steps=args.ref_steps))
@@ -171,7 +189,7 @@ def cmd_bench(args) -> int:
         "updates_per_s": updates, "run_s": run_s, "compile_s": max(first - run_s, 0.0),
         "reference_updates_per_s": ref_updates, "ratio": updates / ref_updates,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""), "guard": run_spec.guard, **guard,
     }
     if args.json:
         json.dump(out, sys.stdout)
@@ -181,6 +199,10 @@ def cmd_bench(args) -> int:
               f"N={args.n}, T={args.steps}, {out['dtype']}, "
               f"{out['device']}), reference {ref_updates:,.1f}/s, ratio {out['ratio']:,.0f}; compile "
               f"{out['compile_s']:.1f} s; peak RSS {out['peak_rss_mb']:.0f} MB; XLA_FLAGS={out['xla_flags']!r}")
+        if guard:
+            print(f"  guard eq31: {guard['guard_cost']:.2f}× the step of the thesis' S set "
+                  f"({guard['unguarded_updates_per_s']:,.0f} updates/s unguarded, same starts); "
+                  f"guard tensors {guard['guard_tensor_mb']:.0f} MB")
     return 0
 
 

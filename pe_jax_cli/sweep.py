@@ -64,7 +64,7 @@ def cmd_sweep(args) -> int:
     pairs = [(e, p) for e in evaders for p in pursuers]
     t0 = time.perf_counter()
     rows = run_sweep(args.map, ratios, pairs, args.n, args.steps, args.output, dt=args.dt, ve=args.ve,
-                     seed=args.seed, scenario=args.scenario, starts=args.starts, geodesic=args.geodesic,
+                     seed=args.seed, scenario=args.scenario, starts=args.starts, geodesic=args.geodesic, guard=args.guard,
                      n_headings=args.n_headings, evader_headings=args.evader_headings, turn_sigma=args.turn_sigma,
                      waypoints=parse_waypoints(args.waypoints), force=args.force, progress=True,
                      executor=args.executor, scheduler=args.scheduler, workers=args.workers, chunk=args.chunk)

@@ -321,6 +321,77 @@ def distances_to_regions(geom, pts, member: np.ndarray | None = None) -> np.ndar
     return b.ub
 
 
+def prevention_distances(geom, pts, member: np.ndarray | None = None, d: np.ndarray | None = None) -> np.ndarray:
+    """d(x, Prev(R)) for each point and region: min over the regions R' MVG-adjacent to R (R included)
+    of d(x, R') (docs/step.md "The eq. 3.1 guard"). ``d`` is :func:`distances_to_regions` of the points
+    when the caller has it. (n, 2) → (n, num_regions)."""
+    pts = np.atleast_2d(np.asarray(pts, dtype=np.float64))
+    if d is None:
+        d = distances_to_regions(geom, pts, member)
+    return _prevention_min(_table(geom), d)
+
+
+def escapable_regions(geom, pts, member: np.ndarray | None = None) -> np.ndarray:
+    """(n, num_regions) bool: the regions MVG-adjacent to no region containing each point (the
+    escapable regions of a pursuer there; see the module docstring's choice)."""
+    pts = np.atleast_2d(np.asarray(pts, dtype=np.float64))
+    if member is None:
+        member = _membership(geom, pts)
+    return ~_bool_product(member, _table(geom).mvg_f)
+
+
+def guard_slacks(geom, E, P, vp, ve) -> np.ndarray:
+    """The eq. 3.1 guard slack of each pursuer point P[k] against the evader E (one point, or one per
+    P): min over the escapable regions R of P[k] of d(E, R)·vp/ve − d(P[k], Prev(R)), +inf where
+    nothing is escapable (docs/step.md "The eq. 3.1 guard"). A length; equal to
+    ``−vp · eq31_margin(geom, E, P, vp, ve)`` (the same distances, grouped per pursuer point).
+    (2,) or (n, 2), (n, 2) → (n,)."""
+    P = _points("P", P)
+    E = _points("E", E)
+    vp, ve = _check_speeds(vp, ve)
+    if len(E) not in (1, len(P)):
+        raise PeJaxError(f"E must be one point or one per P, got {len(E)} for {len(P)}")
+    if not len(P):
+        return np.zeros(0)
+    mP = _membership(geom, P)
+    dE = distances_to_regions(geom, E)
+    dPrev = prevention_distances(geom, P, mP)
+    esc = escapable_regions(geom, P, mP)
+    return np.where(esc, dE * (vp / ve) - dPrev, np.inf).min(axis=1)
+
+
+def region_first_point(geom, x, region: int, tol: float) -> np.ndarray | None:
+    """The first point f of the geodesic from x to the closed region ``region`` (docs/step.md, the
+    adversary's region dash): when x lies in the region already (within the inside tolerance, as
+    ``regions_containing``; on its boundary, else it would have escaped), the vertex average of the
+    region's ring, an interior point, so that the dash enters the interior and the escape happens; else, with x0 the Euclidean closest point of the region to x and w over
+    the reflex vertices visible from x and farther than ``tol`` from it, x0 if x sees x0 (a region
+    of x is MVG-adjacent to the region, or the segment x–x0 lies in W) and |x x0| ≤ min_w (|x w| +
+    d(w, R)) + tol, else the w of least |x w| + d(w, R) (lowest index on exact ties). None when
+    there is no first point (impossible in a connected W)."""
+    x = np.asarray(x, dtype=np.float64).reshape(2)
+    r = int(region)
+    table = _table(geom)
+    member = _membership(geom, x[None])[0]
+    if member[r]:
+        return np.asarray(geom.regions[r].exterior.coords)[:-1].mean(axis=0)
+    x0 = _projections(x[None], np.array([r]), table)[0]
+    geo = geom.geodesic
+    if len(geo.xy):
+        direct = geo.to_reflex_direct(x[None])[0]
+        direct = np.where(np.linalg.norm(geo.xy - x, axis=1) <= tol, np.inf, direct)
+        total = direct + table.reflex_to_region[:, r]
+    else:
+        total = np.zeros(0)
+    best = float(total.min()) if len(total) else math.inf
+    sees = bool(geom.mvg_mat[np.flatnonzero(member), r].any()) or bool(geo.visible(x, x0)[0])
+    if sees and float(np.linalg.norm(x0 - x)) <= best + tol:
+        return x0
+    if not math.isfinite(best):
+        return None
+    return geo.xy[int(np.argmin(total))].copy()
+
+
 def _check_speeds(vp, ve) -> tuple[float, float]:
     vp, ve = float(vp), float(ve)
     for name, v in (("vp", vp), ("ve", ve)):

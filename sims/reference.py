@@ -62,6 +62,28 @@ Planning evaders (docs/step.md "Evader policies that plan") and traces:
 * traces: n = T // stride rows, after steps stride, 2·stride, …; rows after an escape repeat the
   frozen state; ``run`` returns the full path (t = 0..T) as ``path`` and the strided trace as
   ``trace`` (None when trace_stride = 0).
+
+The eq. 3.1 guard (docs/step.md "The eq. 3.1 guard", ``spec.guard == "eq31"``) and escape accounting:
+
+* distances to regions are precompute.starts' exact ones (``distances_to_regions``,
+  ``prevention_distances``, ``escapable_regions``, ``region_first_point``), with the same closed-region
+  membership as :meth:`Reference.regions` (``regions_containing``, within the inside tolerance), so
+  :meth:`Reference.guard_slack` is −vp · ``eq31_margin`` (tests/test_reference_guard.py);
+* with ``guard = "none"`` the guard slack is not computed: ``SSet.guard_slack`` (and the detail's) is
+  +inf for every candidate and ``SSet.score`` is eq. 5.1's min slack itself, so every number is the
+  thesis pursuer's; ``start_guarded`` is computed whatever the guard;
+* the adversary's region-dash targets (G = :data:`REGION_DASHES`): picked one at a time as the lowest
+  region index whose gap is within ``time_tol`` of the least gap left (choice: the spec's "ties in
+  gap go to the lower region index" read with the time tolerance of every other tie; on exact ties it
+  is a stable sort), then sorted by index; so the feasible region escape's target (the lowest index
+  within time_tol of the least gap) is always one of them, and its ``evader_choice`` is the option
+  index of the same region dash, 1 + H + (number of active threats) + its position;
+* the region dash lands exactly on its first point f when L ≥ |f − E| (as ``toward``); the reflex
+  vertices within tol of E are left out both of the min_w that x0 is compared with and of the choice of
+  w (exact argmin, lowest index on exact ties); with no first point the evader stays;
+* ``slack_before_escape`` of an escape at step n ≥ 2 is ``step_slack[n − 2]`` (step n − 1's slack,
+  the score with the guard); for n = 1 the start's (min_slack(P_0) for S(E_0, P_0), with the guard
+  min(that, the exact guard slack of P_0 against E_0)).
 """
 
 from __future__ import annotations
@@ -74,7 +96,8 @@ from typing import NamedTuple
 import numpy as np
 import shapely
 
-from pe_jax.spec import RunSpec
+from pe_jax.spec import GUARDS, RunSpec
+from precompute import starts as region_distances
 from precompute.build import MapGeometry
 from precompute.geometry import cross
 from precompute.omega import OmegaResult
@@ -87,6 +110,8 @@ ANGLE_TOL = 1e-9
 PARALLEL = 1e-12
 #: A blocked mover stops this many tol short of the obstacle.
 BACKOFF = 1000.0
+#: G: the adversary's region-dash options with the guard (docs/step.md "The eq. 3.1 guard").
+REGION_DASHES = 4
 
 
 def lowest_within(x, tol) -> int:
@@ -117,8 +142,10 @@ class EvaderPolicy:
 
 class SSet(NamedTuple):
     """The S-set diagnostics of one pursuer step, computed for every pursuer: the K+1 candidates,
-    region_ok and min slack per candidate, membership of S, whether S is empty, and the active
-    constraints (v, δ, bound)."""
+    region_ok and eq. 5.1's min slack per candidate, membership of S (S_g with the guard), whether it
+    is empty, the active constraints (v, δ, bound), and per candidate the eq. 3.1 guard slack (+inf
+    for every candidate with ``guard = "none"``, where it is not computed) and the score
+    min(min_slack, guard_slack) that the s_set pursuer maximises (min_slack itself without the guard)."""
 
     candidates: np.ndarray
     region_ok: np.ndarray
@@ -126,6 +153,8 @@ class SSet(NamedTuple):
     in_s: np.ndarray
     s_empty: bool
     constraints: list
+    guard_slack: np.ndarray | None = None
+    score: np.ndarray | None = None
 
 
 #: evader name → EvaderPolicy (the kernel's names, pe_jax.kernel.EVADER_POLICIES)
@@ -175,6 +204,10 @@ class Reference:
         self.spec = spec
         self.tol = kernel_tolerance(geom.spec.tol.scale, x64=True)
         self.ratio = spec.vp / spec.ve
+        if spec.guard not in GUARDS:
+            raise ValueError(f"unknown guard {spec.guard!r} (known: {', '.join(GUARDS)})")
+        #: whether the S set is the guarded one, S_g (docs/step.md "The eq. 3.1 guard")
+        self.guarded = spec.guard == "eq31"
         # regions are closed: a point within tol of a region belongs to it (what regions_containing does;
         # the tree is built once here instead of once per query)
         self._region_tree = shapely.STRtree(np.array(geom.regions, dtype=object))
@@ -403,28 +436,64 @@ class Reference:
         cons = self.constraints(E_new, P)
         return region_ok, self._min_slacks(cands, cons), cons
 
-    def pursuer_step(self, E_new, P):
-        """One move of the pursuer ``spec.pursuer`` given the evader's next position, with the S-set
-        diagnostics every pursuer gets. → (P_new, s_empty, chosen_min_slack, detail)"""
+    def s_set(self, E_new, P, cands=None) -> SSet:
+        """The S-set diagnostics of S(E_new, P) (S_g with the guard) for the candidates of P (or
+        ``cands``): docs/step.md step 3 and "The eq. 3.1 guard"."""
         E_new = np.asarray(E_new, dtype=np.float64)
         P = np.asarray(P, dtype=np.float64)
-        cands = self.candidates(P)
+        cands = self.candidates(P) if cands is None else np.atleast_2d(np.asarray(cands, dtype=np.float64))
         region_ok, slack, cons = self._s_set(E_new, P, cands)
-        in_s = region_ok & (slack >= -self.tol)
-        s_empty = not in_s.any()
-        detail = {"candidates": cands, "region_ok": region_ok, "min_slack": slack, "in_s": in_s,
-                  "constraints": cons}
-        P_new, k = self._pursuer(self, E_new, P, SSet(cands, region_ok, slack, in_s, s_empty, cons))
+        if self.guarded:
+            guard = self.guard_slack(E_new, cands)
+            score = np.minimum(slack, guard)
+        else:  # not computed: the thesis' S set, the score is eq. 5.1's min slack itself
+            guard = np.full(len(cands), np.inf)
+            score = slack
+        in_s = region_ok & (score >= -self.tol)
+        return SSet(cands, region_ok, slack, in_s, not in_s.any(), cons, guard, score)
+
+    def s_empty_cause(self, s: SSet) -> str:
+        """Why S (S_g) is empty (docs/step.md "Escape accounting"): "region" if no candidate keeps MVG
+        adjacency, else "threat" if each candidate with region_ok violates eq. 5.1, else "guard"; ""
+        when S is not empty."""
+        if not s.s_empty:
+            return ""
+        if not s.region_ok.any():
+            return "region"
+        if not (s.region_ok & (s.min_slack >= -self.tol)).any():
+            return "threat"
+        return "guard"
+
+    def score_at(self, E_new, x, constraints) -> float:
+        """The step's slack at a point x that is no candidate (pursuers returning k = None): eq.
+        5.1's min slack for ``constraints``, with the guard min(that, guard slack of x against E_new)."""
+        m = self.min_slack(x, constraints)
+        if self.guarded:
+            m = min(m, float(self.guard_slack(E_new, np.asarray(x, dtype=np.float64)[None])[0]))
+        return m
+
+    def pursuer_step(self, E_new, P):
+        """One move of the pursuer ``spec.pursuer`` given the evader's next position, with the S-set
+        diagnostics every pursuer gets. → (P_new, s_empty, chosen_slack, detail); the chosen slack is
+        the score (eq. 5.1's min slack without the guard) of the point moved to."""
+        E_new = np.asarray(E_new, dtype=np.float64)
+        P = np.asarray(P, dtype=np.float64)
+        s = self.s_set(E_new, P)
+        detail = {"candidates": s.candidates, "region_ok": s.region_ok, "min_slack": s.min_slack,
+                  "guard_slack": s.guard_slack, "score": s.score, "in_s": s.in_s,
+                  "constraints": s.constraints, "s_empty_cause": self.s_empty_cause(s)}
+        P_new, k = self._pursuer(self, E_new, P, s)
         if k is not None:
             detail["chosen"] = k
-        chosen = float(slack[k]) if k is not None else self.min_slack(P_new, cons)
-        return P_new, s_empty, chosen, detail
+        chosen = float(s.score[k]) if k is not None else self.score_at(E_new, P_new, s.constraints)
+        return P_new, s.s_empty, chosen, detail
 
     @pursuer_policy("s_set")
     def _pursue_s_set(self, E_new, P, s: SSet):
         """The member of S with the largest min slack, or any candidate's if S is empty; ties within
-        tol go to the lowest index (mirror-image candidates tie up to rounding)."""
-        score = s.min_slack if s.s_empty else np.where(s.in_s, s.min_slack, -np.inf)
+        tol go to the lowest index (mirror-image candidates tie up to rounding). With the guard: the
+        member of S_g with the largest score min(min_slack, guard slack), likewise."""
+        score = s.score if s.s_empty else np.where(s.in_s, s.score, -np.inf)
         k = lowest_within(-score, self.tol)
         return s.candidates[k], k
 
@@ -523,6 +592,10 @@ class Reference:
         f = self.first_point(E, X, dX)
         if f is None:
             return E.copy()
+        return self._leg(E, f, L)
+
+    def _leg(self, E, f, L) -> np.ndarray:
+        """min(L, |f − E|) straight from E towards f, landing exactly on f when it is reached."""
         gap = f - E
         dist = float(np.linalg.norm(gap))
         if dist == 0.0:
@@ -579,11 +652,15 @@ class Reference:
 
     def reply_values(self, options, P) -> np.ndarray:
         """The S-set pursuer's reply value for each evader position E'_o of ``options`` (O, 2): max over
-        the candidates c of P of min_slack(c) for S(E'_o, P) if region_ok(c), else −inf. → (O,)"""
+        the candidates c of P of min_slack(c) for S(E'_o, P) (with the guard: the score min(min_slack,
+        guard slack against E'_o)) if region_ok(c), else −inf. → (O,)"""
         P = np.asarray(P, dtype=np.float64)
         options = np.atleast_2d(np.asarray(options, dtype=np.float64))
         cands = self.candidates(P)
         reg_c = self._regions_of(cands)
+        if self.guarded:  # d(c, Prev(R)) and c's escapable regions do not depend on the evader
+            esc_c, prev_c = self._guard_parts(cands)
+            dE_reg = region_distances.distances_to_regions(self.geom, options)  # (O, num_regions)
         rp = self.regions(P)
         table = (self.geom.threats[rp].any(axis=0) if len(rp)
                  else np.zeros((self.geom.num_reflex, 2), dtype=bool))
@@ -602,8 +679,65 @@ class Reference:
                     adm[v] = self.admissible(Eo, v)
                 if adm[v][d]:
                     slack = np.minimum(slack, dE_all[o, v] * self.ratio - om[:, k])
+            if self.guarded:
+                slack = np.minimum(slack, self._guard_from(dE_reg[o], esc_c, prev_c))
             out[o] = np.where(ok, slack, -np.inf).max()
         return out
+
+    # ------------------------------------------------------------------------------------------
+    # the eq. 3.1 guard (docs/step.md "The eq. 3.1 guard")
+
+    def _guard_parts(self, pts):
+        """Per point: its escapable regions (MVG-adjacent to no region of it) and d(x, Prev(R)).
+        → (n, num_regions) bool, (n, num_regions)"""
+        pts = np.atleast_2d(np.asarray(pts, dtype=np.float64))
+        member = region_distances._membership(self.geom, pts)
+        return (region_distances.escapable_regions(self.geom, pts, member),
+                region_distances.prevention_distances(self.geom, pts, member))
+
+    def _guard_from(self, dE, esc, prev) -> np.ndarray:
+        """Guard slacks min over escapable R of d(E, R)·vp/ve − d(x, Prev(R)) (+inf where nothing is
+        escapable), from d(E, R) (num_regions,) and :meth:`_guard_parts` of the points. → (n,)"""
+        return np.where(esc, np.asarray(dE)[None, :] * self.ratio - prev, np.inf).min(axis=1)
+
+    def guard_slack(self, E, pts) -> np.ndarray:
+        """The exact eq. 3.1 guard slack of each point of ``pts`` (n, 2) against the evader at E:
+        min over the point's escapable regions R of d(E, R)·vp/ve − d(x, Prev(R)), +inf when nothing
+        is escapable; −vp · ``precompute.starts.eq31_margin``. Computed whatever ``spec.guard``. → (n,)"""
+        E = np.asarray(E, dtype=np.float64).reshape(2)
+        pts = np.atleast_2d(np.asarray(pts, dtype=np.float64))
+        if not len(pts):
+            return np.zeros(0)
+        dE = region_distances.distances_to_regions(self.geom, E[None])[0]
+        return self._guard_from(dE, *self._guard_parts(pts))
+
+    def region_gaps(self, E, P) -> tuple[np.ndarray, np.ndarray]:
+        """P's escapable regions (increasing index) and their gaps d(E, R)/ve − d(P, Prev(R))/vp (a
+        time: negative where the evader reaches R before the pursuer reaches a prevention region).
+        → (regions (m,), gaps (m,))"""
+        E = np.asarray(E, dtype=np.float64)
+        esc, prev = self._guard_parts(np.asarray(P, dtype=np.float64)[None])
+        regs = np.flatnonzero(esc[0])
+        if not len(regs):
+            return regs, np.zeros(0)
+        dE = region_distances.distances_to_regions(self.geom, E[None])[0]
+        return regs, dE[regs] / self.spec.ve - prev[0, regs] / self.spec.vp
+
+    def region_dash_targets(self, E, P, G: int = 4) -> tuple[list[int], np.ndarray, np.ndarray]:
+        """The adversary's region-dash targets: the G escapable regions of P of least gap (fewer if
+        fewer are escapable; exact ties in gap go to the lower index), in increasing region index.
+        → (targets, escapable regions, their gaps)"""
+        regs, gaps = self.region_gaps(E, P)
+        picked = regs[np.argsort(gaps, kind="stable")[:G]]
+        return sorted(int(r) for r in picked), regs, gaps
+
+    def toward_region(self, E, region: int, L) -> np.ndarray:
+        """The region dash: min(L, |f − E|) straight towards the first point f of the geodesic E → R,
+        or towards the region's vertex average when E is already in the (closed) region
+        (``precompute.starts.region_first_point``)."""
+        E = np.asarray(E, dtype=np.float64)
+        f = region_distances.region_first_point(self.geom, E, region, self.tol)
+        return E.copy() if f is None else self._leg(E, f, L)
 
     def plan_step(self, E, P, state: int, w: float = 0.0) -> tuple[np.ndarray, int, int]:
         """One move of a planning evader from (E_t, P_t). ``state``: the waypoint index (waypoints) or
@@ -655,7 +789,7 @@ class Reference:
     @evader_policy("adversary", plans=True)
     def _evade_adversary(self, E, P, heading, state, z, w):
         """A feasible escape if there is one, else the option (stay, H headings, a dash per active
-        threat) whose S-set reply value is least."""
+        threat; with the guard also G = 4 region dashes) whose S-set reply value is least."""
         L = self.spec.ve * self.spec.dt
         times = self.threat_times(E, P)
         j = self._urgent(times)
@@ -663,10 +797,18 @@ class Reference:
         if j >= 0 and times[j][2] < times[j][3] - self.time_tol:  # an escape is feasible: take it
             v, d, _, _ = times[j]
             return self.dash(E, v, d, L), heading, state, H + 1 + j
+        targets = []
+        if self.guarded:
+            targets, regs, gaps = self.region_dash_targets(E, P, REGION_DASHES)
+            if len(regs) and gaps.min() < -self.time_tol:  # a region is reached first: escape there
+                r = int(regs[lowest_within(gaps, self.time_tol)])
+                k = targets.index(r) if r in targets else len(targets)  # the choice index: informational
+                return self.toward_region(E, r, L), heading, state, H + 1 + len(times) + k
         opts = [E.copy()]
         m, _ = self._move_lengths(self._free_lengths(E, self._evader_headings, L), L)
         opts.extend(E[None] + m[:, None] * self._evader_headings)
         opts.extend(self.dash(E, v, d, L) for v, d, _, _ in times)
+        opts.extend(self.toward_region(E, r, L) for r in targets)
         reply = self.reply_values(np.array(opts), P)
         o = lowest_within(reply, self.tol)
         return opts[o], heading, state, o
@@ -679,10 +821,22 @@ class Reference:
         return self._adjacent(self.regions(P), self.regions(E))
 
     def start_in_s(self, E, P) -> bool:
-        """P ∈ S(E, P): the pursuer starts in the S set of its own start (docs/step.md "Escape accounting")."""
+        """P ∈ S(E, P): the pursuer starts in the S set of its own start (docs/step.md "Escape
+        accounting"; eq. 5.1 only, whatever the guard)."""
+        return self._start(E, P)[0]
+
+    def start_guarded(self, E, P) -> bool:
+        """start_in_s and the exact guard slack of P against E is ≥ −tol (whatever the guard)."""
+        return self._start(E, P)[1]
+
+    def _start(self, E, P) -> tuple[bool, bool, float, float]:
+        """(start_in_s, start_guarded, min_slack(P) for S(E, P), guard slack of P against E)."""
         E = np.asarray(E, dtype=np.float64)
         P = np.asarray(P, dtype=np.float64)
-        return self._adjacent(self.regions(P), self.regions(E)) and self.min_slack(P, self.constraints(E, P)) >= -self.tol
+        slack = self.min_slack(P, self.constraints(E, P))
+        guard = float(self.guard_slack(E, P[None])[0])
+        in_s = self._adjacent(self.regions(P), self.regions(E)) and slack >= -self.tol
+        return bool(in_s), bool(in_s and guard >= -self.tol), slack, guard
 
     def escape_kind(self, E_prev, E_new, P_new) -> tuple[str, int]:
         """The kind of an escape by the move E_prev → E_new with the pursuer at P_new, and the region
@@ -716,7 +870,11 @@ class Reference:
         (flattened 2v + δ of the most urgent threat, −1 if none), t_e (n,), t_pe (n,) (inf if none),
         s_empty (n,) and slack (n,) of the step that led there, recorded after steps k, 2k, …
         (n = T // k) from the state after the step; ``step_s_empty`` and ``step_slack`` hold those
-        of every step taken (up to the escape)."""
+        of every step taken (up to the escape). With the guard, the S set and the steps' slacks are
+        S_g's and the scores (docs/step.md "The eq. 3.1 guard"). Escape accounting (docs/step.md):
+        ``start_in_s``, ``start_guarded``, ``first_s_empty_cause`` ("region", "threat", "guard"),
+        ``escape_kind``, ``escape_region``, ``in_s_before_escape``, ``slack_before_escape`` (NaN without
+        an escape)."""
         T = self.spec.steps
         policy = self._evader
         if z is None:
@@ -737,6 +895,9 @@ class Reference:
         P = np.asarray(P0, dtype=np.float64).copy()
         heading = float(heading0)
         state = policy.start_state
+        start_in_s, start_guarded, start_slack, start_guard = self._start(E, P)
+        if self.guarded:
+            start_slack = min(start_slack, start_guard)
         res = {
             "escaped": False,
             "escape_step": -1,
@@ -745,11 +906,13 @@ class Reference:
             "s_empty_steps": 0,
             "min_slack": math.inf,
             "start_surveilled": self.surveillance(E, P),  # not part of step.md: step 0 is never checked
-            "start_in_s": self.start_in_s(E, P),
+            "start_in_s": start_in_s,
+            "start_guarded": start_guarded,
             "first_s_empty_cause": "",
             "escape_kind": "",
             "escape_region": -1,
             "in_s_before_escape": False,
+            "slack_before_escape": math.nan,
         }
         path = [(E.copy(), P.copy())]
         choices = []
@@ -766,7 +929,10 @@ class Reference:
                                                   float(w[t - 1]) if policy.uses_w else 0.0)
             choices.append(choice)
             E_prev = path[-1][0]
-            in_s_before = res["start_in_s"] if t == 1 else not s_empty
+            if t == 1:  # the start's: S_g membership and score with the guard
+                in_s_before, slack_before = (start_guarded if self.guarded else start_in_s), start_slack
+            else:
+                in_s_before, slack_before = not s_empty, slack
             P, s_empty, slack, detail = self.pursuer_step(E, P)
             step_s_empty.append(bool(s_empty))
             step_slack.append(float(slack))
@@ -774,7 +940,7 @@ class Reference:
                 res["s_empty_steps"] += 1
                 if res["first_s_empty_step"] < 0:
                     res["first_s_empty_step"] = t
-                    res["first_s_empty_cause"] = "threat" if detail["region_ok"].any() else "region"
+                    res["first_s_empty_cause"] = detail["s_empty_cause"]
             res["min_slack"] = min(res["min_slack"], slack)
             path.append((E.copy(), P.copy()))
             if res["los_lost_step"] < 0 and not self.line_of_sight(E, P):
@@ -787,6 +953,7 @@ class Reference:
                 res["escape_step"] = t
                 res["escape_kind"], res["escape_region"] = self.escape_kind(E_prev, E, P)
                 res["in_s_before_escape"] = bool(in_s_before)
+                res["slack_before_escape"] = float(slack_before)
                 break
         # escape is absorbing: E and P stay put for the remaining steps
         while len(path) < T + 1:

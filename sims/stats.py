@@ -28,8 +28,8 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
 def summarise(results: dict[str, np.ndarray], spec: RunSpec) -> dict:
     """Escape probability with its Wilson 95 % interval, split by escape kind (``by_kind``: count,
     probability and interval of type-1 and type-2 escapes), time-to-escape quantiles, S-empty rate
-    and its causes, and how many trajectories started with P_0 in S(E_0, P_0) and escaped right after
-    a step that was not S-empty."""
+    and its causes, how many trajectories started with P_0 in S(E_0, P_0) (and in the guarded S set),
+    escaped right after a step that was not S-empty, and the :func:`counterexamples`."""
     n = len(results["escaped"])
     k = int(results["escaped"].sum())
     lo, hi = wilson_interval(k, n)
@@ -48,9 +48,21 @@ def summarise(results: dict[str, np.ndarray], spec: RunSpec) -> dict:
         "by_kind": {kind: _share(int((results["escape_kind"] == kind).sum()), n) for kind in ESCAPE_KINDS},
         "first_s_empty_cause": {c: int((results["first_s_empty_cause"] == c).sum()) for c in S_EMPTY_CAUSES},
         "start_in_s": int(np.asarray(results["start_in_s"]).sum()),
+        "start_guarded": int(np.asarray(results["start_guarded"]).sum()),
         "escaped_in_s_before": int((np.asarray(results["escaped"]) & np.asarray(results["in_s_before_escape"])).sum()),
+        "counterexamples": int(counterexamples(results).sum()),
+        "guard": spec.guard,
         "interval": "Wilson score, 95 %",
     }
+
+
+def counterexamples(results: dict) -> np.ndarray:
+    """(n,) bool: escapes the pursuer's S set did not see coming with every slack ≥ 0 the step before
+    (``in_s_before_escape`` and ``slack_before_escape ≥ 0``; docs/step.md "Escape accounting"). Under
+    the guard these contradict the thesis' guarantee (or show the discretisation)."""
+    slack = np.asarray(results["slack_before_escape"], dtype=float)
+    with np.errstate(invalid="ignore"):
+        return np.asarray(results["escaped"], bool) & np.asarray(results["in_s_before_escape"], bool) & (slack >= 0)
 
 
 def _share(k: int, n: int) -> dict:

@@ -16,7 +16,10 @@ Per trajectory the escape accounting agrees too: the escape kind, the region esc
 the first S-empty step, whether P_0 ∈ S(E_0, P_0) and whether the step before the escape was S-empty.
 
 The CI run compares 11 pairs (:data:`CI_PAIRS`: every evader and every pursuer) on 8 trajectories × 80
-steps; ``-m slow`` adds the other 13 pairs and runs all 24 on 32 × 200.
+steps; ``-m slow`` adds the other 13 pairs and runs all 24 on 32 × 200. With the eq. 3.1 guard
+(docs/step.md "The eq. 3.1 guard") the same comparison runs for :data:`GUARD_CI_PAIRS` in CI and for
+every pair with ``-m slow``; there the start's guard (``start_guarded``) and the slack before the
+escape are compared too, and the guarded cases need not escape (the guard is meant to prevent it).
 """
 
 from __future__ import annotations
@@ -74,15 +77,20 @@ def _inputs(name: str, n: int, steps: int):
     return E0, P0, rng.uniform(0, 2 * np.pi, n), rng.standard_normal((n, steps)), rng.uniform(size=(n, steps))
 
 
-def _spec(evader: str, pursuer: str, steps: int):
+#: the guarded CI subset: the guarded pursuer against the evaders that move by its S set, and one
+#: other pursuer judged by the guarded S set
+GUARD_CI_PAIRS = [("random_walk", "s_set"), ("adversary", "s_set"), ("waypoints", "s_set"), ("rvg_tour", "classic")]
+
+
+def _spec(evader: str, pursuer: str, steps: int, guard: str = "none"):
     name, ratio, dt, route = CASES[evader]
     return name, spec_for(name, steps, dt, vp=ratio, evader=evader, pursuer=pursuer, trace_stride=1,
-                          waypoints=route if evader == "waypoints" else ())
+                          waypoints=route if evader == "waypoints" else (), guard=guard)
 
 
-def run_both(evader: str, pursuer: str, n: int, steps: int):
+def run_both(evader: str, pursuer: str, n: int, steps: int, guard: str = "none"):
     """The kernel (stride-1 trace) and the reference on the same inputs. → (g, final, trace, refs, ref)"""
-    name, spec = _spec(evader, pursuer, steps)
+    name, spec = _spec(evader, pursuer, steps, guard)
     g, omega, t = setup(name, spec.ratio)
     E0, P0, h0, z, w = _inputs(name, n, steps)
     cfg, prm = kernel_for(g, t, spec)
@@ -103,12 +111,16 @@ def step_disagreements(final, trace, refs, atol: float) -> list[tuple[int, str]]
             continue
         accounting = {  # docs/step.md "Escape accounting"
             "escape_kind": ("",) + ESCAPE_KINDS, "first_s_empty_cause": ("",) + S_EMPTY_CAUSES,
-            "escape_region": None, "start_in_s": None, "in_s_before_escape": None}
+            "escape_region": None, "start_in_s": None, "start_guarded": None, "in_s_before_escape": None}
         for f, names in accounting.items():
             k = np.asarray(getattr(final, f))[i]
             k = names[int(k)] if names else k.item()
             if k != r[f]:
                 out.append((i, f"{f}: kernel {k!r}, reference {r[f]!r}"))
+        k_before, r_before = float(final.slack_before_escape[i]), float(r["slack_before_escape"])
+        if not (np.isnan(k_before) and np.isnan(r_before)) and not (
+                k_before == r_before or abs(k_before - r_before) <= atol):
+            out.append((i, f"slack_before_escape: kernel {k_before!r}, reference {r_before!r}"))
         if out and out[-1][0] == i:
             continue
         taken = len(r["step_s_empty"])  # steps taken: up to the escape, or all
@@ -128,8 +140,8 @@ def step_disagreements(final, trace, refs, atol: float) -> list[tuple[int, str]]
     return out
 
 
-def _check(evader: str, pursuer: str, n: int, steps: int):
-    g, final, trace, refs, ref = run_both(evader, pursuer, n, steps)
+def _check(evader: str, pursuer: str, n: int, steps: int, guard: str = "none"):
+    g, final, trace, refs, ref = run_both(evader, pursuer, n, steps, guard)
     atol = ATOL_REL * g.spec.tol.scale
     bad = step_disagreements(final, trace, refs, atol)
     if bad:
@@ -141,8 +153,12 @@ def _check(evader: str, pursuer: str, n: int, steps: int):
     escapes = int(np.asarray(final.escaped).sum())
     s_empty_steps = int(np.asarray(final.s_empty_steps).sum())
     kinds = np.bincount(np.asarray(final.escape_kind), minlength=3)
-    print(f"{evader} vs {pursuer} on {CASES[evader][0]}: {n} trajectories agree on every step; {escapes} escapes "
-          f"({kinds[1]} type 1, {kinds[2]} type 2), {s_empty_steps} S-empty steps")
+    causes = np.bincount(np.asarray(final.first_s_empty_cause), minlength=4)
+    print(f"{evader} vs {pursuer} (guard {guard}) on {CASES[evader][0]}: {n} trajectories agree on every step; "
+          f"{escapes} escapes ({kinds[1]} type 1, {kinds[2]} type 2), {s_empty_steps} S-empty steps, first causes "
+          f"region/threat/guard {causes[1]}/{causes[2]}/{causes[3]}")
+    if guard != "none":
+        return  # the guarded pursuer may well keep every trajectory and never find S_g empty
     assert s_empty_steps > 0, "vacuous: no S-empty step"
     if (evader, pursuer) in NO_ESCAPE:
         moved = np.linalg.norm(np.asarray(final.P) - _inputs(CASES[evader][0], n, steps)[1], axis=1)
@@ -161,3 +177,15 @@ def test_every_step_agrees(evader, pursuer):
 @pytest.mark.parametrize("evader,pursuer", PAIRS)
 def test_every_step_agrees_long(evader, pursuer):
     _check(evader, pursuer, 32, 200)
+
+
+@pytest.mark.parametrize("evader,pursuer", [p if p in GUARD_CI_PAIRS else pytest.param(*p, marks=pytest.mark.slow)
+                                             for p in PAIRS])
+def test_every_step_agrees_with_the_guard(evader, pursuer):
+    _check(evader, pursuer, 8, 80, guard="eq31")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("evader,pursuer", PAIRS)
+def test_every_step_agrees_with_the_guard_long(evader, pursuer):
+    _check(evader, pursuer, 32, 200, guard="eq31")

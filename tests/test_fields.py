@@ -144,3 +144,36 @@ def test_field_rollout_escape_rate_close_to_exact(name):
     assert cfg.geodesic == "field"
     assert abs(int(e_f.sum()) - int(e_x.sum())) <= 4
     assert np.isfinite(np.asarray(field.E)).all()
+
+
+# ----------------------------------------------------------------------------------------------
+# the eq. 3.1 guard's field columns
+
+
+@jax.jit
+def _guard_field_and_exact(xs, t, tol):
+    N = t.mvg.shape[0]
+
+    def one(x):
+        return F.interpolate(F.corners(x, t, tol), jnp.arange(2 * N), t, t.guard_values), F._guard_node_values(x, t, tol)
+
+    return jax.vmap(one)(xs)
+
+
+@pytest.mark.parametrize("name", FAST)
+def test_guard_field_within_the_error_bound(name):
+    """d(·, R) and d(·, Prev(R)) from the guard's field columns are within √2·h of the exact kernel
+    values, and those agree with precompute's independent NumPy distances (precompute.starts)."""
+    from precompute.starts import distances_to_regions
+
+    g, t, tol = field_tensors(name)
+    t = t._replace(guard_values=jnp.asarray(F.guard_field(t, tol)))
+    pts = random_points(g, 2000, np.random.default_rng(5))
+    field, exact = (np.asarray(x) for x in jax.device_get(_guard_field_and_exact(pts, t, tol)))
+    N = g.num_regions
+    reference = distances_to_regions(g, pts)
+    np.testing.assert_allclose(exact[:, :N], reference, atol=1e-9 * g.spec.tol.scale)
+    err = np.abs(field - exact)
+    bound = F.error_bound(t)
+    print(f"{name}: guard columns |field − exact| max {err.max():.4g} ({err.max() / bound:.1%} of √2·h = {bound:.4g})")
+    assert err.max() <= bound + 1e-9

@@ -22,7 +22,9 @@ MANIFEST_FORMAT = 1
 #: Parameters that identify a sweep: a finished point is reused only if all of them match.
 PARAM_KEYS = ("map", "map_sha256", "n", "steps", "dt", "seed", "ve", "scenario", "starts", "geodesic",
               "n_headings", "evader_headings", "turn_sigma", "waypoints", "method", "x64", "backend",
-              "pe_jax_version", "jax_version")
+              "pe_jax_version", "jax_version", "guard")
+#: Parameters added after manifests were first written, with the value an older manifest meant.
+LATER_KEYS = {"guard": "none"}
 
 #: The files a sweep writes in its directory, besides ``runs/``.
 OUTPUTS = ("summary.csv", "escape_probability.png", "survival.png", "manifest.json")
@@ -40,6 +42,7 @@ def sweep_params(run: RunSpec, *, map_name: str, map_sha256: str, x64: bool, bac
         "geodesic": run.geodesic, "n_headings": run.n_headings, "evader_headings": run.evader_headings,
         "turn_sigma": run.turn_sigma, "waypoints": [list(w) for w in run.waypoints], "method": "fixedpoint",
         "x64": x64, "backend": backend, "pe_jax_version": pe_jax_version, "jax_version": jax_version,
+        "guard": run.guard,
     }
 
 
@@ -52,7 +55,8 @@ def write_json(path: Path, obj) -> None:
 
 def param_diff(old: dict, new: dict) -> list[str]:
     """'key: old → new' for every parameter of :data:`PARAM_KEYS` that differs."""
-    return [f"{k}: {old.get(k)!r} → {new.get(k)!r}" for k in PARAM_KEYS if old.get(k) != new.get(k)]
+    was = lambda k: old.get(k, LATER_KEYS.get(k))  # noqa: E731
+    return [f"{k}: {was(k)!r} → {new.get(k)!r}" for k in PARAM_KEYS if was(k) != new.get(k)]
 
 
 def start_over(out: Path) -> None:

@@ -34,7 +34,7 @@ from sims.sweep.tables import read_results, summary_row, write_parquet, write_su
 
 def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float = default("dt"),
               ve: float | None = None, seed: int = default("seed"), scenario: str | None = None,
-              starts: str = default("starts"), geodesic: str = default("geodesic"),
+              starts: str = default("starts"), geodesic: str = default("geodesic"), guard: str = default("guard"),
               n_headings: int = default("n_headings"), evader_headings: int = default("evader_headings"),
               turn_sigma: float = default("turn_sigma"), waypoints=default("waypoints"), force: bool = False,
               progress: bool = True, plots: bool = True, executor="local", scheduler: str | None = None,
@@ -45,8 +45,9 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
     ``map_ref``: a map file, a bundled map's name, a MapSpec or a MapGeometry. ``ratios``: a sequence
     of numbers or a ``--ratios`` string. ``ve``: the evader speed (None: the scenario's, else 1);
     vp = ratio·ve. ``scenario``: start every trajectory at that scenario's positions; otherwise
-    ``starts`` is "random" (surveillance holds at t = 0), "eq31" (and eq. 3.1: no immediate escape) or
-    "s_set" (P_0 ∈ S(E_0, P_0)).
+    ``starts`` is "random" (surveillance holds at t = 0), "eq31" (and eq. 3.1: no immediate escape),
+    "s_set" (P_0 ∈ S(E_0, P_0)) or "guarded" (also the guard). ``guard``: "eq31" judges every pair by
+    the guarded S set (the s_set pursuer is then the guarded pursuer; docs/step.md).
     The other run settings are :class:`pe_jax.spec.RunSpec`'s (and default to its defaults).
     ``executor``: "local" (this process), "dask" (a Dask cluster: the one at ``scheduler``, else a
     LocalCluster of ``workers`` processes started and closed here) or an executor object
@@ -87,7 +88,7 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
         # the settings of every point (vp = ve and the default pair stand in for a point's own: job.spec)
         run = RunSpec(vp=ve, ve=ve, dt=float(dt), steps=int(steps), n=int(n), seed=int(seed),
                       n_headings=int(n_headings), turn_sigma=float(turn_sigma), scenario=scenario,
-                      starts="random" if scenario is not None else starts, geodesic=geodesic,
+                      starts="random" if scenario is not None else starts, geodesic=geodesic, guard=guard,
                       evader_headings=int(evader_headings), waypoints=waypoints)
         job = X.SweepJob(
             map_ref=X.map_reference(map_ref, geom) if ex.kind == "dask" else geom.spec.source,

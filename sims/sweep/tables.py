@@ -29,6 +29,7 @@ SUMMARY_COLUMNS = (
     "escaped_type1", "escape_prob_type1", "ci_low_type1", "ci_high_type1",
     "escaped_type2", "escape_prob_type2", "ci_low_type2", "ci_high_type2",
     "start_in_s", "escaped_in_s_before", "s_empty_first_region", "s_empty_first_threat",
+    "start_guarded", "counterexamples", "s_empty_first_guard", "guard",
 )
 
 
@@ -59,6 +60,8 @@ def summary_row(map_name: str, r: float, evader: str, pursuer: str, results: dic
            for kind, share in summary["by_kind"].items() for k, v in share.items()},
         "start_in_s": int(summary["start_in_s"]), "escaped_in_s_before": int(summary["escaped_in_s_before"]),
         **{f"s_empty_first_{c}": int(v) for c, v in summary["first_s_empty_cause"].items()},
+        "start_guarded": int(summary["start_guarded"]), "counterexamples": int(summary["counterexamples"]),
+        "guard": spec.guard,
     }
 
 
