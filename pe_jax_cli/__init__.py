@@ -31,8 +31,30 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+#: options whose value is a list of coordinates, which may begin with a minus sign
+COORDINATE_OPTIONS = ("--start", "--waypoints")
+
+
+def join_negative_values(argv: list[str]) -> list[str]:
+    """``--start -5.5,3,…`` → ``--start=-5.5,3,…``: argparse takes a value that starts with '-' and is
+    not a plain number for an option, so coordinate lists beginning with a negative number would be
+    refused unless written with '='."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if a in COORDINATE_OPTIONS and nxt is not None and len(nxt) > 1 and nxt[0] == "-" and (nxt[1].isdigit() or nxt[1] == "."):
+            out.append(f"{a}={nxt}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     try:
         return int(args.func(args) or 0)
     except PeJaxError as e:

@@ -13,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedCo
 from rich.table import Table
 
 from pe_jax_cli.common import build, console, load, point, refuse_overwrite, speeds, status
-from pe_jax_cli.options import add_map_argument, add_tensor_options
+from pe_jax_cli.options import add_map_argument, add_tensor_options, positive_float
 from precompute.errors import PeJaxError
 from precompute.omega import DIR_NAMES, compare_borders, compute_omega, critical_ratio, leg_distances
 from precompute.maptensors import save_tensors
@@ -66,8 +66,9 @@ def cmd_geodesic(args) -> int:
 
 
 def cmd_draw(args) -> int:
-    from sims.draw import draw_map, draw_omega, draw_steps, parse_path, parse_path_vertices
+    from sims.draw import draw_map, draw_omega, draw_steps, parse_path, parse_path_vertices, picture_format
 
+    picture_format(args.output)  # a wrong extension is refused before anything is built
     overlay = "--omega" if args.omega else "--steps" if args.steps is not None else None
     if overlay is None:
         extra = [f"--{n}" for n in ("vp", "ve", "method", "paths", "spacing") if getattr(args, n) is not None]
@@ -247,13 +248,13 @@ def add_parsers(sub) -> None:
                          help="draw the forward/backward refinement of one escape path at --vp/--ve (thesis "
                               "Fig. 5.5): comma-separated reflex vertices, e.g. 1,0; repeat the first at the "
                               "end for a cycle, e.g. 0,1,2,3,4,0")
-    p.add_argument("--vp", type=float, default=None, help="pursuer speed (with --omega or --steps)")
-    p.add_argument("--ve", type=float, default=None, help="evader speed (with --omega or --steps)")
+    p.add_argument("--vp", type=positive_float, default=None, help="pursuer speed (with --omega or --steps)")
+    p.add_argument("--ve", type=positive_float, default=None, help="evader speed (with --omega or --steps)")
     p.add_argument("--method", choices=["thesis", "fixedpoint"], default=None,
                    help="with --omega: thesis (per-path refinement, Algorithms 1-3) or fixedpoint (default)")
     p.add_argument("--paths", default=None, metavar="tree|simple:H",
                    help="with --omega --method thesis: escape paths, tree (default) or simple:H")
-    p.add_argument("--spacing", type=float, default=None, metavar="S",
+    p.add_argument("--spacing", type=positive_float, default=None, metavar="S",
                    help="with --omega or --steps: sample spacing along the rays in map units "
                         "(default: map scale / 200)")
     p.set_defaults(func=cmd_draw)
@@ -261,15 +262,15 @@ def add_parsers(sub) -> None:
     def omega_options(p, speeds: bool):
         add_map_argument(p)
         if speeds:
-            p.add_argument("--vp", type=float, required=True, help="pursuer speed")
-            p.add_argument("--ve", type=float, required=True, help="evader speed")
+            p.add_argument("--vp", type=positive_float, required=True, help="pursuer speed")
+            p.add_argument("--ve", type=positive_float, required=True, help="evader speed")
         p.add_argument("--method", choices=["thesis", "fixedpoint"], default="fixedpoint",
                        help="thesis: per-path refinement (Algorithms 1-3); fixedpoint: greatest fixed point "
                             "over (vertex, direction) states, any RVG (default)")
         p.add_argument("--paths", default="tree", metavar="tree|simple:H",
                        help="escape paths for --method thesis: tree (the thesis' enumeration, tree RVG) or "
                             "simple:H (all taut simple paths of at most H vertices, cycles included)")
-        p.add_argument("--spacing", type=float, default=None, metavar="S",
+        p.add_argument("--spacing", type=positive_float, default=None, metavar="S",
                        help="sample spacing along the rays in map units (default: map scale / 200)")
         p.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -281,13 +282,13 @@ def add_parsers(sub) -> None:
 
     p = sub.add_parser("critical-ratio", help="least Vp/Ve at which no Ω-border is empty (bisection)")
     omega_options(p, speeds=False)
-    p.add_argument("--resolution", type=float, default=1e-3, help="bisection resolution on Vp/Ve (default 1e-3)")
+    p.add_argument("--resolution", type=positive_float, default=1e-3, help="bisection resolution on Vp/Ve (default 1e-3)")
     p.set_defaults(func=cmd_critical_ratio)
 
     p = sub.add_parser("precompute", help="build the map tensors for a speed pair and save them (.npz)")
     add_map_argument(p)
-    p.add_argument("--vp", type=float, required=True, help="pursuer speed")
-    p.add_argument("--ve", type=float, required=True, help="evader speed")
+    p.add_argument("--vp", type=positive_float, required=True, help="pursuer speed")
+    p.add_argument("--ve", type=positive_float, required=True, help="evader speed")
     p.add_argument("-o", "--output", required=True, metavar="FILE.npz")
     p.add_argument("--force", action="store_true", help="overwrite FILE.npz if it exists")
     add_tensor_options(p)

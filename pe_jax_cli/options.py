@@ -14,6 +14,30 @@ import math
 from pe_jax.spec import GEODESIC_MODES, GUARDS, START_MODES, RunSpec, default
 from precompute.errors import PeJaxError
 
+def _number(kind, test, what: str):
+    """An argparse ``type``: ``kind`` (int or float) with ``test``; argparse reports a failure on one
+    line naming the option (``what`` says what is allowed)."""
+
+    def convert(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not {'a whole number' if kind is int else 'a number'}") from None
+        if not (math.isfinite(v) and test(v)):
+            raise argparse.ArgumentTypeError(f"'{text}' is not {what}")
+        return v
+
+    convert.__name__ = what  # argparse names the type in its messages
+    return convert
+
+
+positive_int = _number(int, lambda v: v >= 1, "a whole number ≥ 1")
+count = _number(int, lambda v: v >= 0, "a whole number ≥ 0")
+positive_float = _number(float, lambda v: v > 0, "a positive number")
+nonnegative_float = _number(float, lambda v: v >= 0, "a number ≥ 0")
+#: seeds are NumPy SeedSequence and JAX key seeds: 0 ≤ seed < 2⁶³
+seed = _number(int, lambda v: 0 <= v < 2**63, "a seed in [0, 2⁶³)")
+
 MAP_HELP = "a .geojson/.wkt file, or the name of a bundled map (l_shape, spike, zigzag4, pillar5, office58, ...)"
 
 
@@ -51,16 +75,16 @@ def add_run_options(p: argparse.ArgumentParser, *, repeatable_policies: bool = F
                        default=None if repeatable_policies else d(side), metavar=side.upper(),
                        help=f"{side} policy: %(choices)s (default {d(side)})"
                             + ("; repeatable, every evader meets every pursuer" if repeatable_policies else ""))
-    p.add_argument("-n", "--n", dest="n", type=int, default=d("n"), help=f"trajectories (default {d('n')})")
-    p.add_argument("--steps", type=int, default=d("steps"),
+    p.add_argument("-n", "--n", dest="n", type=positive_int, default=d("n"), help=f"trajectories (default {d('n')})")
+    p.add_argument("--steps", type=positive_int, default=d("steps"),
                    help=f"time steps T per trajectory (default {d('steps')})")
-    p.add_argument("--dt", type=float, default=d("dt"), help=f"time step (default {d('dt')})")
-    p.add_argument("--seed", type=int, default=d("seed"), help=f"seed (default {d('seed')})")
-    p.add_argument("--headings", dest="n_headings", type=int, default=d("n_headings"), metavar="K",
+    p.add_argument("--dt", type=positive_float, default=d("dt"), help=f"time step (default {d('dt')})")
+    p.add_argument("--seed", type=seed, default=d("seed"), help=f"seed (default {d('seed')})")
+    p.add_argument("--headings", dest="n_headings", type=positive_int, default=d("n_headings"), metavar="K",
                    help=f"pursuer candidate headings K (default {d('n_headings')})")
-    p.add_argument("--evader-headings", type=int, default=d("evader_headings"), metavar="H",
+    p.add_argument("--evader-headings", type=positive_int, default=d("evader_headings"), metavar="H",
                    help=f"adversary headings H (default {d('evader_headings')})")
-    p.add_argument("--turn-sigma", type=float, default=d("turn_sigma"), metavar="SIGMA",
+    p.add_argument("--turn-sigma", type=nonnegative_float, default=d("turn_sigma"), metavar="SIGMA",
                    help=f"random-walk heading noise per step, rad (default {d('turn_sigma')})")
     p.add_argument("--geodesic", choices=GEODESIC_MODES, default=d("geodesic"),
                    help="field: S-set geodesics from the distance field (error ≤ √2·h, fast; default); "
@@ -88,7 +112,7 @@ def add_tensor_options(p: argparse.ArgumentParser) -> None:
     """How the map tensors' Ω-borders are built."""
     p.add_argument("--method", choices=["thesis", "fixedpoint"], default="fixedpoint", help="how Ω is built")
     p.add_argument("--paths", default="tree", metavar="tree|simple:H", help="escape paths for --method thesis")
-    p.add_argument("--spacing", type=float, default=None, metavar="S", help="ray sample spacing (map units)")
+    p.add_argument("--spacing", type=positive_float, default=None, metavar="S", help="ray sample spacing (map units)")
 
 
 def run_spec_from(args, vp: float, ve: float, **overrides) -> RunSpec:

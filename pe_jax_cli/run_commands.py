@@ -22,7 +22,7 @@ import pe_jax
 from pe_jax.spec import RunSpec, default
 from pe_jax_cli.common import build, console, load, refuse_overwrite, status
 from pe_jax_cli.options import (add_map_argument, add_run_options, add_start_options, add_tensor_options,
-                                run_spec_from)
+                                count, positive_float, positive_int, run_spec_from)
 from precompute.errors import PeJaxError
 from precompute.maptensors import load_tensors
 from precompute.omega import compute_omega
@@ -49,6 +49,20 @@ def _run_spec(args, spec) -> RunSpec:
     return run_spec_from(args, vp, ve)
 
 
+def _check_start(geom, run: RunSpec) -> None:
+    """A fixed start must be a game: both players in W and surveillance holding at t = 0 (an evader
+    the pursuer does not see has escaped before the first step; it would count as an escape at step 1)."""
+    if run.start is None:
+        return
+    (E, P) = (np.asarray(x, dtype=float) for x in run.start)
+    geom.spec.require_inside(E, "the evader's start")
+    geom.spec.require_inside(P, "the pursuer's start")
+    if not geom.surveillance_holds(E, P):
+        raise PeJaxError(f"--start: the pursuer at ({P[0]:g}, {P[1]:g}) does not keep the evader at ({E[0]:g}, "
+                         f"{E[1]:g}) under strong mutual visibility (no region of P is MVG-adjacent to a region of E): "
+                         "the evader has escaped before the first step; choose a start where surveillance holds")
+
+
 def _tensors_for(args, geom, run: RunSpec):
     from pe_jax.simulate import cached_tensors
 
@@ -71,6 +85,10 @@ def cmd_simulate(args) -> int:
     for name in RUN_OUTPUTS:  # any output of an earlier run: its traces would be read with this summary
         refuse_overwrite(out / name, args.force)
     geom = build(spec)
+    if run_spec.waypoints and run_spec.evader != "waypoints":
+        print(f"pe-jax: warning: --waypoints is ignored by the {run_spec.evader} evader (only the waypoints evader "
+              "follows them)", file=sys.stderr)
+    _check_start(geom, run_spec)
     tensors, meta = _tensors_for(args, geom, run_spec)
     err = console()
     traces: dict = {}
@@ -306,8 +324,8 @@ def add_parsers(sub) -> None:
     """Register the simulating commands on an argparse subparsers object."""
 
     def speed_options(p):
-        p.add_argument("--vp", type=float, default=None, help="pursuer speed (default: the scenario's)")
-        p.add_argument("--ve", type=float, default=None, help="evader speed (default: the scenario's)")
+        p.add_argument("--vp", type=positive_float, default=None, help="pursuer speed (default: the scenario's)")
+        p.add_argument("--ve", type=positive_float, default=None, help="evader speed (default: the scenario's)")
 
     p = sub.add_parser("simulate", help="simulate N trajectories; write a per-trajectory table and a summary")
     add_map_argument(p)
@@ -318,7 +336,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--tensors", default=None, metavar="FILE.npz", help="use tensors saved by `pe-jax precompute`")
     p.add_argument("-o", "--output", required=True, metavar="DIR")
     p.add_argument("--csv", action="store_true", help="write trajectories.csv instead of Parquet")
-    p.add_argument("--trace-stride", type=int, default=default("trace_stride"), metavar="K",
+    p.add_argument("--trace-stride", type=count, default=default("trace_stride"), metavar="K",
                    help="also write traces.parquet: E, P and the most urgent threat's t_e, t_pe every K steps")
     p.add_argument("--force", action="store_true", help="overwrite results in DIR")
     p.set_defaults(func=cmd_simulate)
@@ -327,16 +345,16 @@ def add_parsers(sub) -> None:
     add_map_argument(p)
     speed_options(p)
     add_run_options(p, evader="adversary", steps=50)
-    p.add_argument("--repeats", type=int, default=3, help="timed runs after compilation (median reported)")
-    p.add_argument("--ref-trajectories", type=int, default=2)
-    p.add_argument("--ref-steps", type=int, default=20)
+    p.add_argument("--repeats", type=positive_int, default=3, help="timed runs after compilation (median reported)")
+    p.add_argument("--ref-trajectories", type=positive_int, default=2)
+    p.add_argument("--ref-steps", type=positive_int, default=20)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("figures", help="pictures of a simulate run with traces: t_e/t_pe of the most urgent "
                                        "threat (Fig. 4.3), S-set snapshots (Fig. 6.1), an animated GIF")
     p.add_argument("run_dir", metavar="DIR", help="an output directory of pe-jax simulate --trace-stride K")
-    p.add_argument("--trajectory", type=int, default=None,
+    p.add_argument("--trajectory", type=count, default=None,
                    help="one trajectory (default: the median and 10-90 %% band over all)")
     p.add_argument("--snapshots", default=None, metavar="STEPS", help="comma-separated steps, e.g. 0,50,100 "
                    "(needs --trace-stride 1)")

@@ -14,7 +14,8 @@ from rich.console import Console
 from rich.table import Table
 
 from pe_jax.spec import default
-from pe_jax_cli.options import add_map_argument, add_run_options, add_start_options, parse_waypoints
+from pe_jax_cli.options import (add_map_argument, add_run_options, add_start_options, parse_waypoints, positive_float,
+                                positive_int)
 from precompute.errors import PeJaxError
 from sims.sweep import parse_ratios, ratio_key, run_sweep
 
@@ -31,7 +32,7 @@ def add_parser(sub):
     add_map_argument(p)
     p.add_argument("--ratios", required=True, metavar="START:STOP:STEP|R1,R2,...",
                    help="Vp/Ve values: a range with STOP included (e.g. 1.0:2.0:0.05) or a comma list")
-    p.add_argument("--ve", type=float, default=None, help="evader speed (default: the scenario's, else 1); "
+    p.add_argument("--ve", type=positive_float, default=None, help="evader speed (default: the scenario's, else 1); "
                    "vp = ratio·ve")
     add_run_options(p, repeatable_policies=True)
     add_start_options(p, fixed_start=False)
@@ -45,10 +46,10 @@ def add_parser(sub):
     where = ex.add_mutually_exclusive_group()
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="with --executor dask: the scheduler of a running cluster, e.g. tcp://host:8786")
-    where.add_argument("--workers", type=int, default=None, metavar="N",
+    where.add_argument("--workers", type=positive_int, default=None, metavar="N",
                        help="with --executor dask and no --scheduler: start a local cluster of N worker processes "
                             "(default: one per CPU core)")
-    ex.add_argument("--chunk", type=int, default=None, metavar="C",
+    ex.add_argument("--chunk", type=positive_int, default=None, metavar="C",
                     help="trajectories per task and kernel batch (default 4096)")
     p.set_defaults(func=cmd_sweep)
     return p

@@ -1,9 +1,12 @@
 """``make demo``: the main job on a bundled map, plus the geometry of every bundled map.
 
-1. A Monte Carlo sweep over Vp/Ve on the spike map (the thesis' §4 example): 8 ratios × 2 policy
-   pairs (the adversary and a random walk against the S-set pursuer) × 1024 trajectories from eq. 3.1
-   starts, written to ``OUT/sweep/`` (``summary.csv``, per-trajectory Parquet tables, manifest,
-   ``escape_probability.png``, ``survival.png``). Rerunning resumes: finished points are reused.
+1. Two Monte Carlo sweeps over Vp/Ve on the spike map (the thesis' §4 example): 8 ratios × 2 policy
+   pairs (the adversary and a random walk against the S-set pursuer) × 1024 trajectories from guarded
+   starts (P_0 in the guarded S set of its start), once against the thesis' S-set pursuer
+   (``OUT/sweep/``) and once against the guarded one (``--guard eq31``, ``OUT/sweep_guarded/``); each
+   directory has ``summary.csv``, per-trajectory Parquet tables, a manifest,
+   ``escape_probability.png`` and ``survival.png``; ``OUT/pursuers.png`` and ``OUT/pursuers.csv`` put
+   both pursuers side by side. Rerunning resumes: finished points are reused.
 2. ``pe-jax reproduce table-4.1`` into ``OUT/table-4.1/`` (Table 4.1 and Fig. 4.3, thesis beside ours).
 3. Every bundled map's geometry drawn to ``OUT/maps/NAME.png`` and summarised in
    ``OUT/maps_summary.csv`` (counts, build time, map sha256, pe-jax version).
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 import time
 from pathlib import Path
@@ -29,6 +33,8 @@ from sims import reproduce
 from sims.draw import draw_map
 from sims.maps import bundled_maps, resolve_map
 from sims.sweep import run_sweep
+from sims.sweep.plots import plot_escape_probability
+from sims.sweep.tables import write_summary_csv
 
 LABEL_MAX_REGIONS = 60  # label regions and reflex vertices only where the numbers stay legible
 
@@ -42,17 +48,27 @@ def main(argv: list[str] | None = None) -> int:
     console = Console(highlight=False)
     t0 = time.perf_counter()
 
-    points = run_sweep("spike", "1.0:2.4:0.2", [("adversary", "s_set"), ("random_walk", "s_set")], args.n, args.steps,
-                     args.out / "sweep", starts="eq31", seed=0)
-    table = Table(title=f"spike: escape probability by t = {args.steps * default('dt'):g} (N = {args.n} per point, eq. 3.1 "
-                        "starts)", box=box.SIMPLE_HEAD)
-    for col in ("Vp/Ve", "evader", "pursuer", "P(escape)", "95 % interval", "median escape time"):
+    sweeps = {"thesis": ("none", args.out / "sweep"), "guarded": ("eq31", args.out / "sweep_guarded")}
+    points = []
+    for label, (guard, out) in sweeps.items():
+        rows = run_sweep("spike", "1.0:2.4:0.2", [("adversary", "s_set"), ("random_walk", "s_set")], args.n,
+                         args.steps, out, starts="guarded", guard=guard, seed=0)
+        points += [{**r, "pursuer": "s_set + eq. 3.1 guard" if guard == "eq31" else "s_set (thesis)"} for r in rows]
+    write_summary_csv(args.out / "pursuers.csv", points)
+    plot_escape_probability(points, args.out / "pursuers.png",
+                            critical=json.loads((args.out / "sweep" / "manifest.json").read_text())["critical_ratio"])
+    table = Table(title=f"spike: escape probability by t = {args.steps * default('dt'):g} (N = {args.n} per point, "
+                        "guarded starts)", box=box.SIMPLE_HEAD)
+    for col in ("Vp/Ve", "evader", "pursuer", "P(escape)", "95 % interval", "type 1", "type 2",
+                "median escape time"):
         table.add_column(col, justify="right")
-    for r in points:
+    for r in sorted(points, key=lambda r: (r["evader"], r["ratio"])):
         med = r["median_escape_time"]
         table.add_row(f"{r['ratio']:g}", r["evader"], r["pursuer"], f"{r['escape_prob']:.3f}",
-                      f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}]", "" if med is None or med != med else f"{med:.2f}")
+                      f"[{r['ci_low']:.3f}, {r['ci_high']:.3f}]", str(r["escaped_type1"]), str(r["escaped_type2"]),
+                      "" if med is None or med != med else f"{med:.2f}")
     console.print(table)
+    console.print(f"wrote {args.out / 'pursuers.png'} and {args.out / 'pursuers.csv'}")
     rep = reproduce.run("table-4.1", args.out / "table-4.1")
     console.print(f"table-4.1: largest |error| at t = 0, 0.5, 1.0: "
                   f"{max(max(r['abs_err_t_e'], r['abs_err_t_pe']) for r in rep['rows'][:3]):.1e}; "

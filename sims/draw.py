@@ -359,9 +359,7 @@ def draw_map(
     else:
         fig = ax.figure  # savefig picks a PNG-capable canvas itself; the caller's canvas is left alone
     plot_map(ax, geom, mvg_of=mvg_of, rvg=rvg, labels=labels)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=DPI, bbox_inches="tight", pad_inches=0.08, format="png")
-    return out
+    return _save(fig, out)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -535,10 +533,25 @@ def _new_figure(geom: MapGeometry, ax: Axes | None) -> tuple[Figure, Axes]:
     return fig, fig.add_axes((0.0, 0.0, 1.0, 1.0))
 
 
+#: picture formats by file extension (matplotlib's Agg, PDF and SVG backends)
+FORMATS = {".png": "png", ".jpg": "jpg", ".jpeg": "jpg", ".pdf": "pdf", ".svg": "svg"}
+
+
+def picture_format(out_path: str | Path) -> str:
+    """The format a picture file's extension names; PeJaxError for any other extension."""
+    ext = Path(out_path).suffix.lower()
+    if ext not in FORMATS:
+        raise PeJaxError(f"{out_path}: pictures are written as {', '.join(FORMATS)}; the extension "
+                         f"'{ext or '(none)'}' names none of them")
+    return FORMATS[ext]
+
+
 def _save(fig: Figure, out_path: str | Path) -> Path:
+    """Write ``fig`` in the format its file's extension names (a .jpg is a JPEG)."""
     out = Path(out_path)
+    fmt = picture_format(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=DPI, bbox_inches="tight", pad_inches=0.08, format="png")
+    fig.savefig(out, dpi=DPI, bbox_inches="tight", pad_inches=0.08, format=fmt)
     return out
 
 

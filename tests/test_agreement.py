@@ -131,7 +131,8 @@ def step_disagreements(final, trace, refs, atol: float) -> list[tuple[int, str]]
         flag = s_empty[i, :taken] != r["step_s_empty"]
         k_sl, r_sl = slack[i, :taken], r["step_slack"]
         both_inf = np.isinf(k_sl) & np.isinf(r_sl) & (np.sign(k_sl) == np.sign(r_sl))
-        dsl = np.where(both_inf, 0.0, np.abs(k_sl - r_sl))
+        with np.errstate(invalid="ignore"):  # inf − inf where both are inf: replaced by 0
+            dsl = np.where(both_inf, 0.0, np.abs(k_sl - r_sl))
         bad = np.flatnonzero((dE > atol) | (dP > atol) | flag | ~(dsl <= atol))
         if len(bad):
             s = int(bad[0])
@@ -182,7 +183,9 @@ def test_every_step_agrees_long(evader, pursuer):
 @pytest.mark.parametrize("evader,pursuer", [p if p in GUARD_CI_PAIRS else pytest.param(*p, marks=pytest.mark.slow)
                                              for p in PAIRS])
 def test_every_step_agrees_with_the_guard(evader, pursuer):
-    _check(evader, pursuer, 8, 80, guard="eq31")
+    # 4 × 60: the reference's guard (exact distances to every region, per candidate and option) makes
+    # these the suite's slowest cases; the slow grid below runs 32 × 200
+    _check(evader, pursuer, 4, 60, guard="eq31")
 
 
 @pytest.mark.slow

@@ -238,7 +238,6 @@ def test_cli_draw_steps_rejects_missing_rvg_edge(tmp_path, capsys):
     (["--steps", "1,0", "--ve", "1"], "--steps needs the speeds: add --vp"),
     (["--vp", "1", "--ve", "1"], "only apply with --omega or --steps"),
     (["--steps", "1,0", "--vp", "1", "--ve", "1", "--method", "thesis"], "--method and --paths apply to --omega"),
-    (["--omega", "--vp", "1", "--ve", "0"], "--ve must be a positive speed"),
     (["--omega", "--vp", "1", "--ve", "1", "--mvg-of", "0"], "--mvg-of cannot be combined with --omega"),
 ])
 def test_cli_draw_overlay_options_are_checked(tmp_path, capsys, argv, message):
@@ -247,6 +246,13 @@ def test_cli_draw_overlay_options_are_checked(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_cli_draw_refuses_a_zero_speed(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["draw", "spike", "-o", str(tmp_path / "x.png"), "--omega", "--vp", "1", "--ve", "0"])
+    assert e.value.code == 2
+    assert "argument --ve: '0' is not a positive number" in capsys.readouterr().err
 
 
 def test_cli_draw_omega_and_steps_exclusive(tmp_path, capsys):

@@ -27,6 +27,7 @@ from pe_jax_cli.sweep import add_parser
 from precompute.errors import PeJaxError
 from sims.sweep import executors as X
 from sims.sweep import load_geometry, run_sweep, sweep_differences
+from sims.sweep.tables import same_values
 
 N, T = 96, 20
 PAIR = ("random_walk", "static")
@@ -100,7 +101,7 @@ def test_run_parts_are_the_whole_run():
     # uneven parts, short batches padded to 16: one kernel shape (one compile) for the whole test file
     parts = [S.run(geom, tensors, spec, lo=lo, hi=hi, chunk=16, pad_to=16) for lo, hi in ((0, 16), (16, 40), (40, 48))]
     for c in S.RESULT_COLUMNS:
-        assert np.array_equal(whole[c], np.concatenate([p[c] for p in parts])), c
+        assert same_values(whole[c], np.concatenate([p[c] for p in parts])), c
     # starts: a trajectory's start depends on the seed and its index, not on n or the span drawn
     big = spec.replace(n=S.START_BLOCK + 40, starts="eq31")
     E, P, h = S.run_starts(geom, big)

@@ -8,6 +8,7 @@ import pytest
 
 from pe_jax_cli import main
 from sims.stats import wilson_interval
+from sims.sweep.tables import different_columns
 
 
 def test_wilson_interval():
@@ -36,7 +37,7 @@ def test_precompute_then_simulate(tmp_path, capsys):
     # the same seed gives the same table
     assert main(args[:-1] + [str(tmp_path / "again")]) == 0
     again = pq.read_table(tmp_path / "again" / "trajectories.parquet").to_pydict()
-    assert again == table
+    assert not different_columns(again, table)  # NaN (no escape: slack_before_escape) equals NaN
     # stale tensors are refused with a clear message
     assert main(["simulate", "spike", "--vp", "2", "--ve", "1", "--tensors", str(npz), "-o", str(tmp_path / "x")]) == 2
     assert "stale" in capsys.readouterr().err
@@ -50,7 +51,9 @@ def test_simulate_scenario_csv_and_bad_input(tmp_path, capsys):
     assert len(lines) == 9 and lines[0].startswith("trajectory,escaped")
     assert main(["simulate", "l_shape", "--scenario", "nope", "-o", str(tmp_path / "y")]) == 2
     assert "unknown scenario" in capsys.readouterr().err
-    assert main(["simulate", "l_shape", "--vp", "-1", "--ve", "1", "-o", str(tmp_path / "z")]) == 2
+    with pytest.raises(SystemExit) as bad:  # argparse: "argument --vp: '-1' is not a positive number"
+        main(["simulate", "l_shape", "--vp", "-1", "--ve", "1", "-o", str(tmp_path / "z")])
+    assert bad.value.code == 2
     assert "positive" in capsys.readouterr().err
 
 

@@ -19,6 +19,7 @@ from pe_jax_cli.sweep import add_parser
 from precompute.errors import PeJaxError
 from sims.stats import kaplan_meier, km_quantile
 from sims.sweep import SUMMARY_COLUMNS, parse_ratios, run_sweep, table_path
+from sims.sweep.tables import different_columns
 
 N, T = 128, 60
 ADV = ("adversary", "s_set")
@@ -155,7 +156,7 @@ def test_same_seed_gives_identical_summary(base, tmp_path):
     _sweep(out)
     assert (out / "summary.csv").read_text() == (base[0] / "summary.csv").read_text()
     for r in (1.0, 2.5):
-        assert pq.read_table(out / table_path(r, *ADV)).equals(pq.read_table(base[0] / table_path(r, *ADV)))
+        assert not different_columns(pq.read_table(out / table_path(r, *ADV)), pq.read_table(base[0] / table_path(r, *ADV)))
 
 
 def test_changed_parameter_refused_without_force(base, tmp_path, counted):

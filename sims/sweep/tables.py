@@ -96,6 +96,21 @@ def read_results(path: Path) -> dict:
     return {c: tab.column(c).to_numpy() for c in ("escaped", "escape_step")}
 
 
+def same_values(x, y) -> bool:
+    """Equal arrays, NaN equal to NaN in float columns (``slack_before_escape`` is NaN without an escape)."""
+    x, y = np.asarray(x), np.asarray(y)
+    return np.array_equal(x, y, equal_nan=x.dtype.kind == "f" and y.dtype.kind == "f")
+
+
+def different_columns(a, b) -> list[str]:
+    """The columns in which two tables (pyarrow Tables or dicts of columns) differ; NaN equals NaN
+    (pyarrow's ``Table.equals`` does not say so). Columns in only one of them count as different."""
+    cols = lambda t: {c: (t.column(c).to_numpy() if hasattr(t, "column") else t[c])  # noqa: E731
+                      for c in (t.column_names if hasattr(t, "column_names") else t)}
+    ca, cb = cols(a), cols(b)
+    return sorted(set(ca) ^ set(cb)) + [c for c in ca if c in cb and not same_values(ca[c], cb[c])]
+
+
 def sweep_differences(a, b) -> list[str]:
     """Where the results of two sweep directories differ: ``summary.csv`` (byte for byte) and every
     per-trajectory table under ``runs/`` (the same tables, the same columns, every value equal).
@@ -112,6 +127,5 @@ def sweep_differences(a, b) -> list[str]:
         if ta.column_names != tb.column_names:
             out.append(f"{rel}: columns {ta.column_names} vs {tb.column_names}")
             continue
-        out += [f"{rel}: {c}" for c in ta.column_names
-                if not np.array_equal(ta.column(c).to_numpy(), tb.column(c).to_numpy())]
+        out += [f"{rel}: {c}" for c in different_columns(ta, tb)]
     return out
