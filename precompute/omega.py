@@ -500,7 +500,10 @@ class CriticalRatio:
 
 def critical_ratio(geom: MapGeometry, method: str = "fixedpoint", paths_mode: str = "tree",
                    spacing: float | None = None, resolution: float = 1e-3, upper: float = 1e3) -> CriticalRatio:
-    """Least Vp/Ve at which no Ω(v, δ) is empty, by bisection (Ω grows with Vp/Ve)."""
+    """Least Vp/Ve at which no Ω(v, δ) is empty, by bisection (Ω grows with Vp/Ve) to ``resolution``
+    (> 0: a bisection to 0 would never end)."""
+    if not (math.isfinite(resolution) and resolution > 0) or not (math.isfinite(upper) and upper > 0):
+        raise PeJaxError(f"critical_ratio needs a positive resolution and upper bound, got {resolution}, {upper}")
     legs = leg_distances(geom, spacing)
     paths = enumerate_paths(geom, paths_mode) if method == "thesis" else None
     evals = 0

@@ -94,3 +94,12 @@ def test_a_start_without_surveillance_is_refused(tmp_path, capsys):
     assert code == 2 and "does not keep the evader at (-5.5, 6) under strong mutual visibility" in err
     assert "--waypoints is ignored by the random_walk evader" in err
     assert not out.exists()
+
+
+def test_critical_ratio_refuses_a_resolution_that_never_ends(geometry):
+    """Bug 2: a bisection to resolution 0 never returned; the API refuses it as the CLI does."""
+    from precompute.errors import PeJaxError
+    from precompute.omega import critical_ratio
+
+    with pytest.raises(PeJaxError, match="positive resolution"):
+        critical_ratio(geometry("l_shape"), resolution=0.0)
