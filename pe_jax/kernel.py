@@ -684,12 +684,14 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
     # min slack of the point it moved to)
     ctx = reply_context(cfg, prm, t, s.P)
     E_new, heading, goal = EVADER_POLICIES[cfg.evader](cfg, prm, t, s, z, w, ctx)
+    E_new = stay_in_w(t, s.E, E_new, prm.tol)
     region_ok, score, slack51 = (x[0] for x in judge_parts(cfg, prm, t, ctx, E_new[None]))
     judged = (region_ok, score)
     P_new, slack = PURSUER_POLICIES[cfg.pursuer](cfg, prm, t, s, E_new, ctx, judged)
     s_empty = ~(region_ok & (score >= -prm.tol)).any()
     if slack is None:
         slack = judge(cfg, prm, t, context_for(cfg, prm, t, s.P, P_new[None]), E_new)[1][0]
+    P_new = stay_in_w(t, s.P, P_new, prm.tol)
     ids_E, ok_E = G.regions_of(E_new, t, prm.tol)
     ids_P, ok_P = G.regions_of(P_new, t, prm.tol)
     seen = G.regions_seen(ids_P, ok_P, ids_E, t)  # (CrE,): the regions of E_{t+1} that P_{t+1} sees
@@ -724,6 +726,16 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
         in_s_before_escape=jnp.where(escaped_now, jnp.where(n == 1, start_member, ~s.s_empty), s.in_s_before_escape),
         slack_before_escape=jnp.where(escaped_now, s.slack, s.slack_before_escape),
     )
+
+
+def stay_in_w(t: MapTensors, X, X_new, tol):
+    """X_new, or X where X_new lies in no region (is outside W). A leg that grazes a wall within tol
+    counts as clear (closed W), and in float32 tol is 2·10⁻⁵·scale: a planning evader's straight leg
+    along a wall could end that far inside an obstacle, and the next move, starting inside, would
+    meet no edge to stop it (measured on spike, `pe-jax verify`). In float64 no move leaves W, so
+    this never changes a step of docs/step.md (the agreement tests run float64)."""
+    _, ok = G.regions_of(X_new, t, tol)
+    return jnp.where(ok.any(), X_new, X)
 
 
 def escape_kind(prm: SimParams, t: MapTensors, E_prev, E_new, ids, escape_ok):
