@@ -12,7 +12,7 @@ import argparse
 import sys
 
 import pe_jax
-from pe_jax_cli import geometry_commands, run_commands, sweep
+from pe_jax_cli import geometry_commands, run_commands, sweep, verify
 from precompute.errors import PeJaxError
 
 EXIT_USER_ERROR = 2
@@ -28,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     geometry_commands.add_parsers(sub)
     run_commands.add_parsers(sub)
     sweep.add_parser(sub)
+    verify.add_parser(sub)
     return ap
 
 

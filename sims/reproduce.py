@@ -402,3 +402,51 @@ def fig_6_1(out: Path, quick: bool) -> dict:
     return {"escaped": escaped, "escape_step": int(results["escape_step"][0]),
             "s_empty_steps": int(results["s_empty_steps"][0]), "min_slack": float(results["min_slack"][0]),
             "snapshot_steps": shots, "map_sha256": geom.spec.sha256, "tensors": meta}
+
+
+# ----------------------------------------------------------------------------------------------
+# verify: the guarantee checked on every bundled map (issue 12, point 4)
+
+#: The maps the verify target covers (None: every bundled map, sims/maps/*.geojson).
+VERIFY_MAPS: tuple[str, ...] | None = None
+#: The quick (smoke-test) plan: few short trajectories, one refinement step and heading count.
+VERIFY_QUICK = {"n": 64, "steps": 40, "refine_n": 32, "sample": 4, "factors": (2,), "headings": (16,),
+                "exact": False, "draw": 1}
+#: The full plan: pe-jax verify's defaults.
+VERIFY_FULL: dict = {}
+
+
+@register("verify", "The guarantee at scale: guarded S-set pursuer, counterexamples and refinement on every bundled map")
+def verify_all(out: Path, quick: bool) -> dict:
+    from sims import verify as V
+    from sims.maps import bundled_maps
+
+    plan = V.VerifyPlan(**(VERIFY_QUICK if quick else VERIFY_FULL))
+    maps = list(VERIFY_MAPS or bundled_maps())
+    rows = []
+    for name in maps:
+        data = V.verify_map(name, out / name, plan, force=True)
+        esc = sum(p["tally"]["escaped"]["count"] for p in data["points"])
+        n = sum(p["tally"]["n"] for p in data["points"])
+        rows.append({"map": name, "map_sha256": data["map_sha256"], "critical_ratio": data["critical_ratio"],
+                     "ratios": data["ratios"], "n": n, "escaped": esc,
+                     "type1": sum(p["tally"]["by_kind"]["type1"]["count"] for p in data["points"]),
+                     "type2": sum(p["tally"]["by_kind"]["type2"]["count"] for p in data["points"]),
+                     "counterexamples": data["verdict"]["counterexamples"],
+                     "counterexamples_real": data["verdict"]["counterexamples_real"],
+                     "verdict": data["verdict"]["kind"], "verdict_text": data["verdict"]["text"],
+                     "wall_s": data["wall_s"]})
+    lines = [f"`pe-jax verify` on {len(maps)} maps ({'quick: ' if quick else ''}{plan.n} trajectories per ratio and "
+             f"evader, {plan.steps} steps of Δt = {plan.dt:g}; evaders {', '.join(plan.evaders)}); each map's "
+             "report is in its folder.", "",
+             *_markdown_table(["map", "critical ratio", "ratios", "trajectories", "escaped", "type 1", "type 2",
+                               "counterexamples (not artefacts)", "verdict", "s"],
+                              [[f"[{r['map']}]({r['map']}/report.md)", r["critical_ratio"],
+                                ", ".join(f"{x:g}" for x in r["ratios"]), r["n"], r["escaped"], r["type1"], r["type2"],
+                                f"{r['counterexamples']} ({r['counterexamples_real']})", r["verdict"],
+                                f"{r['wall_s']:.0f}"] for r in rows]),
+             "", "Verdicts: none (no counterexample), artefact (every counterexample is the kernel letting the "
+             "evader through a wall or an escape exact geometry does not confirm), discretisation (they vanish at "
+             "the finest Δt), gap (they persist)."]
+    _write_report(out, TITLES["verify"], lines)
+    return {"maps": rows, "plan": dict(VERIFY_QUICK if quick else VERIFY_FULL)}
