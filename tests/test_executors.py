@@ -186,6 +186,7 @@ def test_dask_table_identical_to_local(local, cluster, tmp_path):
     assert last["computed"] == 1 and last["skipped"] == 2 and [rows[0], rows[2]] == local[1]
 
 
+@pytest.mark.slow  # 28 s; test_dask_table_identical_to_local covers the executor in CI
 def test_dask_table_identical_to_local_s_set_field_adversary(local_hard, cluster, tmp_path):
     out = tmp_path / "dask-hard"
     rows = _hard_sweep(out, executor=X.DaskExecutor(client=cluster), chunk=16)  # 2 chunk tasks, batches of 16

@@ -160,7 +160,7 @@ def _guard_field_and_exact(xs, t, tol):
     return jax.vmap(one)(xs)
 
 
-@pytest.mark.parametrize("name", FAST)
+@pytest.mark.parametrize("name", ["l_shape", "spike"] + [pytest.param(n, marks=pytest.mark.slow) for n in ("zigzag4", "pillar5")])
 def test_guard_field_within_the_error_bound(name):
     """d(·, R) and d(·, Prev(R)) from the guard's field columns are within √2·h of the exact kernel
     values, and those agree with precompute's independent NumPy distances (precompute.starts)."""

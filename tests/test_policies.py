@@ -71,6 +71,7 @@ PLANNERS = [  # (map, pursuer, evader, trajectories, steps, trace stride)
 ]
 
 
+@pytest.mark.slow  # 18 s; tests/test_agreement.py compares stride-1 traces step by step in CI
 def test_traces():
     name, pursuer, evader, n, steps, stride = PLANNERS[0]
     final, trace = _kernel(name, pursuer, evader, steps, stride)
@@ -167,6 +168,7 @@ def test_prop_4_2_adversary_against_the_s_set_pursuer(steps):
     assert float(final.min_slack[0]) == pytest.approx(ref["min_slack"], abs=1e-9)
 
 
+@pytest.mark.slow  # 15 s
 def test_l_shape_static_pursuer_at_the_reflex_vertex_never_loses_the_adversary():
     g, _, _ = setup("l_shape")
     E0, _ = surveilled_starts(g, 32, seed=9)

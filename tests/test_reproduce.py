@@ -66,6 +66,7 @@ def test_unknown_reproduction_is_a_clear_error(capsys):
 PROP_4_2_DT, PROP_4_2_STEPS = 0.05, 400
 
 
+@pytest.mark.slow  # 25 s; `pe-jax reproduce prop-4.2` runs the same
 def test_prop_4_2_escape_and_holding_bracket():
     g = R._geom("spike")
     sc = g.spec.scenario("slower_evader")
