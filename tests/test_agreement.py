@@ -16,7 +16,7 @@ Per trajectory the escape accounting agrees too: the escape kind, the region esc
 the first S-empty step, whether P_0 ∈ S(E_0, P_0) and whether the step before the escape was S-empty.
 
 The CI run compares 9 pairs (:data:`CI_PAIRS`: every evader and every pursuer) on 8 trajectories × 80
-steps; ``-m slow`` adds the other 13 pairs and runs all 24 on 32 × 200. With the eq. 3.1 guard
+steps; ``-m slow`` adds the other 15 pairs and runs all 24 on 32 × 200. With the eq. 3.1 guard
 (docs/step.md "The eq. 3.1 guard") the same comparison runs for :data:`GUARD_CI_PAIRS` in CI and for
 every pair with ``-m slow``; there the start's guard (``start_guarded``) and the slack before the
 escape are compared too, and the guarded cases need not escape (the guard is meant to prevent it).
