@@ -51,6 +51,7 @@ class SimConfig:
     evader_headings: int  # H headings of the adversary
     geodesic: str  # "exact" or "field"
     guard: str  # "none" or "eq31": the S set judged by (pe_jax.spec.GUARDS)
+    start_guard: bool  # evaluate the exact guard at t = 0 (start_guarded): with the guard or guarded starts
     local_moves: bool = False  # moves test only the field cell's edges (needs every move ≤ the margin)
 
     def __post_init__(self):
@@ -445,6 +446,8 @@ def start_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
     plain = dataclasses.replace(cfg, guard="none")
     region_ok, slack = s_set_evaluation(plain, prm, t, E, P, P[None])
     in_s = region_ok[0] & (slack[0] >= -prm.tol)
+    if not cfg.start_guard:  # the exact guard costs N·E segment tests: more than 50 steps on office58
+        return in_s, jnp.zeros((), bool), slack[0]
     guard = exact_guard_slack(prm, t, E, P)
     score = jnp.minimum(slack[0], guard) if cfg.guard == "eq31" else slack[0]
     return in_s, in_s & (guard >= -prm.tol), score
@@ -837,4 +840,4 @@ def config_for(t: MapTensors, spec: RunSpec, prm: SimParams | None = None) -> Si
     return SimConfig(steps=spec.steps, n_headings=spec.n_headings, evader=spec.evader, pursuer=spec.pursuer,
                      max_threats=int(np.asarray(t.max_threats)), trace_stride=spec.trace_stride,
                      evader_headings=spec.evader_headings, geodesic=spec.geodesic, guard=spec.guard,
-                     local_moves=local)
+                     start_guard=spec.guard == "eq31" or spec.starts == "guarded", local_moves=local)

@@ -100,7 +100,7 @@ def run_both(evader: str, pursuer: str, n: int, steps: int, guard: str = "none")
     return g, final, trace, refs, ref
 
 
-def step_disagreements(final, trace, refs, atol: float) -> list[tuple[int, str]]:
+def step_disagreements(final, trace, refs, atol: float, guarded: bool = False) -> list[tuple[int, str]]:
     """(trajectory, what) for every trajectory whose steps differ anywhere up to its escape."""
     out = []
     E, P = np.asarray(trace.E), np.asarray(trace.P)
@@ -111,7 +111,9 @@ def step_disagreements(final, trace, refs, atol: float) -> list[tuple[int, str]]
             continue
         accounting = {  # docs/step.md "Escape accounting"
             "escape_kind": ("",) + ESCAPE_KINDS, "first_s_empty_cause": ("",) + S_EMPTY_CAUSES,
-            "escape_region": None, "start_in_s": None, "start_guarded": None, "in_s_before_escape": None}
+            "escape_region": None, "start_in_s": None, "in_s_before_escape": None}
+        if guarded:  # the kernel evaluates the start's exact guard only with the guard (or guarded starts)
+            accounting["start_guarded"] = None
         for f, names in accounting.items():
             k = np.asarray(getattr(final, f))[i]
             k = names[int(k)] if names else k.item()
@@ -144,7 +146,7 @@ def step_disagreements(final, trace, refs, atol: float) -> list[tuple[int, str]]
 def _check(evader: str, pursuer: str, n: int, steps: int, guard: str = "none"):
     g, final, trace, refs, ref = run_both(evader, pursuer, n, steps, guard)
     atol = ATOL_REL * g.spec.tol.scale
-    bad = step_disagreements(final, trace, refs, atol)
+    bad = step_disagreements(final, trace, refs, atol, guarded=guard != "none")
     if bad:
         E0, P0 = _inputs(CASES[evader][0], n, steps)[:2]
         for line in describe_disagreements(f"{evader}/{pursuer}", [i for i, _ in bad], np.asarray(final.escape_step),
