@@ -436,7 +436,7 @@ def verify_all(out: Path, quick: bool) -> dict:
                      "counterexamples_real": data["verdict"]["counterexamples_real"],
                      "verdict": data["verdict"]["kind"], "verdict_text": data["verdict"]["text"],
                      "wall_s": data["wall_s"]})
-    lines = [f"`pe-jax verify` on {len(maps)} maps ({'quick: ' if quick else ''}{plan.n} trajectories per ratio and "
+    lines = [f"`pe-jax verify` on {len(maps)} map{'s' if len(maps) != 1 else ''} ({'quick: ' if quick else ''}{plan.n} trajectories per ratio and "
              f"evader, {plan.steps} steps of Δt = {plan.dt:g}; evaders {', '.join(plan.evaders)}); each map's "
              "report is in its folder.", "",
              *_markdown_table(["map", "critical ratio", "ratios", "trajectories", "escaped", "type 1", "type 2",
