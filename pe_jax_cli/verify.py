@@ -69,6 +69,8 @@ def add_parser(sub):
     p.add_argument("--draw", type=int, default=12, metavar="D", help="draw at most D counterexamples (default 12)")
     p.add_argument("-o", "--output", default=None, metavar="DIR", help=f"output directory (default {DEFAULT_DIR}/MAP)")
     p.add_argument("--force", action="store_true", help="overwrite verify's outputs in DIR")
+    p.add_argument("--resume", action="store_true",
+                   help="go on with an interrupted run in DIR (same parameters): its finished points are reused")
     p.set_defaults(func=cmd_verify)
     return p
 
@@ -115,14 +117,15 @@ def cmd_verify(args) -> int:
     plan.validate()
     out = Path(args.output) if args.output else Path(DEFAULT_DIR) / spec.name
     present = V.existing_outputs(out)
-    if present and not args.force:  # before anything slow
-        raise PeJaxError(f"{present[0]} exists; pass --force to overwrite it")
+    if present and not (args.force or args.resume):  # before anything slow
+        raise PeJaxError(f"{present[0]} exists; pass --force to overwrite it (or --resume to go on)")
     err = console()
     t0 = time.perf_counter()
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=err, transient=True, disable=not err.is_terminal) as progress:
         log = None if err.is_terminal else Console(stderr=True, highlight=False, width=200)  # a log: lines
-        data = V.verify_map(args.map, out, plan, force=args.force, reporter=RichReporter(progress, log))
+        data = V.verify_map(args.map, out, plan, force=args.force, resume=args.resume,
+                            reporter=RichReporter(progress, log))
     tab = Table("Vp/Ve", "evader", "n", "escaped", "type 1", "type 2", "region", "threat", "guard", "CE",
                 "CE outside W", "CE real", box=None, title=f"{data['map']}: escapes by kind and first S-empty cause")
     for p in data["points"]:

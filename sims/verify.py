@@ -560,27 +560,76 @@ class PointResult:
     whole: dict = field(default_factory=dict)
     sampled: list[int] = field(default_factory=list)
     seconds: float = 0.0
+    resumed: bool = False  # read back from a checkpoint of an interrupted run
 
 
 def existing_outputs(out_dir: str | Path) -> list[Path]:
-    """verify's files already in ``out_dir``."""
+    """verify's files already in ``out_dir`` (the outputs, the pictures, the checkpoint folder)."""
     out = Path(out_dir)
-    return [out / f for f in OUTPUTS if (out / f).exists()] + sorted(out.glob(PICTURE_GLOB))
+    return ([out / f for f in OUTPUTS if (out / f).exists()] + sorted(out.glob(PICTURE_GLOB))
+            + ([out / CHECKPOINTS] if (out / CHECKPOINTS).exists() else []))
+
+
+#: Finished points are kept here (one JSON each) until the outputs are written, so an interrupted
+#: run resumes (``resume=True``) where it stopped.
+CHECKPOINTS = ".checkpoints"
+
+
+def _checkpoint_key(geom: MapGeometry, plan: VerifyPlan) -> str:
+    import hashlib
+
+    import jax
+
+    what = {"map_sha256": geom.spec.sha256, "plan": dataclasses.asdict(plan), "version": pe_jax.__version__,
+            "x64": bool(jax.config.jax_enable_x64)}
+    return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _save_point(folder: Path, key: str, pt: PointResult) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    data = {"key": key, "ratio": pt.ratio, "evader": pt.evader, "spec": pt.spec.as_dict(), "tally": pt.tally,
+            "rows": pt.rows, "refinement": {str(i): v for i, v in pt.refinement.items()}, "whole": pt.whole,
+            "sampled": pt.sampled, "seconds": pt.seconds}
+    path = folder / f"point-{pt.ratio:g}-{pt.evader}.json"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, default=_json_default))
+    tmp.replace(path)
+
+
+def _load_point(folder: Path, key: str, ratio: float, evader: str):
+    path = folder / f"point-{ratio:g}-{evader}.json"
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if d.get("key") != key:
+        return None
+    spec = d["spec"]
+    spec["waypoints"] = tuple(tuple(w) for w in spec.get("waypoints") or ())
+    pt = PointResult(d["ratio"], d["evader"], RunSpec(**spec), d["tally"], d["rows"],
+                     {int(i): v for i, v in d["refinement"].items()}, d["whole"], d["sampled"], d["seconds"], True)
+    return pt
 
 
 def verify_map(map_ref: str, out_dir: str | Path, plan: VerifyPlan | None = None, *, force: bool = False,
-               reporter: Reporter | None = None) -> dict:
+               resume: bool = False, reporter: Reporter | None = None) -> dict:
     """Verify the guarantee on one map (module docstring) and write the outputs into ``out_dir``;
     returns what verify.json holds. Refuses (PeJaxError) when ``out_dir`` holds verify's outputs
-    unless ``force`` (which deletes the old pictures first)."""
+    unless ``force`` (which deletes the old pictures and checkpoints first) or ``resume`` (an
+    interrupted run's finished points, kept in ``out_dir/.checkpoints``, are reused when the map, the
+    plan and the version are the same; other points are computed)."""
+    import shutil
+
     from pe_jax.simulate import cached_tensors
 
     plan = plan or VerifyPlan()
     plan.validate()
     out = Path(out_dir)
     present = existing_outputs(out)
-    if present and not force:
-        raise PeJaxError(f"{present[0]} exists; pass --force to overwrite it")
+    if present and not (force or resume):
+        raise PeJaxError(f"{present[0]} exists; pass --force to overwrite it (or --resume to go on)")
+    if force and not resume and (out / CHECKPOINTS).exists():
+        shutil.rmtree(out / CHECKPOINTS)
     rep = reporter or Reporter()
     t0 = time.perf_counter()
     spec_map = resolve_map(map_ref)
@@ -590,6 +639,8 @@ def verify_map(map_ref: str, out_dir: str | Path, plan: VerifyPlan | None = None
     ratios_default, cr = default_ratios(geom)
     ratios = tuple(dict.fromkeys(float(r) for r in plan.ratios)) if plan.ratios else ratios_default
     plan = dataclasses.replace(plan, ratios=ratios)
+    key = _checkpoint_key(geom, plan)
+    folder = out / CHECKPOINTS
     points: list[PointResult] = []
     tensors_meta = {}
     bounds = {}
@@ -602,6 +653,11 @@ def verify_map(map_ref: str, out_dir: str | Path, plan: VerifyPlan | None = None
         for evader in plan.evaders:
             tp = time.perf_counter()
             rep.point(f"Vp/Ve = {ratio:g}, {evader}", len(points), total)
+            done = _load_point(folder, key, ratio, evader) if resume else None
+            if done is not None:
+                rep.note(f"Vp/Ve = {ratio:g}, {evader}: finished in an earlier run (checkpoint)")
+                points.append(done)
+                continue
             spec = plan.spec(ratio, evader)
             res = run_point(geom, tensors, spec, plan.batch, rep)
             truth = _ground_truth(geom, res)
@@ -618,6 +674,7 @@ def verify_map(map_ref: str, out_dir: str | Path, plan: VerifyPlan | None = None
             whole = whole_run_refinement(geom, tensors, spec, plan, res, rep)
             points.append(PointResult(ratio, evader, spec, tally(res, checks), rows, refinement, whole, sampled,
                                       time.perf_counter() - tp))
+            _save_point(folder, key, points[-1])
     # pictures: the first `draw` counterexamples, those that are no kernel artefact first (then by
     # ratio, evader, index)
     out.mkdir(parents=True, exist_ok=True)
@@ -633,7 +690,9 @@ def verify_map(map_ref: str, out_dir: str | Path, plan: VerifyPlan | None = None
         draw_counterexample(geom, tensors, pt.spec, r["index"], out / name, note=r["diagnosis"])
         r["picture"] = name
     data = summary(geom, plan, points, cr, tensors_meta, bounds, time.perf_counter() - t0)
+    data["resumed_points"] = sum(1 for p in points if p.resumed)
     write_outputs(out, data, points)
+    shutil.rmtree(folder, ignore_errors=True)  # the outputs hold everything now
     return data
 
 

@@ -180,6 +180,39 @@ def test_verify_refuses_without_force(verified, capsys):
     assert not stale.exists()  # --force leaves no picture of an earlier run beside the new report
 
 
+def test_resume_reuses_finished_points(tmp_path, monkeypatch, verified):
+    """A run interrupted after its points were computed goes on from its checkpoints: nothing reruns."""
+    plan = V.VerifyPlan(ratios=(1.5,), evaders=("random_walk",), n=24, steps=30, refine_n=0, headings=(32,),
+                        exact=False)
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(V, "write_outputs", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        V.verify_map("l_shape", tmp_path, plan)
+    assert list((tmp_path / V.CHECKPOINTS).glob("point-*.json"))
+    monkeypatch.undo()
+    with pytest.raises(Exception, match="--resume"):
+        V.verify_map("l_shape", tmp_path, plan)  # the checkpoints count as outputs
+
+    class Seen(V.Reporter):
+        runs: list = []
+        notes: list = []
+
+        def run(self, text, total):
+            self.runs.append(text)
+
+        def note(self, text):
+            self.notes.append(text)
+
+    seen = Seen()
+    data = V.verify_map("l_shape", tmp_path, plan, resume=True, reporter=seen)
+    assert seen.runs == [] and any("checkpoint" in n for n in seen.notes)
+    assert data["resumed_points"] == 1 and data["points"][0]["tally"]["n"] == 24
+    assert not (tmp_path / V.CHECKPOINTS).exists() and (tmp_path / "report.md").exists()
+
+
 def test_rerun_equals_the_runs_rows(verified, geometry):
     """rerun (the refinement's batched reruns) gives the run's own rows for the same spec and starts."""
     from pe_jax.simulate import cached_tensors, run
