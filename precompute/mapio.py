@@ -94,8 +94,17 @@ class MapSpec:
         return self.polygon.distance(Point(x, y)) <= self.tol.inside_growth
 
     def require_inside(self, xy, what: str) -> None:
-        if not self.contains(xy):
-            raise MapError(f"{what} ({_fmt(xy)}) lies outside the map '{self.name}'")
+        """Raise MapError naming the problem (outside the exterior ring, or inside which hole) unless
+        the point lies in W."""
+        if self.contains(xy):
+            return
+        x, y = float(xy[0]), float(xy[1])
+        if math.isfinite(x) and math.isfinite(y):
+            for k, hole in enumerate(self.holes, start=1):
+                if Polygon(hole).contains(Point(x, y)):
+                    raise MapError(f"{what} ({_fmt(xy)}) lies inside hole {k} of the map '{self.name}' "
+                                   "(an obstacle), not in free space")
+        raise MapError(f"{what} ({_fmt(xy)}) lies outside the map '{self.name}'")
 
 
 def load_map(path: str | Path) -> MapSpec:
@@ -105,6 +114,8 @@ def load_map(path: str | Path) -> MapSpec:
         data = p.read_bytes()
     except FileNotFoundError:
         raise MapError(f"map file not found: {p}") from None
+    except IsADirectoryError:
+        raise MapError(f"{p} is a directory, not a map file (give a .geojson or .wkt file)") from None
     except OSError as e:
         raise MapError(f"cannot read map file {p}: {e.strerror}") from None
     try:
@@ -137,7 +148,11 @@ def parse_map(text: str, fmt: str | None = None, name: str = "map", source: str 
     cleaned = []
     for k, ring in enumerate(rings):
         label = "exterior ring" if k == 0 else f"hole {k}"
-        cleaned.append(_clean_ring(_as_ring_array(ring, label), label, tol, warnings))
+        arr = _as_ring_array(ring, label)
+        if fmt == "geojson" and len(arr) > 1 and np.linalg.norm(arr[0] - arr[-1]) > tol.length:
+            # RFC 7946 rings repeat their first vertex at the end; a ring that does not is repaired
+            warnings.append(f"{label}: not closed (a GeoJSON ring ends with its first vertex); closed it")
+        cleaned.append(_clean_ring(arr, label, tol, warnings))
     exterior, holes = _validate_topology(cleaned, tol)
     spec = MapSpec(
         name=name,

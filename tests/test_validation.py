@@ -395,10 +395,29 @@ def test_counter_clockwise_hole_normalised(tmp_path, capsys):
     )
 
 
-def test_unclosed_ring_accepted(tmp_path, capsys):
+def test_unclosed_ring_repaired_with_warning(tmp_path, capsys):
+    """Issue 13 bug 9: an unclosed GeoJSON ring is closed, with a warning naming the ring."""
+    code, out, err = run_info(tmp_path, capsys, feature([SQUARE, HOLE_A[:-1]]), "open.geojson")
+    assert code == 0, err
+    assert_names(err, "pe-jax: warning: hole 1", "not closed")
     assert summary_of(tmp_path, capsys, feature([L_RING[:-1]]), "open.geojson") == summary_of(
         tmp_path, capsys, feature([L_RING]), "closed.geojson"
     )
+
+
+def test_point_in_a_hole_names_the_hole(tmp_path, capsys):
+    """Issue 13 bug 9: a start inside an obstacle says which hole, not "outside the map"."""
+    path = tmp_path / "holed.geojson"
+    path.write_text(feature([SQUARE, HOLE_A]))
+    inside_hole = (1.5, 1.5)  # the centre of HOLE_A
+    line = error_line(*run_cli(["geodesic", str(path), *map(str, inside_hole), "0.1", "0.1"], capsys))
+    assert_names(line, "the first point", "inside hole 1", "obstacle")
+
+
+def test_directory_as_map(tmp_path, capsys):
+    """Issue 13 bug 9: a directory given as the map says so (not "map file not found")."""
+    line = error_line(*run_cli(["info", str(tmp_path)], capsys))
+    assert_names(line, str(tmp_path), "is a directory")
 
 
 # ----------------------------------------------------------------------------------------------

@@ -25,6 +25,8 @@ def resolve_map(map_arg: str) -> MapSpec:
     p = Path(map_arg)
     if p.is_file():
         return load_map(p)
+    if p.is_dir():
+        raise MapError(f"{map_arg} is a directory, not a map file (give a .geojson or .wkt file)")
     if map_arg in bundled_maps():
         return load_map(bundled_map_path(map_arg))
     if p.suffix or "/" in map_arg:
