@@ -12,7 +12,7 @@ import argparse
 import sys
 
 import pe_jax
-from pe_jax_cli import geometry_commands, run_commands, sweep, verify
+from pe_jax_cli import cache_commands, geometry_commands, run_commands, sweep, verify
 from precompute.errors import PeJaxError
 
 EXIT_USER_ERROR = 2
@@ -29,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     run_commands.add_parsers(sub)
     sweep.add_parser(sub)
     verify.add_parser(sub)
+    cache_commands.add_parser(sub)
     return ap
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
-from precompute.build import STAGES, build_geometry
+from precompute.build import STAGES, cached_geometry
 from precompute.errors import PeJaxError
 from sims.maps import resolve_map
 
@@ -40,7 +40,7 @@ def build(spec, quiet: bool = False):
     """build_geometry with a per-stage progress display on stderr."""
     out = console()
     if quiet or not out.is_terminal:  # no progress noise in pipes, logs and CI
-        return build_geometry(spec)
+        return cached_geometry(spec)
     with Progress(
         SpinnerColumn(),
         TextColumn("[bold]{task.description}"),
@@ -58,7 +58,7 @@ def build(spec, quiet: bool = False):
             seen.append(name)
             progress.update(task, description=f"{spec.name}: {name}")
 
-        geom = build_geometry(spec, on_stage=on_stage)
+        geom = cached_geometry(spec, on_stage=on_stage)
         progress.update(task, completed=len(STAGES))
     return geom
 

@@ -45,6 +45,9 @@ def cmd_info(args) -> int:
     for k, v in geom.timings.items():
         tt.add_row(k, f"{v:.3f}")
     out.print(tt)
+    if geom.cached_from:
+        out.print(f"(geometry read from the cache, {geom.cached_from}: the times are those of its build; "
+                  "`pe-jax cache clear` empties the cache)")
     return 0
 
 

@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
+import os
+import pickle
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cache, cached_property
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 
 import networkx as nx
 import numpy as np
@@ -51,6 +58,8 @@ class MapGeometry:
     incidence: list[list[tuple[int, int]]]  # per reflex vertex: (region, sector) touching it
     threats: np.ndarray  # (num_regions, num_reflex, 2) bool, [..., 0] ccw, [..., 1] cw
     timings: dict[str, float] = field(default_factory=dict)
+    #: the geometry cache file this geometry was read from (None: built in this process)
+    cached_from: str | None = None
 
     @property
     def num_regions(self) -> int:
@@ -198,3 +207,71 @@ def build_geometry(spec: MapSpec, on_stage: Callable[[str], None] | None = None)
         threats=table,
         timings=timings,
     )
+
+
+# ----------------------------------------------------------------------------------------------
+# the geometry cache: every command needs the geometry, and building it takes seconds on a big map
+# (3 s on 437 regions) while reading it back takes a tenth of a second
+
+
+def cache_dir() -> Path:
+    """Where built geometry and map tensors are kept: $PE_JAX_CACHE, else ~/.cache/pe-jax."""
+    return Path(os.environ.get("PE_JAX_CACHE") or Path.home() / ".cache" / "pe-jax")
+
+
+#: file names of the geometry cache (``pe-jax cache`` lists and clears them)
+GEOMETRY_CACHE_GLOB = "geometry-*.pkl"
+
+
+@cache
+def _source_digest() -> str:
+    """SHA-256 of precompute's own sources: an edited checkout with the same version string must not
+    read a geometry that older code built."""
+    h = hashlib.sha256()
+    for f in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _package_version() -> str:
+    try:
+        return version("pe-jax")
+    except PackageNotFoundError:
+        return "0.0.0+unknown"
+
+
+def geometry_cache_path(spec: MapSpec, directory: str | Path | None = None) -> Path:
+    """The file :func:`cached_geometry` keeps ``spec``'s geometry in: the map's name and a hash of its
+    SHA-256, the pe-jax version and precompute's sources."""
+    key = json.dumps([spec.sha256, _package_version(), _source_digest()])
+    digest = hashlib.sha256(key.encode()).hexdigest()[:20]
+    return Path(directory or cache_dir()) / f"geometry-{spec.name}-{digest}.pkl"
+
+
+def cached_geometry(spec: MapSpec, on_stage: Callable[[str], None] | None = None,
+                    directory: str | Path | None = None) -> MapGeometry:
+    """:func:`build_geometry` through an on-disk cache (a pickle per map, keyed by
+    :func:`geometry_cache_path`). A corrupt, unreadable or foreign cache file is rebuilt and
+    overwritten (it is the cache's, not the user's); a cache folder that cannot be written is skipped.
+    The geometry's ``spec`` is always the one given (its source path and warnings); ``timings`` are
+    those of the build that filled the cache, and ``cached_from`` names the file."""
+    path = geometry_cache_path(spec, directory)
+    try:
+        with path.open("rb") as f:
+            geom = pickle.load(f)
+        if isinstance(geom, MapGeometry) and geom.spec.sha256 == spec.sha256:
+            return dataclasses.replace(geom, spec=spec, cached_from=str(path))
+    except FileNotFoundError:
+        pass
+    except Exception:  # noqa: BLE001 - any unreadable cache file (truncated, foreign pickle) is rebuilt
+        pass
+    geom = build_geometry(spec, on_stage=on_stage)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        with tmp.open("wb") as f:
+            pickle.dump(geom, f, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)  # atomic: a concurrent reader never sees half a file
+    except OSError:
+        pass  # a read-only cache only costs the rebuild
+    return geom

@@ -23,7 +23,7 @@ import numpy as np
 import pe_jax
 from pe_jax.spec import RunSpec
 from precompute import omega as O
-from precompute.build import build_geometry
+from precompute.build import cached_geometry
 from precompute.errors import PeJaxError
 from precompute.omega import REACH_TOL
 from precompute.starts import random_starts
@@ -44,7 +44,7 @@ def register(name: str, title: str):
 
 def _geom(name: str):
     if name not in _GEOMS:
-        _GEOMS[name] = build_geometry(resolve_map(name))
+        _GEOMS[name] = cached_geometry(resolve_map(name))
     return _GEOMS[name]
 
 

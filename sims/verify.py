@@ -43,7 +43,7 @@ import shapely
 
 import pe_jax
 from pe_jax.spec import ESCAPE_KINDS, S_EMPTY_CAUSES, RunSpec, default
-from precompute.build import MapGeometry, build_geometry
+from precompute.build import MapGeometry, cached_geometry
 from precompute.errors import PeJaxError
 from precompute.omega import critical_ratio
 from precompute.tolerances import kernel_tolerance
@@ -634,7 +634,7 @@ def verify_map(map_ref: str, out_dir: str | Path, plan: VerifyPlan | None = None
     t0 = time.perf_counter()
     spec_map = resolve_map(map_ref)
     rep.note(f"{spec_map.name}: geometry")
-    geom = build_geometry(spec_map)
+    geom = cached_geometry(spec_map)
     rep.note(f"{spec_map.name}: critical ratio")
     ratios_default, cr = default_ratios(geom)
     ratios = tuple(dict.fromkeys(float(r) for r in plan.ratios)) if plan.ratios else ratios_default

@@ -415,3 +415,67 @@ def test_file_without_the_field_is_rebuilt_when_the_field_is_asked_for(cache, bu
     assert len(builds) == 1 and len(fake_field) == 1
     no_field, _ = load_tensors(S.tensors_cache_path(geom, VP, VE, field=False))
     assert not no_field.has_field  # the field=False entry is left as it was
+
+
+# ----------------------------------------------------------------------------------------------
+# the geometry cache (issue 13: every command rebuilt the geometry)
+
+
+
+def test_geometry_cache_hit_equals_a_fresh_build(cache, monkeypatch):
+    import precompute.build as B
+
+    calls = []
+    real = B.build_geometry
+    monkeypatch.setattr(B, "build_geometry", lambda spec, on_stage=None: calls.append(spec.name) or real(spec))
+    spec = resolve_map("spike")
+    first = B.cached_geometry(spec)
+    assert calls == ["spike"] and first.cached_from is None
+    path = B.geometry_cache_path(spec)
+    assert path.parent == cache and path.exists() and path.name.startswith("geometry-spike-")
+    again = B.cached_geometry(resolve_map(str(bundled_map_path("spike"))))
+    assert calls == ["spike"] and again.cached_from == str(path)  # a hit: no second build
+    fresh = real(spec)
+    assert again.summary() == fresh.summary()
+    assert [r.equals(q) for r, q in zip(again.regions, fresh.regions)] == [True] * fresh.num_regions
+    assert sorted(again.mvg.edges) == sorted(fresh.mvg.edges) and (again.threats == fresh.threats).all()
+    assert again.geodesic.distance((5.5, 3.0), (4.5, -0.5)) == fresh.geodesic.distance((5.5, 3.0), (4.5, -0.5))
+
+
+@pytest.mark.parametrize("bad", [b"", b"not a pickle", b"\x80\x05garbage"], ids=["empty", "text", "truncated"])
+def test_corrupt_geometry_cache_is_rebuilt(bad, cache):
+    import precompute.build as B
+
+    spec = resolve_map("l_shape")
+    path = B.geometry_cache_path(spec)
+    path.parent.mkdir(parents=True)
+    path.write_bytes(bad)
+    geom = B.cached_geometry(spec)
+    assert geom.cached_from is None and geom.num_regions == 3
+    assert B.cached_geometry(spec).cached_from == str(path)  # rewritten, a hit now
+    assert sorted(p.name for p in cache.iterdir()) == [path.name]  # no temporary left
+
+
+def test_geometry_cache_key_follows_the_map_bytes(cache, tmp_path):
+    import precompute.build as B
+
+    src = bundled_map_path("l_shape").read_text()
+    moved = tmp_path / "l_shape.geojson"
+    moved.write_text(src.replace("{", "{ ", 1))  # same polygon, other bytes: another SHA-256
+    assert B.geometry_cache_path(resolve_map(str(moved))) != B.geometry_cache_path(resolve_map("l_shape"))
+
+
+def test_cache_command_lists_and_clears(cache, capsys):
+    from pe_jax_cli import main
+
+    assert main(["info", "l_shape"]) == 0
+    assert main(["info", "l_shape"]) == 0
+    assert "read from the cache" in capsys.readouterr().out
+    assert main(["cache", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["folder"] == str(cache) and data["kinds"]["geometry"]["files"] == 1
+    assert data["kinds"]["geometry"]["bytes"] > 0
+    assert main(["cache", "clear", "--map", "spike"]) == 0  # another map's files only: nothing
+    assert len(list(cache.glob("geometry-*.pkl"))) == 1
+    assert main(["cache", "clear"]) == 0
+    assert "removed 1 file (" in capsys.readouterr().err and not list(cache.iterdir())

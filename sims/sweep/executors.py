@@ -46,7 +46,7 @@ import numpy as np
 import pe_jax
 import precompute
 from pe_jax.spec import RunSpec
-from precompute.build import build_geometry
+from precompute.build import cached_geometry
 from precompute.errors import PeJaxError
 from sims.maps import bundled_map_path, bundled_maps, resolve_map
 from sims.sweep.plan import ratio_key
@@ -445,7 +445,7 @@ def worker_geometry(job: SweepJob):
             raise PeJaxError(f"worker {_where()}: the map {job.map_ref} has SHA-256 {spec.sha256[:16]}…, the "
                              f"sweep's map '{job.map_name}' has {job.map_sha256[:16]}… (every worker needs the "
                              "same map file, docs/cluster.md)")
-        geom = build_geometry(spec)
+        geom = cached_geometry(spec)
         _GEOMS[job.map_sha256] = geom
         while len(_GEOMS) > 2:
             _GEOMS.popitem(last=False)

@@ -15,7 +15,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from precompute.build import MapGeometry, build_geometry
+from precompute.build import MapGeometry, cached_geometry
 from precompute.errors import PeJaxError
 from precompute.mapio import MapSpec
 from sims.maps import resolve_map
@@ -152,4 +152,4 @@ def load_geometry(map_ref, progress_cb=None) -> MapGeometry:
     spec = map_ref if isinstance(map_ref, MapSpec) else resolve_map(str(map_ref))
     for w in spec.warnings:
         print(f"pe-jax: warning: {w}", file=sys.stderr)
-    return build_geometry(spec, on_stage=progress_cb)
+    return cached_geometry(spec, on_stage=progress_cb)
