@@ -18,6 +18,15 @@ from precompute.errors import PeJaxError
 from precompute.omega import DIR_NAMES, compare_borders, compute_omega, critical_ratio, leg_distances
 from precompute.maptensors import save_tensors
 
+
+def coordinates(xy, scale: float) -> str:
+    """(x, y) with as many decimals as resolve 1e-4 of the map's scale, whatever the offset: a map
+    near (1000, -500) stays readable where 4 significant digits would print (1000, -500) for all."""
+    import math
+
+    decimals = max(0, math.ceil(-math.log10(1e-4 * scale))) if scale > 0 else 4
+    return f"({float(xy[0]):.{decimals}f}, {float(xy[1]):.{decimals}f})"
+
 def cmd_info(args) -> int:
     spec = load(args.map, quiet=args.json)
     geom = build(spec, quiet=args.json)
@@ -38,7 +47,7 @@ def cmd_info(args) -> int:
     if spec.scenarios:
         sc = Table("scenario", "evader", "pursuer", "ve", "vp", "Vp/Ve", box=None)
         for c in spec.scenarios:
-            sc.add_row(c.name, f"({c.evader[0]:.4g}, {c.evader[1]:.4g})", f"({c.pursuer[0]:.4g}, {c.pursuer[1]:.4g})",
+            sc.add_row(c.name, coordinates(c.evader, spec.tol.scale), coordinates(c.pursuer, spec.tol.scale),
                        f"{c.ve:.4g}", f"{c.vp:.4g}", f"{c.ratio:.4g}")
         out.print(sc)
     tt = Table("stage", "seconds", box=None)
@@ -147,13 +156,14 @@ def cmd_omega(args) -> int:
     out = Console(highlight=False)
     out.print(f"[bold]{spec.name}[/bold]  Vp/Ve = {ratio:.6g}  method {res.method}  spacing {res.legs.spacing:.4g}")
     t = Table("vertex", "(x, y)", "dir", "prevention ray", "Ω-border", box=None)
+    scale = spec.tol.scale
     for (v, d) in sorted(res.masks):
         ray = geom.prevention_ray(v, d)
         segs = res.segments((v, d))
         border = "[red]empty[/red]" if not segs else "; ".join(
-            f"({a[0]:.4g}, {a[1]:.4g})–({b[0]:.4g}, {b[1]:.4g})" for a, b in segs)
-        t.add_row(str(v), f"({geom.reflex[v].xy[0]:.4g}, {geom.reflex[v].xy[1]:.4g})", DIR_NAMES[d],
-                  f"→ ({ray.end[0]:.4g}, {ray.end[1]:.4g})", border)
+            f"{coordinates(a, scale)}–{coordinates(b, scale)}" for a, b in segs)
+        t.add_row(str(v), coordinates(geom.reflex[v].xy, scale), DIR_NAMES[d], f"→ {coordinates(ray.end, scale)}",
+                  border)
     out.print(t)
     out.print("paths: " + ", ".join(f"{k} {v}" for k, v in res.paths.items()))
     out.print(f"iterations: {res.iterations}" + ("  [red](cap hit)[/red]" if res.cap_hit else ""))
@@ -165,7 +175,7 @@ def cmd_omega(args) -> int:
         differ = [r for r in comparison if r["only_in_outer"] or r["only_in_inner"]]
         out.print(f"fixed point vs thesis ({args.paths}): {len(differ)} of {len(comparison)} borders differ")
         for r in differ:
-            where = " at " + "–".join(f"({x:.4g}, {y:.4g})" for x, y in r["where"]) if r["where"] else ""
+            where = " at " + "–".join(coordinates(w, scale) for w in r["where"]) if r["where"] else ""
             out.print(f"  {r['vertex']}({r['direction']}): thesis keeps {r['only_in_outer']} more samples "
                       f"({r['length_difference']:.4g} map units){where}"
                       + (f", fixed point keeps {r['only_in_inner']} the thesis drops" if r["only_in_inner"] else ""))
@@ -191,7 +201,7 @@ def cmd_critical_ratio(args) -> int:
         print("no Ω-border empties at any Vp/Ve: the environment alone never decides the game")
     else:
         print(f"critical Vp/Ve = {c.ratio:.6g} (±{c.resolution:g}, {c.evaluations} evaluations, method {args.method})")
-        names = ", ".join(f"{x['vertex']}({x['direction']}) at ({x['vertex_xy'][0]:.4g}, {x['vertex_xy'][1]:.4g})"
+        names = ", ".join(f"{x['vertex']}({x['direction']}) at {coordinates(x['vertex_xy'], spec.tol.scale)}"
                           for x in collapsing)
         print(f"below it ({c.below:.6g}) these Ω-borders are empty: {names}")
     return 0

@@ -512,3 +512,12 @@ def test_scenario_point_must_be_numbers(value, tmp_path, capsys):
 def test_scenario_speed_must_be_a_number(tmp_path, capsys):
     line = error_line(*run_info(tmp_path, capsys, feature([L_RING], {"scenarios": [scenario(ve="1")]})))
     assert_names(line, "ve", "number")
+
+
+def test_coordinates_stay_readable_away_from_the_origin():
+    """Issue 13: 4 significant digits printed every point of a map near (1000, -500) as (1000, -500)."""
+    from pe_jax_cli.geometry_commands import coordinates
+
+    assert coordinates((1000.12345, -500.5), 50.0) == "(1000.123, -500.500)"
+    assert coordinates((1000.12345, -500.5), 50.0) != coordinates((1000.1245, -500.5), 50.0)
+    assert coordinates((3.0, 4.5), 14.0) == "(3.000, 4.500)"
