@@ -16,7 +16,7 @@ from rich.table import Table
 
 from pe_jax.spec import default
 from pe_jax_cli.common import console, load
-from pe_jax_cli.options import MAP_HELP, PolicyNames
+from pe_jax_cli.options import MAP_HELP, PolicyNames, count, positive_float, positive_int, seed
 from precompute.errors import PeJaxError
 from sims import verify as V
 from sims.sweep import parse_ratios
@@ -50,23 +50,23 @@ def add_parser(sub):
                    help="Vp/Ve values (default: the map's critical ratio + 0.1, then 1.5, 2, 3)")
     p.add_argument("--evader", action="append", choices=PolicyNames("evader"), default=None, metavar="EVADER",
                    help=f"evader policy, repeatable: %(choices)s (default {', '.join(V.DEFAULT_EVADERS)})")
-    p.add_argument("-n", "--n", dest="n", type=int, default=10000, help="trajectories per ratio and evader (default 10000)")
-    p.add_argument("--steps", type=int, default=default("steps"), help=f"time steps T (default {default('steps')})")
-    p.add_argument("--dt", type=float, default=default("dt"), help=f"time step (default {default('dt')})")
-    p.add_argument("--seed", type=int, default=default("seed"), help=f"seed (default {default('seed')})")
-    p.add_argument("--headings", dest="n_headings", type=int, default=default("n_headings"), metavar="K",
+    p.add_argument("-n", "--n", dest="n", type=positive_int, default=10000, help="trajectories per ratio and evader (default 10000)")
+    p.add_argument("--steps", type=positive_int, default=default("steps"), help=f"time steps T (default {default('steps')})")
+    p.add_argument("--dt", type=positive_float, default=default("dt"), help=f"time step (default {default('dt')})")
+    p.add_argument("--seed", type=seed, default=default("seed"), help=f"seed (default {default('seed')})")
+    p.add_argument("--headings", dest="n_headings", type=positive_int, default=default("n_headings"), metavar="K",
                    help=f"pursuer candidate headings K (default {default('n_headings')})")
     g = p.add_argument_group("refinement")
-    g.add_argument("--refine-n", type=int, default=1000, metavar="N",
+    g.add_argument("--refine-n", type=count, default=1000, metavar="N",
                    help="trajectories per point rerun as a whole at Δt/2 and Δt/4 (default 1000; 0: none)")
-    g.add_argument("--refine-sample", type=int, default=50, metavar="M",
+    g.add_argument("--refine-sample", type=count, default=50, metavar="M",
                    help="besides the counterexamples, up to M other escapes per point rerun alone (default 50)")
     g.add_argument("--refine-factors", default=",".join(map(str, V.REFINE_FACTORS)), metavar="F1,F2",
                    help="Δt divided by these, steps multiplied (default 2,4)")
     g.add_argument("--refine-headings", default=",".join(map(str, V.REFINE_HEADINGS)), metavar="K1,K2,...",
                    help="pursuer heading counts of the single-trajectory reruns (default 16,32,64)")
     g.add_argument("--no-exact", action="store_true", help="do not rerun the counterexamples with exact geodesics")
-    p.add_argument("--draw", type=int, default=12, metavar="D", help="draw at most D counterexamples (default 12)")
+    p.add_argument("--draw", type=count, default=12, metavar="D", help="draw at most D counterexamples (default 12)")
     p.add_argument("-o", "--output", default=None, metavar="DIR", help=f"output directory (default {DEFAULT_DIR}/MAP)")
     p.add_argument("--force", action="store_true", help="overwrite verify's outputs in DIR")
     p.add_argument("--resume", action="store_true",
