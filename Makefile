@@ -16,7 +16,7 @@ demo: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/python scripts/demo.py --out out/demo
 
 test: $(STAMP)
-	MPLBACKEND=Agg $(BIN)/python -m pytest -q
+	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n auto --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/geometry_stages.py

@@ -3,14 +3,17 @@
 Host-side glue around :mod:`pe_jax.kernel`: it builds or loads MapTensors, draws start states with
 precompute's exact geometry (in blocks of :data:`START_BLOCK`, so a trajectory's start depends on the
 seed and its index only), runs the jitted batch in chunks (so memory stays flat; with several devices
-each batch is sharded over them), and turns the results into NumPy columns and a JSON-ready summary.
+each batch is sharded over them) and, to report progress within a chunk, its time scan in segments
+(the kernel's numbers bit for bit), and turns the results into NumPy columns and a JSON-ready summary.
 Any part [lo, hi) of a run can be simulated alone (:func:`run`): the sweep executors split runs so.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
+import math
 import os
 import socket
 from collections.abc import Callable
@@ -18,6 +21,7 @@ from functools import partial
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -95,7 +99,7 @@ def cached_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixed
         if on_stage:
             on_stage("distance field")
         t = with_field(geom, t)
-    meta = {**meta, **key}
+    meta = {"format_version": FORMAT_VERSION, **meta, **key}  # as a cache hit returns it (load_tensors)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".{socket.gethostname()}.{os.getpid()}.tmp")  # hosts may share the cache
     save_tensors(tmp, t, meta)
@@ -176,6 +180,23 @@ def _span(spec: RunSpec, lo: int, hi: int | None) -> tuple[int, int]:
     return lo, hi
 
 
+def check_fixed_start(geom: MapGeometry, spec: RunSpec) -> tuple[np.ndarray, np.ndarray] | None:
+    """``spec.start`` as float64 (E, P), refused (PeJaxError naming the problem) unless both players
+    are in W and surveillance holds at t = 0: a start without it is no game (it would count as an
+    escape at step 1). None without a fixed start. Cheap: callers check before building tensors."""
+    if spec.start is None:
+        return None
+    E, P = (np.asarray(x, dtype=np.float64) for x in spec.start)
+    geom.spec.require_inside(E, "the evader's start")
+    geom.spec.require_inside(P, "the pursuer's start")
+    if not geom.surveillance_holds(E, P):
+        raise PeJaxError(f"start: the pursuer at ({P[0]:g}, {P[1]:g}) does not keep the evader at ({E[0]:g}, "
+                         f"{E[1]:g}) under strong mutual visibility (no region of P is MVG-adjacent to a region "
+                         "of E): the evader has escaped before the first step; choose a start where "
+                         "surveillance holds")
+    return E, P
+
+
 def run_starts(geom: MapGeometry, spec: RunSpec, lo: int = 0, hi: int | None = None,
                tensors: MapTensors | None = None, *, kernel=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(E, P, heading) at t = 0 of trajectories [lo, hi) of the run, as :func:`run` draws them: the
@@ -192,10 +213,7 @@ def run_starts(geom: MapGeometry, spec: RunSpec, lo: int = 0, hi: int | None = N
         keep = _s_set_filter(kernel or kernel_setup(geom, tensors, spec), guarded=spec.starts == "guarded")
     fixed = None
     if spec.start is not None:
-        E, P = (np.asarray(x, dtype=np.float64) for x in spec.start)
-        geom.spec.require_inside(E, "the evader's start")
-        geom.spec.require_inside(P, "the pursuer's start")
-        fixed = (E, P)
+        fixed = check_fixed_start(geom, spec)
     elif spec.scenario is not None:
         sc = geom.spec.scenario(spec.scenario)
         fixed = (np.asarray(sc.evader, dtype=np.float64), np.asarray(sc.pursuer, dtype=np.float64))
@@ -268,6 +286,136 @@ def kernel_setup(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, on_field
 
 TRACE_COLUMNS = ("E_x", "E_y", "P_x", "P_y", "threat", "t_e", "t_pe", "s_empty", "slack")
 
+#: Trajectories per batch of :func:`run` (its default ``chunk``): memory stays flat however large n is.
+CHUNK = 4096
+#: A run that reports progress within a chunk (:func:`run` with ``on_steps``) cuts each chunk's time
+#: scan into about this many segments.
+SEGMENTS = 16
+
+
+def _started(cfg, prm, t, s: K.TrajState) -> K.TrajState:
+    """One start state with its start accounting, as :func:`pe_jax.kernel.rollout_with_noise` sets it."""
+    in_s, guarded, score = K.start_evaluation(cfg, prm, t, s.E, s.P)
+    return dataclasses.replace(s, start_in_s=in_s, start_guarded=guarded, slack=score)
+
+
+def _record(cfg, prm, t, s: K.TrajState) -> K.Trace:
+    """The trace row of one state, as the kernel's rollout records it after each stride."""
+    return K.Trace(s.E, s.P, *K.most_urgent(cfg, prm, t, s.E, s.P), s.s_empty, s.slack)
+
+
+@partial(jax.jit, static_argnums=0)
+def _start_rows(cfg, prm, t, s0):
+    """The step-0 trace rows of B start states (s0 fields (B, ...)): the kernel's trace begins after
+    the first stride. Not S-empty (no step taken yet); the slack is P_0's start score."""
+    return jax.vmap(lambda s: _record(cfg, prm, t, _started(cfg, prm, t, s)))(s0)
+
+
+@partial(jax.jit, static_argnums=(0, 5))
+def _begin(cfg, prm, t, s0, keys, length: int):
+    """What :func:`pe_jax.kernel.rollout` does before its time scan, for B trajectories: the start
+    accounting, and the per-step normals and uniforms drawn from each key exactly as it draws them
+    (shape (steps,) each: the numbers depend on the horizon), zero-padded to ``length`` steps.
+    → (started state, z (B, length), w (B, length), step-0 trace rows or None)"""
+
+    def one(s, key):
+        kz, kw = jax.random.split(key)
+        z = jax.random.normal(kz, (cfg.steps,), dtype=s.E.dtype)
+        w = jax.random.uniform(kw, (cfg.steps,), dtype=s.E.dtype)
+        s = _started(cfg, prm, t, s)
+        pad = (0, length - cfg.steps)
+        return s, jnp.pad(z, pad), jnp.pad(w, pad), (_record(cfg, prm, t, s) if cfg.trace_stride else None)
+
+    return jax.vmap(one)(s0, keys)
+
+
+@partial(jax.jit, static_argnums=(0, 4))
+def _segment(cfg, prm, t, s, length: int, z, w, first, last):
+    """Steps first+1 … first+length of B trajectories (s fields (B, ...); z, w (B, padded steps) from
+    :func:`_begin`): the kernel's step in the kernel's scan, recording every stride-th state as
+    :func:`pe_jax.kernel.rollout_with_noise` does (``first`` a multiple of the stride). Steps past
+    ``last`` (padding) leave the state as it is. One compilation per configuration and length,
+    whatever ``first`` and ``last``. → (state, Trace (B, length // stride) or None)"""
+    ns = first + 1 + jnp.arange(length, dtype=jnp.int32)
+    ok = ns <= last
+
+    def one(s, z, w):
+        xs = (jax.lax.dynamic_slice_in_dim(z, first, length), jax.lax.dynamic_slice_in_dim(w, first, length), ns, ok)
+
+        def body(s, x):
+            new = K.step(cfg, prm, t, s, *x[:3])
+            return jax.tree_util.tree_map(lambda a, b: jnp.where(x[3], a, b), new, s), None
+
+        def run_(s, xs):
+            return jax.lax.scan(body, s, xs)[0]
+
+        stride = cfg.trace_stride
+        if not stride:
+            return run_(s, xs), None
+        blocks = jax.tree_util.tree_map(lambda x: x.reshape(length // stride, stride), xs)
+
+        def block(s, b):
+            s2 = run_(s, b)
+            return s2, _record(cfg, prm, t, s2)
+
+        return jax.lax.scan(block, s, blocks)
+
+    return jax.vmap(one)(s, z, w)
+
+
+def segment_length(steps: int, unit: int, segments: int) -> int:
+    """Steps per segment when ``steps`` steps are scanned in about ``segments`` segments: a multiple
+    of ``unit`` (the trace stride: segments begin on recorded steps), chosen among those giving
+    between half and twice as many segments to waste the fewest padded steps in the last segment
+    (none when they divide evenly), then the count nearest ``segments``."""
+    unit = max(int(unit), 1)
+    units = -(-int(steps) // unit)
+    target = max(1, min(int(segments), units))
+    best = (math.inf,)
+    for j in range(max(1, units // (2 * target)), min(units, -(-2 * units // target)) + 1):
+        L = j * unit
+        k = -(-steps // L)
+        if target / 2 <= k <= 2 * target:
+            best = min(best, (k * L - steps, abs(k - target), L))
+    return best[-1] if len(best) > 1 else unit * -(-units // target)
+
+
+def _rollout_segments(cfg, prm, t, s0, keys, segments: int, on_segment=None):
+    """:func:`pe_jax.kernel.simulate_batch`'s result with the time scan run in about ``segments``
+    segments (``on_segment(steps done)`` after each, once the device has finished it): the same
+    numbers, bit for bit (tests/test_progress.py), which needs the kernel's structure: with a trace,
+    the steps up to the last recorded one in recorded blocks, the rest (fewer than a stride) in a
+    plain scan of their own (XLA may round the two scans' steps differently).
+    → (final state, Trace (B, steps // stride) or None, step-0 rows or None)"""
+    stride = cfg.trace_stride
+    record = bool(stride) and cfg.steps >= stride
+    blocked = (cfg.steps // stride) * stride if record else cfg.steps
+    length = segment_length(blocked, stride if record else 1, segments)
+    n_seg = -(-blocked // length)
+    s, z, w, row0 = _begin(cfg, prm, t, s0, keys, max(n_seg * length, cfg.steps))
+    plain = cfg if not stride else dataclasses.replace(cfg, trace_stride=0)
+    parts = []
+    for k in range(n_seg):
+        s, tr = _segment(cfg if record else plain, prm, t, s, length, z, w, k * length, blocked)
+        if tr is not None:
+            parts.append(tr)
+        if on_segment is not None:
+            jax.block_until_ready(s)
+            on_segment(min((k + 1) * length, blocked))
+    if blocked < cfg.steps:  # the steps after the last recorded one
+        s, _ = _segment(plain, prm, t, s, cfg.steps - blocked, z, w, blocked, cfg.steps)
+        if on_segment is not None:
+            jax.block_until_ready(s)
+            on_segment(cfg.steps)
+    trace = None
+    if stride:
+        rows = cfg.steps // stride
+        if parts:
+            trace = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=1)[:, :rows], *parts)
+        else:  # the stride exceeds the horizon: no row after the start (as the kernel's trace)
+            trace = jax.tree_util.tree_map(lambda x: jnp.zeros((x.shape[0], 0, *x.shape[1:]), x.dtype), row0)
+    return s, trace, row0
+
 
 def batch_shardings(devices=None):
     """(batch, replicated) NamedShardings over a 1-D mesh ('traj',) of ``devices`` (default
@@ -279,12 +427,15 @@ def batch_shardings(devices=None):
     return NamedSharding(mesh, PartitionSpec("traj")), NamedSharding(mesh, PartitionSpec())
 
 
-def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096,
+def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = CHUNK,
         on_progress: Callable[[int, int], None] | None = None, traces: dict | None = None, *,
-        lo: int = 0, hi: int | None = None, pad_to: int | None = None, devices=None) -> dict[str, np.ndarray]:
+        lo: int = 0, hi: int | None = None, pad_to: int | None = None, devices=None,
+        segments: int | None = None, on_steps: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
     """Simulate trajectories [lo, hi) (default: all ``spec.n``) in batches of ``chunk``; returns the
-    per-trajectory columns of RESULT_COLUMNS (hi − lo rows). With ``spec.trace_stride`` the dict
-    ``traces`` (if given) receives (hi − lo, steps // stride) arrays of TRACE_COLUMNS.
+    per-trajectory columns of RESULT_COLUMNS (hi − lo rows). With ``spec.trace_stride`` = k the dict
+    ``traces`` (if given) receives (hi − lo, 1 + steps // k) arrays of TRACE_COLUMNS and "step":
+    the start state (step 0: not S-empty, the slack P_0's start score) and the state after steps k,
+    2k, … (the kernel's trace).
 
     A trajectory's start (:func:`run_starts`) and key (``fold_in(key(seed), index)``) depend on its
     index alone, so any split of [0, n) into parts gives, concatenated, the rows of the whole run.
@@ -292,11 +443,20 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
     afterwards), so every batch of a split run has one shape and compiles once. With several devices
     (``devices``, default ``jax.devices()``) each batch is sharded over them along the trajectory axis
     (a 1-D mesh; padded to a multiple of the device count); one device or many, the numbers are the same.
-    ``on_progress(done, total)`` counts trajectories of [lo, hi)."""
+    ``on_progress(done, total)`` counts trajectories of [lo, hi), after each chunk.
+
+    ``segments``: run each chunk's time scan in about this many segments (:func:`segment_length`),
+    so that ``on_steps(done, total)`` (trajectory-steps of (hi − lo)·steps) is called within a chunk,
+    after each segment; the numbers are those of the whole scan, bit for bit. Default: one segment
+    (the kernel's :func:`~pe_jax.kernel.simulate_batch`), or :data:`SEGMENTS` with ``on_steps``."""
     spec.validate()
     lo, hi = _span(spec, lo, hi)
     if chunk < 1:
         raise PeJaxError(f"chunk must be at least 1, got {chunk}")
+    if segments is None:
+        segments = SEGMENTS if on_steps is not None else 1
+    if int(segments) != segments or segments < 1:
+        raise PeJaxError(f"segments must be a whole number of at least 1, got {segments}")
     kernel = kernel_setup(geom, tensors, spec)
     t, cfg, prm, dtype = kernel
     E0, P0, heading0 = run_starts(geom, spec, lo, hi, kernel=kernel)
@@ -308,6 +468,7 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
     base = jax.random.key(spec.seed)
     out: dict[str, list] = {c: [] for c in RESULT_COLUMNS}
     tr: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
+    total_steps = (hi - lo) * spec.steps
     for start in range(lo, hi, chunk):
         idx = np.arange(start, min(start + chunk, hi))  # trajectory indices
         m = len(idx)
@@ -318,10 +479,23 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
         s0 = K.initial_state(E0[j].astype(dtype), P0[j].astype(dtype), heading0[j].astype(dtype))
         if shard is not None:
             s0, keys = jax.device_put((s0, keys), shard[0])
-        final, trace = K.simulate_batch(cfg, prm, t, s0, keys)
+        done = (start - lo) * spec.steps
+
+        def segment_done(k, done=done, m=m):
+            if on_steps is not None:
+                on_steps(done + m * k, total_steps)
+
+        if segments == 1:
+            final, trace = K.simulate_batch(cfg, prm, t, s0, keys)
+            row0 = _start_rows(cfg, prm, t, s0) if cfg.trace_stride else None
+            segment_done(spec.steps)
+        else:
+            final, trace, row0 = _rollout_segments(cfg, prm, t, s0, keys, segments, segment_done)
         final = jax.tree_util.tree_map(lambda x: np.asarray(x)[:m], jax.device_get(final))
         if trace is not None:
-            trace = jax.tree_util.tree_map(lambda x: np.asarray(x)[:m], jax.device_get(trace))
+            # the start state first (the kernel's trace begins after the first stride)
+            trace = jax.tree_util.tree_map(lambda r, x: np.concatenate([np.asarray(r)[:m, None], np.asarray(x)[:m]], 1),
+                                           jax.device_get(row0), jax.device_get(trace))
             for c, arr in zip(TRACE_COLUMNS, (trace.E[..., 0], trace.E[..., 1], trace.P[..., 0], trace.P[..., 1],
                                                trace.threat, trace.t_e, trace.t_pe, trace.s_empty, trace.slack)):
                 tr[c].append(arr)
@@ -341,4 +515,6 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = 4096
             on_progress(int(idx[-1]) + 1 - lo, hi - lo)
     if traces is not None and spec.trace_stride:
         traces.update({c: np.concatenate(v) for c, v in tr.items()})
+        rows = traces["E_x"].shape[1]
+        traces["step"] = np.tile(spec.trace_stride * np.arange(rows, dtype=np.int64), (hi - lo, 1))
     return {c: np.concatenate(v) for c, v in out.items()}

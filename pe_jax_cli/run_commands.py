@@ -16,11 +16,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+from rich.progress import (BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn,
+                           TimeRemainingColumn)
 
 import pe_jax
 from pe_jax.spec import RunSpec, default
-from pe_jax_cli.common import build, console, load, refuse_overwrite, status
+from pe_jax_cli.common import StepReport, build, console, load, refuse_overwrite, status
 from pe_jax_cli.options import (add_map_argument, add_run_options, add_start_options, add_tensor_options,
                                 count, positive_float, positive_int, run_spec_from)
 from precompute.errors import PeJaxError
@@ -29,7 +30,7 @@ from precompute.omega import compute_omega
 from precompute.starts import random_starts
 from sims import reproduce as R
 from sims.reference import Reference
-from sims.stats import summarise
+from sims.stats import run_record, summarise, table_metadata
 
 DEFAULT_REPRODUCE_DIR = "out/reproduce"
 #: What `simulate` writes in its directory (one table and traces, as Parquet or CSV, and the summary)
@@ -49,20 +50,6 @@ def _run_spec(args, spec) -> RunSpec:
     return run_spec_from(args, vp, ve)
 
 
-def _check_start(geom, run: RunSpec) -> None:
-    """A fixed start must be a game: both players in W and surveillance holding at t = 0 (an evader
-    the pursuer does not see has escaped before the first step; it would count as an escape at step 1)."""
-    if run.start is None:
-        return
-    (E, P) = (np.asarray(x, dtype=float) for x in run.start)
-    geom.spec.require_inside(E, "the evader's start")
-    geom.spec.require_inside(P, "the pursuer's start")
-    if not geom.surveillance_holds(E, P):
-        raise PeJaxError(f"--start: the pursuer at ({P[0]:g}, {P[1]:g}) does not keep the evader at ({E[0]:g}, "
-                         f"{E[1]:g}) under strong mutual visibility (no region of P is MVG-adjacent to a region of E): "
-                         "the evader has escaped before the first step; choose a start where surveillance holds")
-
-
 def _tensors_for(args, geom, run: RunSpec):
     from pe_jax.simulate import cached_tensors
 
@@ -75,7 +62,9 @@ def _tensors_for(args, geom, run: RunSpec):
 
 
 def cmd_simulate(args) -> int:
-    from pe_jax.simulate import run, with_field
+    import jax
+
+    from pe_jax.simulate import CHUNK, check_fixed_start, run, with_field
 
     spec = load(args.map)
     run_spec = _run_spec(args, spec)
@@ -88,29 +77,33 @@ def cmd_simulate(args) -> int:
     if run_spec.waypoints and run_spec.evader != "waypoints":
         print(f"pe-jax: warning: --waypoints is ignored by the {run_spec.evader} evader (only the waypoints evader "
               "follows them)", file=sys.stderr)
-    _check_start(geom, run_spec)
+    check_fixed_start(geom, run_spec)  # before the tensors are built
     tensors, meta = _tensors_for(args, geom, run_spec)
     err = console()
     traces: dict = {}
-    with Progress("[bold]{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=err, transient=True, disable=not err.is_terminal) as progress:
+    # the bar moves after every segment of the time scan; its ETA averages over the whole run
+    # (rich's default, the last 30 s, has no two updates to go on when segments take longer)
+    with Progress("[bold]{task.description}", BarColumn(), TaskProgressColumn(), TextColumn("{task.fields[at]}"),
+                  TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(), console=err, transient=True,
+                  disable=not err.is_terminal, speed_estimate_period=1e9) as progress:
         if run_spec.geodesic == "field" and not tensors.has_field:
-            ftask = progress.add_task("distance field (nodes)", total=None)
+            ftask = progress.add_task("distance field", total=None, at="nodes")
             tensors = with_field(geom, tensors, lambda done, total: progress.update(ftask, completed=done, total=total))
-        task = progress.add_task("simulate", total=run_spec.n)
-        results = run(geom, tensors, run_spec, traces=traces,
-                      on_progress=lambda done, total: progress.update(task, completed=done))
+        task = progress.add_task("simulate", total=run_spec.n * run_spec.steps, at="")
+        report = StepReport(run_spec.n, run_spec.steps, CHUNK, progress, task, lines=not err.is_terminal)
+        # the time scan in segments for the bar, and for a log's lines when the run is one chunk (else
+        # a line per chunk: the kernel's whole scan)
+        segments = None if err.is_terminal or run_spec.n <= CHUNK else 1
+        results = run(geom, tensors, run_spec, CHUNK, traces=traces, on_steps=report, segments=segments)
     out.mkdir(parents=True, exist_ok=True)
     for name in RUN_OUTPUTS:  # --force: the earlier run's files go, so none is read with this run's
         (out / name).unlink(missing_ok=True)
-    _write_table(table, results)
+    # every table carries the run's provenance (map hash, version, starts, geodesic mode, parameters)
+    tag = table_metadata(run_spec, spec.name, spec.sha256, jax_version=jax.__version__)
+    _write_table(table, results, tag)
     if traces:
-        _write_table(out / ("traces.csv" if args.csv else "traces.parquet"), _trace_rows(traces, run_spec))
-    summary = {
-        "map": spec.name, "map_sha256": spec.sha256, "map_source": str(spec.source),
-        "pe_jax_version": pe_jax.__version__, "parameters": run_spec.as_dict(), "tensors": meta, "seed": run_spec.seed,
-        **summarise(results, run_spec),
-    }
+        _write_table(out / ("traces.csv" if args.csv else "traces.parquet"), _trace_rows(traces, run_spec), tag)
+    summary = {**run_record(run_spec, spec, meta), **summarise(results, run_spec)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     s = summary
     print(f"{spec.name}: {s['escaped']}/{s['n']} escaped, P(escape) = {s['escape_prob']:.4f} "
@@ -126,16 +119,19 @@ def cmd_simulate(args) -> int:
 
 
 def _trace_rows(traces: dict, run_spec) -> dict:
-    """(n, m) trace arrays → long columns: one row per trajectory and recorded step."""
+    """(n, m) trace arrays as ``pe_jax.simulate.run`` fills them (their "step": 0, the start, then
+    every stride) → long columns: one row per trajectory and recorded step."""
     n, m = traces["E_x"].shape
-    rows = {"trajectory": np.repeat(np.arange(n), m),
-            "step": np.tile(run_spec.trace_stride * np.arange(1, m + 1), n)}
+    rows = {"trajectory": np.repeat(np.arange(n), m), "step": np.asarray(traces["step"]).reshape(-1)}
     rows["time"] = rows["step"] * run_spec.dt
-    rows.update({c: v.reshape(-1) for c, v in traces.items()})
+    rows.update({c: v.reshape(-1) for c, v in traces.items() if c != "step"})
     return rows
 
 
-def _write_table(path: Path, results: dict) -> None:
+def _write_table(path: Path, results: dict, metadata: dict | None = None) -> None:
+    """A table as CSV (a ``trajectory`` index first unless it has one) or Parquet, the Parquet one
+    with ``metadata`` (str → str, ``sims.stats.table_metadata``) in its schema; a CSV has no place
+    for it: summary.json next to it holds the same."""
     if path.suffix == ".csv":
         cols = list(results)
         with path.open("w", newline="") as f:
@@ -149,7 +145,7 @@ def _write_table(path: Path, results: dict) -> None:
     import pyarrow.parquet as pq
 
     cols = results if "trajectory" in results else {"trajectory": np.arange(len(results["escaped"])), **results}
-    pq.write_table(pa.table(cols), path)
+    pq.write_table(pa.table(cols, metadata=metadata), path)
 
 
 def cmd_bench(args) -> int:
@@ -228,9 +224,12 @@ def cmd_bench(args) -> int:
 
 
 def cmd_figures(args) -> int:
-    """Pictures of a `pe-jax simulate` run directory: Fig. 4.3-style threat times, S-set snapshots, a GIF."""
+    """Pictures of a `pe-jax simulate` run directory: Fig. 4.3-style threat times, S-set snapshots, a GIF,
+    trajectories on the map and their GeoJSON and per-step export. File names carry the trajectory
+    numbers they show (sims.figures.figure_name)."""
     from pe_jax.simulate import cached_tensors
     from sims import figures as FG
+    from sims import trajectories as TJ
 
     run_dir = Path(args.run_dir)
     try:
@@ -244,44 +243,88 @@ def cmd_figures(args) -> int:
     spec_run = RunSpec(**params)
     table = next((run_dir / f for f in ("trajectories.parquet", "trajectories.csv") if (run_dir / f).exists()), None)
     traces_file = next((run_dir / f for f in ("traces.parquet", "traces.csv") if (run_dir / f).exists()), None)
-    if traces_file is None or table is None:
+    many = args.trajectories is not None or args.indices is not None or args.geojson
+    # the threat-time curves unless only the map of trajectories or the export was asked for
+    threat = not many or args.trajectory is not None or bool(args.snapshots) or args.gif
+    if table is None:
+        raise PeJaxError(f"{run_dir} has no trajectories table: is it an output directory of pe-jax simulate?")
+    if traces_file is None and threat:
         raise PeJaxError(f"{run_dir} has no traces: rerun pe-jax simulate with --trace-stride K")
-    traces = FG.load_traces(traces_file)
-    escape = FG.load_escape_steps(table)
-    outs = [run_dir / "threat_times.png"]
-    if args.snapshots:
-        outs.append(run_dir / f"snapshots_{args.trajectory or 0}.png")
-    if args.gif:
-        outs.append(run_dir / f"run_{args.trajectory or 0}.gif")
-    for o in outs:
-        refuse_overwrite(o, args.force)
     # every check before the first picture is written: a refused run writes nothing
     k = args.trajectory or 0
     steps = _snapshot_steps(args.snapshots) if args.snapshots else []
-    if args.snapshots or args.gif:
-        if spec_run.trace_stride != 1:
-            raise PeJaxError("snapshots and GIFs need every step: rerun pe-jax simulate with --trace-stride 1")
-        if not 0 <= k < len(escape):
-            raise PeJaxError(f"--trajectory {k}: the run has trajectories 0..{len(escape) - 1}")
+    cols = FG._read_table(table)
+    order = np.argsort(np.asarray(cols["trajectory"]), kind="stable")
+    results = {c: np.asarray(v)[order] for c, v in cols.items() if c != "trajectory"}
+    n = len(results["escape_step"])
+    if not 0 <= k < n:
+        raise PeJaxError(f"--trajectory {k}: the run has trajectories 0..{n - 1}")
+    picked = None
+    if many:
+        option = "--indices" if args.indices is not None else "--trajectories"
+        try:
+            picked = (np.asarray(TJ.parse_indices(args.indices)) if args.indices is not None
+                      else TJ.pick_trajectories(results, args.trajectories or TJ.MAX_TRAJECTORIES))
+        except PeJaxError as e:
+            raise PeJaxError(f"{option}: {e}") from None
+        if (picked >= n).any():
+            raise PeJaxError(f"--indices {args.indices}: the run has trajectories 0..{n - 1}")
+    picture = args.trajectories is not None or (args.indices is not None and not args.geojson)
+    outs = [run_dir / FG.figure_name("threat_times", args.trajectory)] if threat else []
+    if args.snapshots:
+        outs.append(run_dir / FG.figure_name("snapshots", k))
+    if args.gif:
+        outs.append(run_dir / FG.figure_name("animation", k, ".gif"))
+    if picture:
+        outs.append(run_dir / FG.figure_name("trajectories", picked))
+    if args.geojson:
+        outs += [run_dir / FG.figure_name("trajectories", picked, ".geojson"),
+                 run_dir / FG.figure_name("steps", picked, table.suffix)]
+    for o in outs:
+        refuse_overwrite(o, args.force)
+    if (args.snapshots or args.gif) and spec_run.trace_stride != 1:
+        raise PeJaxError("snapshots and GIFs need every step: rerun pe-jax simulate with --trace-stride 1")
+    geom = tensors = None
+    if args.snapshots or args.gif or many:
         # the map by its file where the run recorded one (a map of one's own), else by its name
         source = summary.get("map_source")
         geom = build(load(source if source and Path(source).is_file() else summary["map"]))
         if geom.spec.sha256 != summary["map_sha256"]:
             raise PeJaxError(f"the map '{summary['map']}' has changed since this run (its SHA-256 differs)")
-    FG.plot_threat_times(traces, spec_run.dt, outs[0], trajectory=args.trajectory, escape_step=escape,
-                         stride=spec_run.trace_stride)
+    if args.snapshots or args.gif or (many and traces_file is None):  # the kernel's tensors, as the run built them
+        tm = summary.get("tensors") or {}
+        tensors, _ = cached_tensors(geom, spec_run.vp, spec_run.ve, tm.get("method") or "fixedpoint",
+                                    tm.get("paths") or "tree", tm.get("spacing_arg", tm.get("spacing")),
+                                    field=spec_run.geodesic == "field")
+    traces = FG.load_traces(traces_file) if traces_file is not None else None
+    if threat:
+        FG.plot_threat_times(traces, spec_run.dt, outs[0], trajectory=args.trajectory,
+                             escape_step=results["escape_step"], stride=spec_run.trace_stride)
     if args.snapshots or args.gif:
-        cols = FG._read_table(table)
-        order = np.argsort(np.asarray(cols["trajectory"]), kind="stable")
-        E0 = np.stack([np.asarray(cols["E0_x"])[order], np.asarray(cols["E0_y"])[order]], axis=-1)
-        P0 = np.stack([np.asarray(cols["P0_x"])[order], np.asarray(cols["P0_y"])[order]], axis=-1)
+        E0 = np.stack([results["E0_x"], results["E0_y"]], axis=-1)
+        P0 = np.stack([results["P0_x"], results["P0_y"]], axis=-1)
         E_path, P_path = FG.paths_from_traces(traces, E0, P0)
-        tensors, _ = cached_tensors(geom, spec_run.vp, spec_run.ve)
-        results = {c: np.asarray(cols[c])[order] for c in ("escaped", "escape_step", "s_empty_steps", "min_slack")}
         if args.snapshots:
-            FG.draw_snapshots(geom, tensors, spec_run, E_path[k], P_path[k], steps, outs[1], results=results, which=k)
+            FG.draw_snapshots(geom, tensors, spec_run, E_path[k], P_path[k], steps, outs[int(threat)],
+                              results=results, which=k)
         if args.gif:
-            FG.animate(geom, tensors, spec_run, E_path[k], P_path[k], outs[-1], results=results, which=k)
+            FG.animate(geom, tensors, spec_run, E_path[k], P_path[k], outs[int(threat) + bool(args.snapshots)],
+                       results=results, which=k)
+    if many:
+        with status("trajectories on the map" + ("" if traces is not None else " (rerun with traces)")):
+            paths = TJ.trajectory_paths(geom, results, picked, traces=traces, spec=spec_run, tensors=tensors)
+        if picture:
+            TJ.draw_trajectories(geom, results, outs[-3 if args.geojson else -1], spec=spec_run, paths=paths)
+        if args.geojson:
+            from sims.stats import PROVENANCE_KEYS, table_metadata
+
+            # the run's own record (simulate's summary.json), not a re-derivation
+            meta = {key: summary[key] for key in (*PROVENANCE_KEYS, "map_source", "jax_version", "parameters", "seed",
+                                                  "tensors") if key in summary}
+            TJ.write_geojson(paths, outs[-2], meta)
+            _write_table(outs[-1], TJ.step_table(paths),
+                         table_metadata(spec_run, summary["map"], summary["map_sha256"],
+                                        trajectories=[int(i) for i in paths.indices], paths_from=paths.source))
     print("wrote " + ", ".join(str(o) for o in outs))
     return 0
 
@@ -352,13 +395,22 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("figures", help="pictures of a simulate run with traces: t_e/t_pe of the most urgent "
-                                       "threat (Fig. 4.3), S-set snapshots (Fig. 6.1), an animated GIF")
+                                       "threat (Fig. 4.3), S-set snapshots (Fig. 6.1), an animated GIF, "
+                                       "trajectories on the map and their GeoJSON export")
     p.add_argument("run_dir", metavar="DIR", help="an output directory of pe-jax simulate --trace-stride K")
     p.add_argument("--trajectory", type=count, default=None,
                    help="one trajectory (default: the median and 10-90 %% band over all)")
     p.add_argument("--snapshots", default=None, metavar="STEPS", help="comma-separated steps, e.g. 0,50,100 "
                    "(needs --trace-stride 1)")
     p.add_argument("--gif", action="store_true", help="also an animated GIF of the trajectory")
+    p.add_argument("--trajectories", type=positive_int, default=None, metavar="K",
+                   help="K trajectories on the map (trajectories-tI-J-….png), a mix of escaped type 2, type 1 "
+                        "and not escaped; without traces in DIR they are rerun")
+    p.add_argument("--indices", default=None, metavar="I,J,...",
+                   help="which trajectories --trajectories and --geojson show (default: the mix)")
+    p.add_argument("--geojson", action="store_true",
+                   help="export those trajectories: trajectories-t….geojson (a LineString per player, results as "
+                        "properties) and steps-t….parquet/.csv (one row per trajectory and traced step)")
     p.add_argument("--force", action="store_true", help="overwrite existing pictures")
     p.set_defaults(func=cmd_figures)
 

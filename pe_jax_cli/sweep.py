@@ -27,7 +27,9 @@ def add_parser(sub):
                       "plots; resumable",
         description="For each ratio r (vp = r·ve) and each evader × pursuer pair, simulate N trajectories with "
                     "the same seed. DIR gets summary.csv, runs/ratio=<r>/<evader>-vs-<pursuer>.parquet, "
-                    "manifest.json, escape_probability.png and survival.png. Rerunning into the same DIR skips "
+                    "manifest.json, escape_probability.png, escape_time.png (the time to escape of the escaped "
+                    "trajectories) and survival.png; every table records the map's SHA-256, the pe-jax version, "
+                    "the starts and the geodesic mode. Rerunning into the same DIR skips "
                     "finished points; adding ratios or pairs keeps them; other changes need --force.")
     add_map_argument(p)
     p.add_argument("--ratios", required=True, metavar="START:STOP:STEP|R1,R2,...",
@@ -87,5 +89,5 @@ def cmd_sweep(args) -> int:
                   f"{last['skipped']} reused) "
                   f"in {wall:.1f} s; critical Vp/Ve (environment only) {cr if cr is not None else 'none'}; "
                   f"wrote {out / 'summary.csv'}, {out / 'runs'}/, {out / 'manifest.json'}, "
-                  f"{out / 'escape_probability.png'}, {out / 'survival.png'}")
+                  f"{out / 'escape_probability.png'}, {out / 'escape_time.png'}, {out / 'survival.png'}")
     return 0

@@ -361,12 +361,55 @@ def grid_over(geom: MapGeometry, n: int = S_GRID) -> tuple[np.ndarray, np.ndarra
 
 
 def paths_from_traces(traces: dict, E0, P0) -> tuple[np.ndarray, np.ndarray]:
-    """Per-step traces (stride 1) and the starts (n, 2) → E_path, P_path (n, T+1, 2)."""
+    """Per-step traces (stride 1) and the starts (n, 2) → E_path, P_path (n, T+1, 2). Traces that
+    begin at step 0 (their "step" column says so) hold the starts already."""
     E = np.stack([traces["E_x"], traces["E_y"]], axis=-1).astype(np.float64)
     P = np.stack([traces["P_x"], traces["P_y"]], axis=-1).astype(np.float64)
+    step = np.asarray(traces.get("step", np.ones((1, 1))))
+    if step.size and step.reshape(len(step), -1)[0, 0] == 0:
+        return E, P
     E0 = np.asarray(E0, dtype=np.float64).reshape(-1, 1, 2)
     P0 = np.asarray(P0, dtype=np.float64).reshape(-1, 1, 2)
     return np.concatenate([E0, E], axis=1), np.concatenate([P0, P], axis=1)
+
+
+def run_traced(geom: MapGeometry, tensors, run_spec, indices=None):
+    """Rerun trajectories ``indices`` of ``run_spec`` (default: all its n; keep them few) with a trace
+    every step. A trajectory's start and noise depend on its index alone
+    (:func:`pe_jax.simulate.run`), so these are the run's own trajectories, whatever n is.
+
+    → (results, E_paths, P_paths, traces) for the k trajectories in the order given: results (k rows
+    of the result columns) and traces ((k, m) arrays, m the traced steps) as
+    :func:`pe_jax.simulate.run` returns and fills them, E_paths and P_paths (k, T+1, 2) the
+    positions from the start through every step."""
+    from pe_jax.simulate import SEGMENTS, run
+
+    spec = dataclasses.replace(run_spec, trace_stride=1)
+    spec.validate()
+    idx = np.arange(spec.n) if indices is None else np.asarray(indices, dtype=np.int64).reshape(-1)
+    bad = idx[(idx < 0) | (idx >= spec.n)]
+    if len(bad) or not len(idx):
+        raise PeJaxError(f"trajectories {bad.tolist() or '(none)'}: the run has trajectories 0..{spec.n - 1}")
+    todo = np.unique(idx)
+    # runs of consecutive indices, each one batch padded to the longest: one shape, one compilation;
+    # the time scan in segments as `pe-jax simulate` runs it (the same numbers, bit for bit), so a
+    # process that simulated a batch of that shape reuses its compilation
+    spans = np.split(todo, np.flatnonzero(np.diff(todo) > 1) + 1)
+    pad = max(len(s) for s in spans)
+    parts, tparts = [], []
+    for s in spans:
+        tr: dict = {}
+        parts.append(run(geom, tensors, spec, traces=tr, lo=int(s[0]), hi=int(s[-1]) + 1, pad_to=pad,
+                         segments=SEGMENTS))
+        tparts.append(tr)
+    back = np.searchsorted(todo, idx)  # rows of the sorted runs in the order asked for
+    results = {c: np.concatenate([r[c] for r in parts])[back] for c in parts[0]}
+    traces = {c: np.concatenate([t[c] for t in tparts])[back] for c in tparts[0]}
+    # the run's own starts, as the results record them (float64, before the kernel's cast)
+    E0 = np.stack([results["E0_x"], results["E0_y"]], axis=-1)
+    P0 = np.stack([results["P0_x"], results["P0_y"]], axis=-1)
+    E_path, P_path = paths_from_traces(traces, E0, P0)
+    return results, E_path, P_path, traces
 
 
 def run_one(geom: MapGeometry, tensors, run_spec, *, which: int = 0):
@@ -375,17 +418,21 @@ def run_one(geom: MapGeometry, tensors, run_spec, *, which: int = 0):
     → (results, E_path, P_path, traces): results and traces as :func:`pe_jax.simulate.run` returns
     and fills them (all n trajectories), E_path and P_path (T+1, 2) the positions of trajectory
     ``which`` from the start (drawn exactly as ``run`` draws it) through every step."""
-    from pe_jax.simulate import run, start_states
-
-    spec = dataclasses.replace(run_spec, trace_stride=1)
-    spec.validate()
-    if not 0 <= which < spec.n:
-        raise PeJaxError(f"which={which}: the run has trajectories 0..{spec.n - 1}")
-    E0, P0 = start_states(geom, spec, tensors)  # the run's own starts
-    traces: dict = {}
-    results = run(geom, tensors, spec, traces=traces)
-    E_path, P_path = paths_from_traces(traces, E0, P0)
+    if not 0 <= which < run_spec.n:
+        raise PeJaxError(f"which={which}: the run has trajectories 0..{run_spec.n - 1}")
+    results, E_path, P_path, traces = run_traced(geom, tensors, run_spec)
     return results, E_path[which], P_path[which], traces
+
+
+def figure_name(kind: str, trajectories=None, ext: str = ".png") -> str:
+    """The file name of a picture or export of a run directory, carrying the trajectory numbers it
+    shows: ``figure_name("snapshots", 3)`` → "snapshots-t3.png", ``figure_name("trajectories",
+    [3, 17], ".geojson")`` → "trajectories-t3-17.geojson", ``figure_name("threat_times")`` (all
+    trajectories) → "threat_times.png"."""
+    if trajectories is None:
+        return f"{kind}{ext}"
+    ids = [int(trajectories)] if np.ndim(trajectories) == 0 else [int(i) for i in trajectories]
+    return f"{kind}-t{'-'.join(str(i) for i in ids)}{ext}"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -562,12 +609,23 @@ def draw_snapshots(geom: MapGeometry, tensors, run_spec, E_path, P_path, steps, 
     return _save(fig, out_path)
 
 
+#: The least width of a GIF frame (px): a map with its S set and paths stays readable on a screen.
+GIF_MIN_WIDTH = 800
+
+
+def gif_width(aspect: float) -> int:
+    """Frame width (px) for a map of width/height ``aspect``: GIF_MIN_WIDTH for a squarish map, up to
+    twice that for a long one (office58's 6 : 1 gets 1600 px), so its height is not a sliver."""
+    return int(round(GIF_MIN_WIDTH * float(np.clip(math.sqrt(max(aspect, 1.0)), 1.0, 2.0))))
+
+
 def animate(geom: MapGeometry, tensors, run_spec, E_path, P_path, out_path: str | Path, every: int = 2, *,
-            results=None, which: int = 0, grid: int = 120, fps: int = 8, width_in: float = 5.0,
-            dpi: int = 80) -> Path:
+            results=None, which: int = 0, grid: int = 120, fps: int = 8, width_px: int | None = None,
+            dpi: int = 100) -> Path:
     """An animated GIF of one run: every ``every``-th step (and the last) with the S set
-    S(E_k, P_{k−1}) shaded on a coarse grid, the paths so far and the Ω-borders. Small by default
-    (5 inches at 80 dpi, a 120-point grid). Needs Pillow."""
+    S(E_k, P_{k−1}) shaded on a coarse grid, the paths so far and the Ω-borders. Frames are
+    ``width_px`` wide (default :func:`gif_width`: at least GIF_MIN_WIDTH = 800 px, wider for wide
+    maps), at ``dpi`` (fonts and lines keep their size in points); a 120-point grid. Needs Pillow."""
     try:
         import PIL  # noqa: F401
     except ImportError as e:
@@ -587,6 +645,7 @@ def animate(geom: MapGeometry, tensors, run_spec, E_path, P_path, out_path: str 
         frames.append(last)
     scene = _Scene(geom, tensors, run_spec, grid)
     w, h = figure_size(geom)
+    width_in = (gif_width(w / h) if width_px is None else int(width_px)) / dpi
     fig = Figure(figsize=(width_in, width_in * h / w + 0.45), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()

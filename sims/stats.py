@@ -1,17 +1,26 @@
 """Statistics of a run's per-trajectory results (the columns of :func:`pe_jax.simulate.run`): the
 escape probability with its Wilson interval, escape-time quantiles and the S-empty rate
-(:func:`summarise`), and the Kaplan–Meier survival of the time to escape (:func:`kaplan_meier`).
+(:func:`summarise`), the Kaplan–Meier survival of the time to escape (:func:`kaplan_meier`), and
+what every results table records of the run it comes from (:func:`provenance`, :func:`table_metadata`).
 
 NumPy only: importing this module does not import JAX.
 """
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 
+import pe_jax
 from pe_jax.spec import ESCAPE_KINDS, S_EMPTY_CAUSES, RunSpec
+
+#: The interval of every escape probability (:func:`wilson_interval`), as summaries name it.
+INTERVAL = "Wilson score, 95 %"
+#: What every results table carries of the run it comes from (:func:`provenance`): summary.csv rows,
+#: the Parquet tables' schema metadata, summary.json.
+PROVENANCE_KEYS = ("map", "map_sha256", "pe_jax_version", "starts", "geodesic")
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -52,7 +61,7 @@ def summarise(results: dict[str, np.ndarray], spec: RunSpec) -> dict:
         "escaped_in_s_before": int((np.asarray(results["escaped"]) & np.asarray(results["in_s_before_escape"])).sum()),
         "counterexamples": int(counterexamples(results).sum()),
         "guard": spec.guard,
-        "interval": "Wilson score, 95 %",
+        "interval": INTERVAL,
     }
 
 
@@ -98,3 +107,42 @@ def escape_times(results: dict, dt: float, steps: int) -> tuple[np.ndarray, np.n
     escaped = np.asarray(results["escaped"], dtype=bool)
     t = np.where(escaped, np.asarray(results["escape_step"], dtype=float) * dt, steps * dt)
     return t, escaped
+
+
+def starts_label(spec: RunSpec) -> str:
+    """How the run's start states were drawn, in one word or two: a mode of
+    :data:`pe_jax.spec.START_MODES`, ``scenario NAME`` or ``fixed EX,EY,PX,PY``."""
+    if spec.start is not None:
+        return "fixed " + ",".join(f"{float(x):g}" for pt in spec.start for x in pt)
+    if spec.scenario is not None:
+        return f"scenario {spec.scenario}"
+    return spec.starts
+
+
+def provenance(spec: RunSpec, map_name: str, map_sha256: str) -> dict:
+    """The keys of :data:`PROVENANCE_KEYS` for a run of ``spec`` on the map: its name and SHA-256,
+    the pe-jax version, how the starts were drawn (:func:`starts_label`) and the geodesic mode."""
+    return {"map": map_name, "map_sha256": map_sha256, "pe_jax_version": pe_jax.__version__,
+            "starts": starts_label(spec), "geodesic": spec.geodesic}
+
+
+def run_record(spec: RunSpec, map_spec, tensors_meta: dict | None = None) -> dict:
+    """What identifies a run of ``spec`` on the map (a MapSpec), as ``summary.json`` records it:
+    the :func:`provenance`, the map's source, the JAX version, every parameter, the seed and (when
+    given) the map tensors' metadata. The one record simulate, the Python API and the exports share."""
+    import jax  # the kernel's version: numbers may differ between JAX releases
+
+    rec = {**provenance(spec, map_spec.name, map_spec.sha256), "map_source": str(map_spec.source),
+           "jax_version": jax.__version__, "parameters": spec.as_dict(), "seed": spec.seed}
+    if tensors_meta is not None:
+        rec["tensors"] = tensors_meta
+    return rec
+
+
+def table_metadata(spec: RunSpec, map_name: str, map_sha256: str, **more) -> dict[str, str]:
+    """A results table's Parquet schema metadata (str → str, as pyarrow stores it): the
+    :func:`provenance`, the seed, every parameter (``parameters``: RunSpec as JSON) and ``more``
+    (strings as they are, anything else as JSON). ``pyarrow.parquet.read_schema(path).metadata``
+    reads it back (bytes keys and values)."""
+    meta = {**provenance(spec, map_name, map_sha256), "seed": spec.seed, "parameters": spec.as_dict(), **more}
+    return {k: v if isinstance(v, str) else json.dumps(v) for k, v in meta.items()}

@@ -469,8 +469,8 @@ def draw_counterexample(geom: MapGeometry, tensors, spec: RunSpec, index: int, o
     traces: dict = {}
     res = run(geom, tensors, traced, lo=int(index), hi=int(index) + 1, traces=traces)
     step = int(res["escape_step"][0])
-    E = np.concatenate([[[res["E0_x"][0], res["E0_y"][0]]], np.stack([traces["E_x"][0], traces["E_y"][0]], -1)])
-    P = np.concatenate([[[res["P0_x"][0], res["P0_y"][0]]], np.stack([traces["P_x"][0], traces["P_y"][0]], -1)])
+    E = np.stack([traces["E_x"][0], traces["E_y"][0]], -1)  # the trace begins with the start (step 0)
+    P = np.stack([traces["P_x"][0], traces["P_y"][0]], -1)
     last = step if step >= 0 else spec.steps
     E, P = E[: last + 1].astype(np.float64), P[: last + 1].astype(np.float64)
     tol = geom.spec.tol.inside_growth

@@ -145,7 +145,7 @@ def test_second_call_is_a_hit(cache, builds, fresh):
     assert _stat(path) == before  # not rewritten
     assert _files(cache) == [path.name]
     _assert_same_tensors(t2, t1)
-    assert {k: v for k, v in m2.items() if k != "format_version"} == m1
+    assert m2 == m1  # the same metadata from a build and from the cache (format_version included)
     assert m2["map_sha256"] == geom.spec.sha256 and m2["vp"] == VP and m2["ve"] == VE and m2["field"] is False
 
 

@@ -81,7 +81,7 @@ def test_figures_of_a_map_that_is_not_bundled(own_map_run, tmp_path, monkeypatch
     assert Path(summary["map_source"]) == mine  # its name is the file's "name" property: l_shape
     monkeypatch.chdir(tmp_path)  # no bundled map of that name, wherever the command runs
     assert main(["figures", str(run), "--snapshots", "0,6", "--force"] + (["--gif"] if gif else [])) == 0
-    assert (run / "snapshots_0.png").exists() and (not gif or any(run.glob("*.gif")))
+    assert (run / "snapshots-t0.png").exists() and (not gif or any(run.glob("*.gif")))
 
 
 def test_a_start_without_surveillance_is_refused(tmp_path, capsys):

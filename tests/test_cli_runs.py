@@ -25,7 +25,7 @@ from precompute.omega import compute_omega
 from precompute.starts import escapes_at_once
 from sims.reference import Reference
 
-N, T, K = 128, 60, 7  # 60 is not a multiple of 7: traces hold 60 // 7 = 8 rows per trajectory
+N, T, K = 128, 60, 7  # 60 is not a multiple of 7: traces hold 1 + 60 // 7 = 9 rows per trajectory
 VP, VE = 1.5, 1.0
 SPIKE = ["spike", "--vp", str(VP), "--ve", str(VE), "-n", str(N), "--steps", str(T), "--pursuer", "static"]
 # the waypoints run: a static pursuer at (0, 0) on spike, the evader from (−2.2, 0) through (2, 0) to (0, 3)
@@ -227,13 +227,36 @@ def test_s_set_starts_put_the_pursuer_in_s(tmp_path):
 # traces and the waypoints evader
 
 
+def test_traces_begin_with_the_start_state(traced):
+    """Bug 8 of issue 13: traces.parquet had no step 0, so every curve began at t = stride·Δt."""
+    from sims.figures import _trace_steps, _trace_times, load_traces
+
+    out = traced  # WAYPOINTS, traced every K = 7 steps
+    tr = {k: np.asarray(v) for k, v in pq.read_table(out / "traces.parquet").to_pydict().items()}
+    assert tr["step"].tolist() == [0, 7, 14, 21, 28, 35, 42, 49, 56] * 128  # the start, then every 7th step
+    start = tr["step"] == 0
+    np.testing.assert_allclose(tr["time"][start], 0.0)
+    np.testing.assert_allclose(np.stack([tr["E_x"], tr["E_y"]], -1)[start], [[-2.2, 0.0]] * 128, atol=1e-6)
+    np.testing.assert_array_equal(np.stack([tr["P_x"], tr["P_y"]], -1)[start], np.zeros((128, 2)))
+    assert not tr["s_empty"][start].any()  # no step taken yet
+    # the most urgent threat at the start (the same for every trajectory): its t_e and t_pe finite, or none
+    threat = tr["threat"][start]
+    assert len(set(threat.tolist())) == 1
+    has = threat >= 0
+    assert np.isfinite(tr["t_e"][start][has]).all() and np.isinf(tr["t_e"][start][~has]).all()
+    # figures reads them from t = 0
+    loaded = load_traces(out / "traces.parquet")
+    assert _trace_steps(loaded, 7)[0] == 0 and _trace_times(loaded, 0.2, 7)[0] == 0.0
+    assert loaded["E_x"].shape == (128, 9)
+
+
 def test_trace_stride_records_every_kth_step(traced):
     tr = _table(traced / "traces.parquet")
     assert set(tr) >= {"trajectory", "step", "time", "E_x", "E_y", "P_x", "P_y", "threat", "t_e", "t_pe"}
-    m = T // K
+    m = 1 + T // K
     assert len(tr["step"]) == WP_N * m
     assert tr["trajectory"].tolist() == [i for i in range(WP_N) for _ in range(m)]
-    assert tr["step"].tolist() == [K * (j + 1) for j in range(m)] * WP_N  # 7, 14, ..., 56 (not 60)
+    assert tr["step"].tolist() == [K * j for j in range(m)] * WP_N  # 0 (the start), 7, ..., 56 (not 60)
     np.testing.assert_allclose(tr["time"], tr["step"] * WP_DT)
     # the positions are those of those steps: 4.2 / 0.2 = 21 steps to (2, 0), √13 / 0.2 ≈ 18.03 more to (0, 3)
     u = np.array([-2.0, 3.0]) / np.sqrt(13.0)

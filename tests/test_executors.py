@@ -234,6 +234,7 @@ class KillOnce(WorkerPlugin):
                 os.kill(os.getpid(), signal.SIGKILL)
 
 
+@pytest.mark.slow  # 30 s: a worker process killed mid-task (the Dask table test stays in CI)
 def test_killed_worker_tasks_rerun(local, cluster, tmp_path):
     marker = tmp_path / "killed"
     before = set(cluster.run(os.getpid).values())

@@ -41,7 +41,7 @@ def zz(geometry):
 def test_run_one_paths_follow_the_run(zz):
     spec, res, tr = zz["spec"], zz["results"], zz["traces"]
     assert zz["E"].shape == zz["P"].shape == (spec.steps + 1, 2)
-    assert tr["t_e"].shape == (spec.n, spec.steps)
+    assert tr["t_e"].shape == (spec.n, len(tr["step"][0]) if "step" in tr else spec.steps)
     np.testing.assert_array_equal(zz["E_all"][0], zz["E"])
     np.testing.assert_allclose(zz["E_all"][:, -1], np.stack([res["E_x"], res["E_y"]], -1), atol=1e-6)
     np.testing.assert_allclose(zz["P_all"][:, -1], np.stack([res["P_x"], res["P_y"]], -1), atol=1e-6)
@@ -148,7 +148,8 @@ def test_load_traces_from_the_simulate_table(zz, tmp_path):
         got = load_traces(tmp_path / name)
         for c in ("E_x", "P_y", "threat", "t_e", "t_pe"):
             np.testing.assert_allclose(got[c], tr[c])
-        np.testing.assert_allclose(got["time"][0], spec.dt * np.arange(1, spec.steps + 1))
+        steps = tr["step"][0] if "step" in tr else np.arange(1, spec.steps + 1)  # the run's traced steps
+        np.testing.assert_allclose(got["time"][0], spec.dt * steps)
     esc = load_escape_steps(tmp_path / "trajectories.parquet")
     np.testing.assert_array_equal(esc, res["escape_step"])
     assert _is_png(plot_threat_times(got, 1.0, tmp_path / "loaded.png", escape_step=esc))
@@ -173,6 +174,17 @@ def test_animate_writes_gif(zz, tmp_path, monkeypatch):
                   grid=60, results=zz["results"])
     data = out.read_bytes()
     assert data[:6] in (b"GIF89a", b"GIF87a") and len(data) > 1000
+    assert int.from_bytes(data[6:8], "little") >= 800  # the logical screen width: readable on a screen
     monkeypatch.setitem(sys.modules, "PIL", None)  # as if Pillow were not installed
     with pytest.raises(PeJaxError, match="pillow"):
         animate(zz["geom"], zz["tensors"], zz["spec"], zz["E"], zz["P"], tmp_path / "no.gif")
+
+
+def test_figure_names_carry_the_trajectory():
+    from sims.figures import GIF_MIN_WIDTH, figure_name, gif_width
+
+    assert figure_name("threat_times") == "threat_times.png"
+    assert figure_name("snapshots", 3) == "snapshots-t3.png"
+    assert figure_name("animation", np.int64(0), ".gif") == "animation-t0.gif"
+    assert figure_name("trajectories", [3, 17, 250], ".geojson") == "trajectories-t3-17-250.geojson"
+    assert gif_width(1.0) == gif_width(0.5) == GIF_MIN_WIDTH == 800 and gif_width(6.0) == 1600

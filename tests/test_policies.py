@@ -225,9 +225,9 @@ class _Float32Job:
     """The float32 kernel on F32_CASES' inputs in a fresh process (x64 off), started early so that it
     compiles while this process compiles and runs the other tests (the machine has two cores)."""
 
-    def __init__(self, tmp: Path):
+    def __init__(self, tmp: Path, names: set[str]):
         cases = []
-        for name, pursuer, evader, steps, _ in F32_CASES:
+        for name, pursuer, evader, steps, _ in (c for c in F32_CASES if c[0] in names):
             E0, P0, h0, z, w = _inputs(name, steps)
             npz = tmp / f"{name}.npz"
             np.savez(npz, E0=E0, P0=P0, h0=h0, z=z, w=w)
@@ -261,15 +261,22 @@ class _Float32Job:
 @pytest.fixture(scope="module", autouse=True)
 def float32_job(request, tmp_path_factory):
     """Starts the float32 process at the module's first test, if its test is selected."""
-    if not any(getattr(item, "originalname", None) == F32_TEST for item in request.session.items):
+    names = {item.callspec.params["case"][0] for item in request.session.items
+             if getattr(item, "originalname", None) == F32_TEST}
+    if not names:
         yield None
         return
-    job = _Float32Job(tmp_path_factory.mktemp("float32"))
+    job = _Float32Job(tmp_path_factory.mktemp("float32"), names)  # only the selected cases
     yield job
     job.close()
 
 
-@pytest.mark.parametrize("case", F32_CASES, ids=[c[0] for c in F32_CASES])
+#: in CI: spike (the others with -m slow: the float32 process costs ~15 s a case)
+F32_CI = ("spike",)
+
+
+@pytest.mark.parametrize("case", [c if c[0] in F32_CI else pytest.param(c, marks=pytest.mark.slow) for c in F32_CASES],
+                         ids=[c[0] for c in F32_CASES])
 def test_float32_escape_flags_agree_with_float64(case, float32_job):
     # measured (64 trajectories × 100 steps): spike classic/adversary 93.8 % (33 escapes in float32, 35 in
     # float64); zigzag4 s_set/adversary 98.4 % (36 against 35). With the float64 angle tolerance (1e-9

@@ -86,3 +86,7 @@ def test_float32_kernel_in_a_fresh_process(tmp_path):
     flag = pe_jax.XLA_DEFAULTS.get(".".join(version("jaxlib").split(".")[:2]))
     if flag:
         assert flag in out["xla_flags"]
+
+
+# the traced waypoints run of tests/test_cli_runs.py (its programs compile once per session): a static
+# pursuer at (0, 0) on spike, the evader from (−2.2, 0) through (2, 0) to (0, 3), traced every 7 steps

@@ -219,7 +219,7 @@ def test_cli_plots_and_bad_input(base, tmp_path, capsys):
     assert _cli(argv) == 0  # every point reused: only the summary and the plots are written
     text = capsys.readouterr().out
     assert "0 computed, 2 reused" in text and "adversary" in text
-    for name in ("escape_probability.png", "survival.png"):
+    for name in ("escape_probability.png", "escape_time.png", "survival.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(PeJaxError, match="--ratios '1:2': a range has three parts"):
         _cli(argv[:3] + ["1:2"] + argv[4:])
@@ -287,3 +287,66 @@ def test_interrupted_sweep_resumes_where_it_stopped(tmp_path, monkeypatch, count
     assert len(_csv(out / "summary.csv")) == 3
     assert rows == rows_whole
     assert sweep_differences(out, whole) == []  # every table too
+
+
+# ----------------------------------------------------------------------------------------------
+# provenance (issue 13: "Metadata travels with every table") and the plots
+
+
+def test_rows_and_tables_carry_the_provenance(base):
+    import pe_jax
+    from sims.maps import resolve_map
+
+    out, rows = base
+    want = {"map": "spike", "map_sha256": resolve_map("spike").sha256, "pe_jax_version": pe_jax.__version__,
+            "starts": "random", "geodesic": "field"}
+    for r, row in zip(_csv(out / "summary.csv"), rows):
+        assert {k: r[k] for k in want} == want and {k: row[k] for k in want} == want
+    for ratio in (1.0, 2.5):
+        meta = {k.decode(): v.decode() for k, v in pq.read_schema(out / table_path(ratio, *ADV)).metadata.items()}
+        assert {k: meta[k] for k in want} == want and float(meta["ratio"]) == ratio
+        params = json.loads(meta["parameters"])
+        assert (params["vp"], params["evader"], params["pursuer"], params["n"]) == (ratio, *ADV, N)
+
+
+def test_manifest_of_before_the_provenance_resumes(base, tmp_path, counted):
+    """A manifest written before rows carried their provenance (and before the guard parameter,
+    LATER_KEYS) resumes: nothing runs, and summary.csv gets the provenance from the sweep's parameters."""
+    from sims.stats import PROVENANCE_KEYS
+
+    out = tmp_path / "old"
+    shutil.copytree(base[0], out)
+    m = json.loads((out / "manifest.json").read_text())
+    del m["params"]["guard"]
+    for pt in m["points"].values():
+        for k in PROVENANCE_KEYS[1:]:
+            del pt["row"][k]
+    (out / "manifest.json").write_text(json.dumps(m))
+    (out / "summary.csv").unlink()
+    rows = _sweep(out)
+    assert counted == [] and rows == base[1]
+    assert (out / "summary.csv").read_bytes() == (base[0] / "summary.csv").read_bytes()
+
+
+def test_survival_plot_draws_every_ratio_or_names_those_it_leaves_out(tmp_path):
+    from sims.sweep.plots import SURVIVAL_CURVES, _left_out, plot_escape_time, plot_survival, survival_ratios
+
+    five = parse_ratios("1.0:1.8:0.2")
+    assert survival_ratios(five) == five  # the five of the issue, 1.2 included
+    many = parse_ratios("1.0:2.0:0.1")
+    shown = survival_ratios(many)
+    assert len(shown) == SURVIVAL_CURVES and shown[0] == 1.0 and shown[-1] == 2.0
+    text = _left_out(many, shown)
+    assert text.startswith(f"\n{SURVIVAL_CURVES} of 11 ratios drawn; left out: Vp/Ve = ")
+    assert all(f"{r:g}" in text for r in many if r not in shown) and _left_out(five, five) == ""
+    rng = np.random.default_rng(0)
+    curves = {ADV: [(r, rng.uniform(0, 3, 50), rng.uniform(size=50) < 0.5) for r in shown]}
+    plot_survival(curves, tmp_path / "s.png", map_name="spike", n=50, horizon=3.0, all_ratios=many)
+    rows = [{"map": "spike", "ratio": r, "evader": "adversary", "pursuer": "s_set", "n": 50, "steps": 60, "dt": 0.05,
+             "horizon": 3.0, "escaped": k, "median_escape_time": None if k == 0 else 1.0 / r,
+             "q25_escape_time": None if k == 0 else 0.5 / r, "q75_escape_time": None if k == 0 else 1.5 / r}
+            for r, k in zip(five, (40, 20, 5, 1, 0))]
+    plot_escape_time(rows, tmp_path / "t.png")
+    plot_escape_time([dict(r, escaped=0, median_escape_time=None) for r in rows], tmp_path / "none.png")
+    for name in ("s.png", "t.png", "none.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -15,8 +15,9 @@ What a sweep writes in its directory DIR:
   scenario, geodesic mode, headings, versions), the requested ratios and pairs, and every finished
   point with its summary row and wall time. It is rewritten after each point, so an interrupted sweep
   resumes where it stopped;
-- ``escape_probability.png`` and ``survival.png`` (see :func:`~sims.sweep.plots.plot_escape_probability`,
-  :func:`~sims.sweep.plots.plot_survival`).
+- ``escape_probability.png``, ``survival.png`` and ``escape_time.png`` (see
+  :func:`~sims.sweep.plots.plot_escape_probability`, :func:`~sims.sweep.plots.plot_survival`,
+  :func:`~sims.sweep.plots.plot_escape_time`).
 
 Where it runs (:mod:`sims.sweep.executors`): in this process (``executor="local"``, the default) or as
 tasks of (ratio, pair, trajectory chunk) on a Dask cluster (``executor="dask"``); the tables are the

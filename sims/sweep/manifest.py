@@ -27,7 +27,7 @@ PARAM_KEYS = ("map", "map_sha256", "n", "steps", "dt", "seed", "ve", "scenario",
 LATER_KEYS = {"guard": "none"}
 
 #: The files a sweep writes in its directory, besides ``runs/``.
-OUTPUTS = ("summary.csv", "escape_probability.png", "survival.png", "manifest.json")
+OUTPUTS = ("summary.csv", "escape_probability.png", "escape_time.png", "survival.png", "manifest.json")
 
 
 def sweep_params(run: RunSpec, *, map_name: str, map_sha256: str, x64: bool, backend: str, pe_jax_version: str,

@@ -1,6 +1,7 @@
 """The sweep itself (:func:`run_sweep`): check the request, open the manifest (resume or start over),
 hand the unfinished points to an executor, record each point as it arrives (its table, its summary
-row, the manifest), then write ``summary.csv`` and the plots; and its live display (:class:`Display`).
+row, the manifest), then write ``summary.csv`` and the plots; and its live display (:class:`Display`:
+a bar on a terminal, one line per point in a log).
 
 JAX is imported when a sweep runs (for its version and float width), not with this module: the
 command line builds its parser without it.
@@ -16,19 +17,19 @@ from pathlib import Path
 
 import numpy as np
 from rich.console import Console
-from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                           TimeRemainingColumn)
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn, TimeElapsedColumn
+from rich.text import Text
 
 import pe_jax
 from pe_jax.spec import GEODESIC_MODES, START_MODES, RunSpec, default
 from precompute.errors import PeJaxError
 from precompute.omega import DIR_NAMES, critical_ratio
-from sims.stats import escape_times, summarise
+from sims.stats import escape_times, provenance, summarise, table_metadata
 from sims.sweep import executors as X
 from sims.sweep.manifest import open_manifest, sweep_params, write_json
 from sims.sweep.plan import (check_pairs, load_geometry, normalise_ratios, parse_ratios, point_key, ratio_key,
-                             spread, table_path)
-from sims.sweep.plots import plot_escape_probability, plot_survival
+                             table_path)
+from sims.sweep.plots import plot_escape_probability, plot_escape_time, plot_survival, survival_ratios
 from sims.sweep.tables import read_results, summary_row, write_parquet, write_summary_csv
 
 
@@ -135,7 +136,7 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
 
             todo = [(r, e, p) for r in ratios for e, p in pairs if not finished(point_key(r, e, p))]
             skipped = len(ratios) * len(pairs) - len(todo)
-            display.start(skipped)
+            display.start(skipped, len(todo))
             computed_results: dict[str, dict] = {}
             t_points = time.perf_counter()
             for ev in ex.execute(geom, job, todo, status=display.status, on_chunk=display.chunks):
@@ -149,34 +150,40 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
                 t0 = time.perf_counter()
                 summary = summarise(results, spec)
                 wall = ev.seconds + time.perf_counter() - t0
-                row = summary_row(geom.spec.name, r, e, p, results, spec, summary)
+                row = summary_row(geom.spec.name, r, e, p, results, spec, summary, map_sha256=geom.spec.sha256)
                 key = point_key(r, e, p)
                 rel = table_path(r, e, p)
-                write_parquet(out / rel, results)
+                write_parquet(out / rel, results, table_metadata(spec, geom.spec.name, geom.spec.sha256,
+                                                                 jax_version=job.jax_version, ratio=float(r)))
                 computed_results[key] = results
                 manifest["points"][key] = {
                     "ratio": float(r), "evader": e, "pursuer": p, "table": rel, "wall_s": wall,
                     "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"), "row": row}
                 write_json(mpath, manifest)  # after every point: an interrupted sweep resumes here
-                display.advance()
+                display.advance(row, wall)
             points_s = time.perf_counter() - t_points
             executor_info = {**ex.describe(), "chunk": chunk}
 
-        rows = [manifest["points"][point_key(r, e, p)]["row"] for r in ratios for e, p in pairs]
+        # rows of manifests written before rows carried their provenance get it from the sweep's
+        # parameters, which a resumed sweep shares (map SHA-256, version, starts, geodesic mode)
+        known = provenance(run, geom.spec.name, geom.spec.sha256)
+        rows = [{**known, **manifest["points"][point_key(r, e, p)]["row"]} for r in ratios for e, p in pairs]
         write_summary_csv(out / "summary.csv", rows)
         t_plot = time.perf_counter()
         if plots:
             display.status("plots")
             crit = manifest["critical_ratio"]
             plot_escape_probability(rows, out / "escape_probability.png", critical=crit)
-            chosen = spread(ratios, 4)
+            plot_escape_time(rows, out / "escape_time.png")
+            chosen = survival_ratios(ratios)
             curves = {}
             for e, p in pairs:
                 for r in chosen:
                     key = point_key(r, e, p)
                     res = computed_results.get(key) or read_results(out / manifest["points"][key]["table"])
                     curves.setdefault((e, p), []).append((r, *escape_times(res, run.dt, run.steps)))
-            plot_survival(curves, out / "survival.png", map_name=geom.spec.name, n=run.n, horizon=run.steps * run.dt)
+            plot_survival(curves, out / "survival.png", map_name=geom.spec.name, n=run.n, horizon=run.steps * run.dt,
+                          all_ratios=ratios)
         manifest["invocations"].append({
             "at": datetime.now(timezone.utc).isoformat(timespec="seconds"), "computed": len(todo),
             "skipped": skipped, "executor": executor_info, "points_s": points_s,
@@ -188,19 +195,33 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
 
 
 class Display:
-    """The rich progress display of a sweep: points done / total, the current ratio, pair and stage.
-    Off when ``enabled`` is false or stdout or stderr is not a terminal (pipes, logs, CI, tests)."""
+    """The live display of a sweep: points done / total, elapsed time, the ETA, the current ratio,
+    pair and stage. A rich bar when ``enabled`` and stdout and stderr are terminals; in a log
+    (enabled, but stderr or stdout not a terminal) one line per finished point on stderr; nothing
+    when not ``enabled`` (tests, callers of their own).
 
-    def __init__(self, enabled: bool, total: int):
+    The ETA is this invocation's elapsed time per unit of work done times the work left, the work
+    being its points, or its chunks where the executor reports them (finer: chunks of every point).
+    rich's own estimate (TimeRemainingColumn) needs two updates within its last 30 s, so it stayed
+    at -:--:-- while points take longer than that (and during the first point)."""
+
+    def __init__(self, enabled: bool, total: int, stream=None):
         console = Console(stderr=True, highlight=False)
-        self.on = bool(enabled) and console.is_terminal and sys.stdout.isatty()
+        self.bar = bool(enabled) and console.is_terminal and sys.stdout.isatty()
+        self.lines = bool(enabled) and not self.bar
+        self.stream = stream
         self.total = total
         self.progress = None
-        if self.on:
+        self.skipped = 0
+        self.todo = 0
+        self.points = 0  # points computed by this invocation
+        self.fraction = 0.0  # of this invocation's work done
+        self.t0 = None
+        if self.bar:
             self.progress = Progress(TextColumn("[bold]sweep"), BarColumn(), MofNCompleteColumn(),
-                                     TextColumn("points"), TimeElapsedColumn(), TextColumn("eta"),
-                                     TimeRemainingColumn(), TextColumn("{task.fields[chunks]}"),
-                                     TextColumn("{task.description}"), console=console, transient=True)
+                                     TextColumn("points"), TimeElapsedColumn(), TextColumn("eta"), _EtaColumn(self),
+                                     TextColumn("{task.fields[chunks]}"), TextColumn("{task.description}"),
+                                     console=console, transient=True)
             self.task = self.progress.add_task("", total=total, start=False, chunks="")
 
     def __enter__(self):
@@ -212,20 +233,62 @@ class Display:
         if self.progress:
             self.progress.__exit__(*exc)
 
-    def start(self, done: int) -> None:
+    def start(self, done: int, todo: int | None = None) -> None:
+        """The points begin: ``done`` of them reused, ``todo`` to compute."""
+        self.skipped, self.todo = done, self.total - done if todo is None else todo
+        self.t0 = time.perf_counter()
         if self.progress:
             self.progress.start_task(self.task)
             self.progress.update(self.task, completed=done)
+
+    def eta(self) -> float | None:
+        """Seconds left (None before any work is done)."""
+        if self.t0 is None or self.fraction <= 0:
+            return None
+        return (time.perf_counter() - self.t0) * (1 - self.fraction) / self.fraction
 
     def status(self, text: str, advance: int = 0) -> None:
         if self.progress:
             self.progress.update(self.task, description=text, advance=advance)
 
-    def advance(self) -> None:
+    def advance(self, row: dict | None = None, seconds: float | None = None) -> None:
+        """One point finished (``row``: its summary row, for the log line; ``seconds``: its wall time)."""
+        self.points += 1
+        self.fraction = max(self.fraction, self.points / max(self.todo, 1))
         if self.progress:
             self.progress.advance(self.task)
+        if self.lines:
+            what = ""
+            if row is not None:
+                what = (f" Vp/Ve = {ratio_key(row['ratio'])} {row['evader']} vs {row['pursuer']}: P(escape) "
+                        f"{row['escape_prob']:.4f} [{row['ci_low']:.4f}, {row['ci_high']:.4f}]")
+            took = "" if seconds is None else f" in {seconds:.1f} s"
+            spent = time.perf_counter() - self.t0 if self.t0 is not None else 0.0
+            print(f"sweep: point {self.skipped + self.points}/{self.total}{what}{took}; {clock(spent)} elapsed, "
+                  f"eta {clock(self.eta())}", file=self.stream or sys.stderr, flush=True)
 
     def chunks(self, done: int, total: int) -> None:
         """Chunks of this invocation's points done (from the executor: Dask futures as they complete)."""
+        if total:
+            self.fraction = max(self.fraction, done / total)
         if self.progress:
             self.progress.update(self.task, chunks=f"chunks {done}/{total}")
+
+
+class _EtaColumn(ProgressColumn):
+    """The sweep's ETA (:meth:`Display.eta`), counting down between updates."""
+
+    def __init__(self, display: Display):
+        super().__init__()
+        self.display = display
+
+    def render(self, task) -> Text:
+        return Text(clock(self.display.eta()), style="progress.remaining")
+
+
+def clock(seconds: float | None) -> str:
+    """Seconds as h:mm:ss, the progress bars' format (-:--:-- when unknown): the sweep's and simulate's."""
+    if seconds is None or not math.isfinite(seconds) or seconds < 0:
+        return "-:--:--"
+    m, sec = divmod(int(round(seconds)), 60)
+    return f"{m // 60}:{m % 60:02d}:{sec:02d}"

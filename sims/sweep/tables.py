@@ -17,11 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from pe_jax.spec import RunSpec
-from sims.stats import escape_times, kaplan_meier, km_quantile
+from sims.stats import escape_times, kaplan_meier, km_quantile, provenance
 
 #: Columns of ``summary.csv``, in order. Escape-time quantiles are over the trajectories that escaped
 #: (conditional on escape, in time units: steps·dt); ``km_median_escape_time`` is the unconditional
-#: Kaplan–Meier median (empty when fewer than half escape within the horizon T·dt).
+#: Kaplan–Meier median (empty when fewer than half escape within the horizon T·dt). The last four
+#: are the run's provenance (:data:`sims.stats.PROVENANCE_KEYS`, with ``map``): every row says which
+#: map (its SHA-256), which pe-jax, which starts and which geodesic mode it comes from.
 SUMMARY_COLUMNS = (
     "map", "ratio", "vp", "ve", "evader", "pursuer", "n", "escaped", "escape_prob", "ci_low", "ci_high",
     "median_escape_time", "q10_escape_time", "q25_escape_time", "q75_escape_time", "q90_escape_time",
@@ -30,13 +32,14 @@ SUMMARY_COLUMNS = (
     "escaped_type2", "escape_prob_type2", "ci_low_type2", "ci_high_type2",
     "start_in_s", "escaped_in_s_before", "s_empty_first_region", "s_empty_first_threat",
     "start_guarded", "counterexamples", "s_empty_first_guard", "guard",
+    "map_sha256", "pe_jax_version", "starts", "geodesic",
 )
 
 
 def summary_row(map_name: str, r: float, evader: str, pursuer: str, results: dict, spec: RunSpec,
-                summary: dict) -> dict:
+                summary: dict, *, map_sha256: str) -> dict:
     """The summary row of point (r, evader, pursuer): ``summary`` is :func:`sims.stats.summarise`'s
-    of its ``results`` under ``spec``."""
+    of its ``results`` under ``spec``, on the map ``map_name`` of SHA-256 ``map_sha256``."""
     q = summary["time_to_escape"]
     t, ev = escape_times(results, spec.dt, spec.steps)
     kt, ks, _ = kaplan_meier(t, ev)
@@ -62,6 +65,7 @@ def summary_row(map_name: str, r: float, evader: str, pursuer: str, results: dic
         **{f"s_empty_first_{c}": int(v) for c, v in summary["first_s_empty_cause"].items()},
         "start_guarded": int(summary["start_guarded"]), "counterexamples": int(summary["counterexamples"]),
         "guard": spec.guard,
+        **provenance(spec, map_name, map_sha256),
     }
 
 
@@ -76,15 +80,16 @@ def write_summary_csv(path: Path, rows: list[dict]) -> None:
     os.replace(tmp, path)
 
 
-def write_parquet(path: Path, results: dict) -> None:
-    """A point's per-trajectory table: a ``trajectory`` index column, then every column of ``results``."""
+def write_parquet(path: Path, results: dict, metadata: dict | None = None) -> None:
+    """A point's per-trajectory table: a ``trajectory`` index column, then every column of ``results``;
+    ``metadata`` (str → str, :func:`sims.stats.table_metadata`) goes into its schema."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     path.parent.mkdir(parents=True, exist_ok=True)
     cols = {"trajectory": np.arange(len(results["escaped"])), **{k: np.asarray(v) for k, v in results.items()}}
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    pq.write_table(pa.table(cols), tmp)
+    pq.write_table(pa.table(cols, metadata=metadata), tmp)
     os.replace(tmp, path)
 
 
