@@ -33,7 +33,7 @@ from pe_jax import fields
 from pe_jax.spec import ESCAPE_KINDS, S_EMPTY_CAUSES, RunSpec
 from precompute.build import MapGeometry
 from precompute.errors import PeJaxError
-from precompute.omega import compute_omega
+from precompute.omega import compute_omega, default_spacing
 from precompute.starts import eq31_starts, random_starts
 from precompute.maptensors import FORMAT_VERSION, ArtifactError, MapTensors, load_tensors, save_tensors
 from precompute.tensors import build_tensors
@@ -64,7 +64,9 @@ def cache_dir() -> Path:
 
 def _cache_entry(geom: MapGeometry, vp, ve, method, paths, spacing, field) -> tuple[dict, Path]:
     key = {"map_sha256": geom.spec.sha256, "vp": float(vp), "ve": float(ve), "method": method,
-           "paths": paths if method == "thesis" else None, "spacing_arg": spacing, "field": field,
+           "paths": paths if method == "thesis" else None, "spacing_arg": spacing,
+           # the spacing used, so that a change of the default's rule never reads old samples
+           "spacing": float(default_spacing(geom) if spacing is None else spacing), "field": field,
            "x64": bool(jax.config.jax_enable_x64), "pe_jax_version": pe_jax.__version__}
     digest = hashlib.sha256(json.dumps([key, FORMAT_VERSION], sort_keys=True).encode()).hexdigest()[:20]
     return key, cache_dir() / f"{geom.spec.name}-{digest}.npz"

@@ -20,7 +20,7 @@ import shapely
 from shapely.geometry import LinearRing, Point, Polygon
 
 from precompute.errors import MapError
-from precompute.tolerances import Tolerances
+from precompute.tolerances import Tolerances, kernel_tolerance
 
 XY = tuple[float, float]
 #: Coordinates beyond this magnitude would overflow squared lengths and areas in float64.
@@ -154,6 +154,9 @@ def parse_map(text: str, fmt: str | None = None, name: str = "map", source: str 
             warnings.append(f"{label}: not closed (a GeoJSON ring ends with its first vertex); closed it")
         cleaned.append(_clean_ring(arr, label, tol, warnings))
     exterior, holes = _validate_topology(cleaned, tol)
+    far = _far_from_origin(exterior, tol.scale)
+    if far:
+        warnings.append(far)
     spec = MapSpec(
         name=name,
         exterior=exterior,
@@ -322,6 +325,25 @@ def _scale(ring: np.ndarray) -> float:
     ext = np.ptp(ring, axis=0)
     s = float(ext.max()) if ext.size else 0.0
     return s if s > 0 else 1.0
+
+
+#: float32's spacing relative to a number's magnitude (2^-24): what the kernel resolves of a coordinate
+FLOAT32_RESOLUTION = 2.0**-24
+
+
+def _far_from_origin(exterior: np.ndarray, scale: float) -> str | None:
+    """A warning when the map lies so far from the origin that float32 (the kernel's default width)
+    resolves its coordinates to more than a tenth of the float32 kernel's tolerance: then positions
+    round by amounts the visibility tests notice. None otherwise (a 55-unit map at (1000, −500):
+    6e-5 against a tolerance of 1.1e-3, no warning)."""
+    far = float(np.abs(exterior).max())
+    resolution = FLOAT32_RESOLUTION * far
+    limit = 0.1 * kernel_tolerance(scale, x64=False)
+    if resolution <= limit:
+        return None
+    return (f"the map lies far from the origin (coordinates up to {far:.6g}, {far / scale:.3g} times its size): "
+            f"float32 resolves {resolution:.2g} there, more than a tenth of the kernel's float32 tolerance "
+            f"({10 * limit:.2g}); move the map near (0, 0) or run the kernel in float64 (JAX_ENABLE_X64=1)")
 
 
 def _fmt(xy) -> str:

@@ -56,7 +56,13 @@ class EscapePath:
 
 
 def default_spacing(geom: MapGeometry) -> float:
-    return geom.spec.tol.scale * DEFAULT_SPACING_FRACTION
+    """DEFAULT_SPACING_FRACTION of the map's rotation-invariant scale: the longer side of its
+    minimum-area bounding rectangle (shapely's oriented envelope). A rotated copy of a map gets the
+    same samples per ray, which the bounding box (the tolerances' scale) would not give; for a map
+    whose least rectangle is its axis-aligned box the two agree (every bundled map but zigzag4)."""
+    env = np.asarray(shapely.oriented_envelope(geom.spec.polygon).exterior.coords)
+    side = float(np.linalg.norm(np.diff(env, axis=0), axis=1).max())
+    return (side if side > 0 else geom.spec.tol.scale) * DEFAULT_SPACING_FRACTION
 
 
 def state_ray_index(state: State) -> int:

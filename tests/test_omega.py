@@ -159,3 +159,31 @@ def test_omega_cli_json_and_compare(capsys):
     assert abs(c["critical_ratio"] - 1.0) <= 0.01 and c["collapsing_below"]
     assert main(["omega", "office58", "--vp", "1", "--ve", "1", "--method", "thesis"]) == 2
     assert "tree RVG" in capsys.readouterr().err
+
+
+def test_default_spacing_is_rotation_invariant(geometry, tmp_path):
+    """Issue 13: the bounding box gave a rotated map other samples per ray (13 instead of 15). The
+    default spacing comes from the minimum-area rectangle: zigzag4 rotated by 37°, scaled by 3.7 and
+    moved to (1000, −500) gets the same number of samples on every ray."""
+    import json
+
+    from shapely import affinity
+
+    from precompute.build import build_geometry
+    from sims.maps import bundled_map_path, resolve_map
+
+    g = geometry("zigzag4")
+    data = json.loads(bundled_map_path("zigzag4").read_text())
+    feat = data["features"][0] if data.get("type") == "FeatureCollection" else data
+    poly = affinity.translate(affinity.scale(affinity.rotate(resolve_map("zigzag4").polygon, 37, origin=(0, 0)),
+                                             3.7, 3.7, origin=(0, 0)), 1000, -500)
+    feat["geometry"] = {"type": "Polygon", "coordinates": [list(map(list, poly.exterior.coords))]
+                        + [list(map(list, r.coords)) for r in poly.interiors]}
+    feat.setdefault("properties", {}).pop("scenarios", None)
+    feat["properties"].pop("forbidden_rvg_edges", None)
+    path = tmp_path / "moved.geojson"
+    path.write_text(json.dumps(feat))
+    moved = build_geometry(resolve_map(str(path)))
+    assert O.default_spacing(moved) == pytest.approx(3.7 * O.default_spacing(g), rel=1e-9)
+    counts = sorted(len(s) for s in O.leg_distances(g).samples)
+    assert sorted(len(s) for s in O.leg_distances(moved).samples) == counts

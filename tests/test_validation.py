@@ -521,3 +521,15 @@ def test_coordinates_stay_readable_away_from_the_origin():
     assert coordinates((1000.12345, -500.5), 50.0) == "(1000.123, -500.500)"
     assert coordinates((1000.12345, -500.5), 50.0) != coordinates((1000.1245, -500.5), 50.0)
     assert coordinates((3.0, 4.5), 14.0) == "(3.000, 4.500)"
+
+
+def test_map_far_from_the_origin_warns(tmp_path, capsys):
+    """Issue 13: a map far from the origin loses float32 precision. A 4-unit square at (1e6, 1e6): float32
+    resolves 0.06 there, far above the kernel's tolerance 8e-5; at (1000, -500) a 55-unit map is fine."""
+    far = [[x + 1e6, y + 1e6] for x, y in SQUARE]
+    code, out, err = run_info(tmp_path, capsys, feature([far]), "far.geojson")
+    assert code == 0, err
+    assert_names(err, "pe-jax: warning:", "far from the origin", "JAX_ENABLE_X64")
+    near = [[55 * x / 4 + 1000, 55 * y / 4 - 500] for x, y in SQUARE]
+    code, out, err = run_info(tmp_path, capsys, feature([near]), "near.geojson")
+    assert code == 0 and "far from the origin" not in err, err
