@@ -1,7 +1,7 @@
 """Geometry primitives of the kernel, in JAX: closed-W segment tests, free lengths, region lookup,
 geodesic distances to reflex vertices and to Ω-borders. Pure functions on one point; callers vmap.
 
-All are exact up to the tolerance ``tol`` (a length): they implement DESIGN §2 with the data that
+All are exact up to the tolerance ``tol`` (a length): they implement definitions §2 with the data that
 precompute/ put into MapTensors, without shapely. Shapes: R reflex vertices, E boundary edges,
 N regions, C regions per grid cell, S segments per Ω-border.
 """
@@ -190,7 +190,7 @@ def angle_tol(x):
 
 
 def rounding_directions(v_idx, q, t: MapTensors, tol, ang_tol=None):
-    """Admissible rounding directions (DESIGN §5) at reflex vertices v_idx (T,) for an evader whose
+    """Admissible rounding directions (definitions §5) at reflex vertices v_idx (T,) for an evader whose
     geodesic arrives from q (T, 2): φ = v → q in sector A → ccw only, B → cw only, M → both.
     → (T, 2) bool [ccw, cw]."""
     ang_tol = angle_tol(q) if ang_tol is None else ang_tol

@@ -1,4 +1,4 @@
-"""The batched simulation kernel (DESIGN §5–§6, docs/step.md): one pure step for one trajectory,
+"""The batched simulation kernel (definitions §5–§6, docs/step.md): one pure step for one trajectory,
 ``lax.scan`` over time, ``vmap`` over trajectories, ``jit`` at the boundary.
 
 Static configuration (:class:`SimConfig`: counts, policy names, sizes, the geodesic mode) is a
@@ -390,7 +390,7 @@ def _seen_rows(t: MapTensors, Xs, tol):
 
 
 def s_set_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, pts):
-    """The S set S(E, P) of DESIGN §5 at the points ``pts`` (C, 2), as the S-set pursuer judges its
+    """The S set S(E, P) of definitions §5 at the points ``pts`` (C, 2), as the S-set pursuer judges its
     candidates: region_ok (C,) (some region of the point is MVG-adjacent to some region of E) and
     the min slack (C,) min over the threats of P's regions admissible from E of d(E, v)·Vp/Ve −
     d(point, Ω(v, δ)) (+inf where none constrains). A point is in S iff region_ok and slack ≥ −tol
@@ -454,7 +454,7 @@ def start_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
 
 
 def s_set_choice(region_ok, min_slack, tol):
-    """DESIGN §5's choice: index of the chosen candidate, S-empty flag, its min slack."""
+    """definitions §5's choice: index of the chosen candidate, S-empty flag, its min slack."""
     in_s = region_ok & (min_slack >= -tol)
     any_s = in_s.any()
     score = jnp.where(any_s, jnp.where(in_s, min_slack, -jnp.inf), min_slack)
@@ -646,7 +646,7 @@ def follow_target(t: MapTensors, P, E_new, tol):
 
 @pursuer_policy("s_set")
 def s_set(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx: Reply, judged):
-    """DESIGN §5: the member of S(E_{t+1}, P_t) of largest min slack."""
+    """definitions §5: the member of S(E_{t+1}, P_t) of largest min slack."""
     k, _, slack = s_set_choice(*judged, prm.tol)
     return ctx.cands[k], slack
 

@@ -26,7 +26,7 @@ GEODESIC_MODES = ("field", "exact")
 #: guarded S set of its start (guarded: also eq. 3.1 holds, docs/step.md "The eq. 3.1 guard").
 START_MODES = ("random", "eq31", "s_set", "guarded")
 #: The S set the pursuers are judged by: eq. 5.1's (none, the thesis) or eq. 5.1's intersected with
-#: eq. 3.1's condition for every escapable region (eq31, the guarded S set; DESIGN §5b).
+#: eq. 3.1's condition for every escapable region (eq31, the guarded S set; definitions §5b).
 GUARDS = ("none", "eq31")
 #: The escape kinds of the per-trajectory results (docs/step.md "Escape accounting"): thesis §5.1's
 #: type 1 (the escape rounds no reflex vertex) and type 2 (it goes around one). The kernel codes

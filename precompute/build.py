@@ -40,7 +40,7 @@ STAGES = (
 
 @dataclass
 class MapGeometry:
-    """Everything precompute/ derives from a map (DESIGN §2–§3, §5's threat table)."""
+    """Everything precompute/ derives from a map (definitions §2–§3, §5's threat table)."""
 
     spec: MapSpec
     edges: np.ndarray  # (E, 2, 2) boundary edges, W on the left
@@ -93,14 +93,14 @@ class MapGeometry:
 
     def surveillance_holds_many(self, E, P) -> np.ndarray:
         """Ground truth for pairs (E[k], P[k]): some region containing P is MVG-adjacent to some
-        region containing E (DESIGN §2). (K, 2), (K, 2) → (K,) bool."""
+        region containing E (definitions §2). (K, 2), (K, 2) → (K,) bool."""
         E, P = np.atleast_2d(E), np.atleast_2d(P)
         regs = self.regions_containing(np.vstack([E, P]))
         re, rp = regs[: len(E)], regs[len(E):]
         return np.array([bool(len(a) and len(b) and self.mvg_mat[np.ix_(b, a)].any()) for a, b in zip(re, rp)])
 
     def surveillance_holds(self, e_xy, p_xy) -> bool:
-        """Ground truth (DESIGN §2): some region containing P is MVG-adjacent to some region containing E."""
+        """Ground truth (definitions §2): some region containing P is MVG-adjacent to some region containing E."""
         return bool(self.surveillance_holds_many(np.asarray(e_xy)[None], np.asarray(p_xy)[None])[0])
 
     def summary(self) -> dict:

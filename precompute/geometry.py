@@ -1,4 +1,4 @@
-"""Reflex vertices, their local frames, inflection rays, bitangents and the convex partition (DESIGN §2).
+"""Reflex vertices, their local frames, inflection rays, bitangents and the convex partition (definitions §2).
 
 All functions take a validated :class:`~precompute.mapio.MapSpec` (rings normalised so that free
 space lies on the left of every ring) and work in float64 with the tolerances of
@@ -34,7 +34,7 @@ def unit(v):
 
 @dataclass(frozen=True)
 class ReflexVertex:
-    """A reflex vertex v of W with its local frame (DESIGN §2).
+    """A reflex vertex v of W with its local frame (definitions §2).
 
     ``e_a`` and ``e_b`` are the unit directions of the incident edges, ordered so that sweeping
     counter-clockwise from e_a to e_b passes through the interior (``sweep`` > π). Going ccw the
@@ -207,7 +207,7 @@ def _along_boundary(v: ReflexVertex, direction: np.ndarray, tol: Tolerances) -> 
 
 
 def bitangents(spec: MapSpec, reflex: list[ReflexVertex], edges: np.ndarray, grown=None) -> list[Bitangent]:
-    """All bitangents (DESIGN §2), polygon edges between two reflex vertices included."""
+    """All bitangents (definitions §2), polygon edges between two reflex vertices included."""
     tol = spec.tol
     n = len(reflex)
     if n < 2:

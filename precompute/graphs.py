@@ -1,4 +1,4 @@
-"""The region graphs AG and MVG, the reduced visibility graph RVG and taut-leg directions (DESIGN §2–§3)."""
+"""The region graphs AG and MVG, the reduced visibility graph RVG and taut-leg directions (definitions §2–§3)."""
 
 from __future__ import annotations
 
@@ -149,7 +149,7 @@ def remove_forbidden_edges(rvg: nx.Graph, reflex: list[ReflexVertex], spec: MapS
 
 
 def leg_directions(u: ReflexVertex, w: ReflexVertex, angle_tol: float = 1e-9) -> tuple[str | None, str | None]:
-    """(departure direction at u, arrival direction at w) of the leg u→w (DESIGN §3).
+    """(departure direction at u, arrival direction at w) of the leg u→w (definitions §3).
 
     A leg leaves u ccw if both edges at u lie weakly left of u→w, cw if both lie weakly right; it
     arrives at w ccw if both edges at w lie weakly left of u→w. ``None`` when the edges straddle the

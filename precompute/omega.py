@@ -1,4 +1,4 @@
-"""Ω-borders (DESIGN §3–§4, thesis §5.3.1): escape paths over the RVG, the per-path refinement of
+"""Ω-borders (definitions §3–§4, thesis §5.3.1): escape paths over the RVG, the per-path refinement of
 Algorithms 1–3, the fixed point over (vertex, direction) states, and the environment-only verdict.
 
 A state (v, δ) is a reflex vertex with a rounding direction (δ = 0 ccw, 1 cw); its prevention ray
@@ -45,7 +45,7 @@ class PathExplosion(PeJaxError):
 
 @dataclass(frozen=True)
 class EscapePath:
-    """A taut sequence of states; a cycle returns from its last state to its first (DESIGN §3)."""
+    """A taut sequence of states; a cycle returns from its last state to its first (definitions §3)."""
 
     states: tuple[State, ...]
     cycle: bool = False

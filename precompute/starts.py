@@ -1,4 +1,4 @@
-"""Start configurations that pass the thesis' eq. 3.1 test, and the test itself (DESIGN §2).
+"""Start configurations that pass the thesis' eq. 3.1 test, and the test itself (definitions §2).
 
 Eq. 3.1 (thesis §3.5): for the pursuer's region R_j the escapable regions are the R with
 (R_j, R) ∉ MVG, and the prevention regions of such an R are the R' with (R', R) ∈ MVG. The pursuer
@@ -15,7 +15,7 @@ Choices (each also stated where it is applied):
 * choice: **P on a shared edge.** When P lies in several (closed) regions, the escapable regions are
   those MVG-adjacent to *none* of them. This is what P geometrically guarantees: every point of every
   region adjacent to any region containing P is seen from P (int(conv(R_j ∪ R)) ⊂ W and P ∈ R_j), so
-  such an R is no escape target. It is the same convention as DESIGN's ground-truth surveillance ("some
+  such an R is no escape target. It is the same convention as definitions.md's ground-truth surveillance ("some
   region containing P"), and it is the reading most favourable to the pursuer: it flags an escape only
   if every single-region reading ``R_j ∋ P`` flags one (the escapable set is the intersection of the
   single-region sets, and the condition on an escapable R does not depend on j). The thesis itself
@@ -457,7 +457,7 @@ def escapes_at_once(geom, E, P, vp, ve) -> np.ndarray:
     (n, 2), (n, 2), speeds → (n,) bool. Raises :class:`PeJaxError` for points outside W or bad speeds.
 
     choice: when P lies in several closed regions (on a shared edge), the escapable regions are those
-    MVG-adjacent to none of them — what P really sees, DESIGN's surveillance convention, and the reading
+    MVG-adjacent to none of them — what P really sees, definitions.md's surveillance convention, and the reading
     most favourable to the pursuer (an escape here is an escape for every single region containing P).
     This is also the more faithful reading of thesis eq. 3.1, which is stated for a pursuer in one region
     R_j: every region adjacent to any region containing P is seen from P, so none of them is escapable.

@@ -1,7 +1,7 @@
-"""Eq. 3.1's escapable and prevention regions, and the threat table of DESIGN §5.
+"""Eq. 3.1's escapable and prevention regions, and the threat table of definitions §5.
 
 Direction index 0 is ccw, 1 is cw throughout. The prevention ray of (v, ccw) is ρ_b, of (v, cw) ρ_a:
-the inflection ray collinear with the edge the evader ends up beside (DESIGN §2).
+the inflection ray collinear with the edge the evader ends up beside (definitions §2).
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def reflex_incidence(regions: list[Polygon], reflex: list[ReflexVertex], tol_len
 
 
 def threat_table(mvg_mat: np.ndarray, incidence: list[list[tuple[int, int]]]) -> np.ndarray:
-    """threats[j, v, δ]: whether (v, δ) is a threat for a pursuer in region R_j (DESIGN §5).
+    """threats[j, v, δ]: whether (v, δ) is a threat for a pursuer in region R_j (definitions §5).
 
     (v, δ) threatens R_j when v touches a region MVG-adjacent to R_j and rounding v in direction δ
     enters a region touching v (one in the sector the evader ends in) that is not MVG-adjacent to R_j.

@@ -1,7 +1,7 @@
 """Pictures of a map's geometry: free space W, reflex vertices, inflection rays, bitangents, the convex
-partition, the RVG and the MVG neighbourhood of a region (DESIGN §2, the thesis' Figs. 3.1–3.2); the
+partition, the RVG and the MVG neighbourhood of a region (definitions §2, the thesis' Figs. 3.1–3.2); the
 Ω-borders at a speed ratio (:func:`draw_omega`, Fig. 5.4) and the forward/backward refinement of one
-escape path with its reach areas (:func:`draw_steps`, Fig. 5.5; DESIGN §4).
+escape path with its reach areas (:func:`draw_steps`, Fig. 5.5; definitions §4).
 
 Nothing here touches matplotlib's global state: figures are built with :class:`matplotlib.figure.Figure`
 and rendered by :class:`~matplotlib.backends.backend_agg.FigureCanvasAgg`, so importing this module
@@ -363,7 +363,7 @@ def draw_map(
 
 
 # ----------------------------------------------------------------------------------------------
-# Ω-borders (DESIGN §4; the thesis' Fig. 5.4) and the refinement of one escape path (Fig. 5.5)
+# Ω-borders (definitions §4; the thesis' Fig. 5.4) and the refinement of one escape path (Fig. 5.5)
 
 #: Ω pictures: kept parts of the prevention rays thick green, cut parts thin dashed green, empty
 #: borders a red × beside their reflex vertex, reach areas in light shades (one hue per source).
@@ -590,7 +590,7 @@ def parse_path_vertices(text: str) -> list[int]:
 
 
 def parse_path(geom: MapGeometry, text: str):
-    """The escape path named by comma-separated reflex vertex indices (DESIGN §3).
+    """The escape path named by comma-separated reflex vertex indices (definitions §3).
 
     Directions follow from the taut legs: the first vertex is rounded in the first leg's departure
     direction, every later one in its arrival direction. A trailing repeat of the first vertex
@@ -622,7 +622,7 @@ def parse_path(geom: MapGeometry, text: str):
     for (u, w, _, arr), (_, x, dep, _) in zip(legs, legs[1:]):
         if arr != dep:
             raise PeJaxError(f"{spec}: the path does not round vertex {w} in one direction: the leg {u}→{w} "
-                             f"arrives {arr} but {w}→{x} leaves {dep} (an escape path must be taut, DESIGN §3)")
+                             f"arrives {arr} but {w}→{x} leaves {dep} (an escape path must be taut, definitions §3)")
     if cycle:
         u, w, _, arr = legs[-1]
         dep0 = legs[0][2]

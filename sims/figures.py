@@ -12,7 +12,7 @@ The S set is evaluated with the kernel's own function (:func:`pe_jax.kernel.s_se
 exactly the set the simulated pursuer chooses from (in the run's geodesic mode), not a re-derivation.
 
 Which S set a panel shows: at step k ≥ 1 the pursuer moved from P_{k−1} to a candidate in
-S(E_k, P_{k−1}) (it knows the evader's next position, DESIGN §5; the threats are those of P_{k−1}'s
+S(E_k, P_{k−1}) (it knows the evader's next position, definitions §5; the threats are those of P_{k−1}'s
 regions), so panel k shades S(E_k, P_{k−1}) and P_k should lie inside it unless the step was S-empty;
 panel 0 shades S(E_0, P_0).
 """
@@ -338,7 +338,7 @@ def s_set_values(tensors_device, cfg, prm, E, P, X, Y, *, polygon=None):
 def s_set_mask(tensors_device, cfg, prm, E, P, X, Y, *, polygon=None) -> np.ndarray:
     """S(E, P) on the grid X, Y (meshgrid arrays): p is in S iff some region of p is MVG-adjacent to
     some region of E and the least slack d(E, v)·Vp/Ve − d(p, Ω(v, δ)) over the threats of P's
-    regions admissible from E is ≥ −tol (DESIGN §5, docs/step.md step 3). Computed with the kernel's
+    regions admissible from E is ≥ −tol (definitions §5, docs/step.md step 3). Computed with the kernel's
     own functions (in ``cfg.geodesic``'s mode), jitted and vmapped over the points; points outside W
     (shapely, on the host; ``polygon`` is W, rebuilt from the tensors' edges when not given) are
     False. ``tensors_device``, ``cfg``, ``prm`` as :func:`pe_jax.simulate.kernel_setup` returns them.

@@ -1,4 +1,4 @@
-"""Every bundled map agrees with the counts an independent implementation of DESIGN §2 found."""
+"""Every bundled map agrees with the counts an independent implementation of definitions §2 found."""
 
 import json
 

@@ -1,4 +1,4 @@
-"""The L-shape and the spike of DESIGN §2 / issue 2, computed by hand."""
+"""The L-shape and the spike of definitions §2 / issue 2, computed by hand."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Property tests of the geometry (DESIGN §2) on random polygons, with and without holes.
+"""Property tests of the geometry (definitions §2) on random polygons, with and without holes.
 
 Maps come from the strategies in ``tests/polygons.py`` and go through ``parse_map`` and
 ``build_geometry`` exactly as a user's map would. Each property has a CI test (the ``ci`` hypothesis

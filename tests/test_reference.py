@@ -89,7 +89,7 @@ def test_spike_s_set_pursuer_keeps_a_static_evader_for_200_steps(spike):
 
 
 def test_spike_scenario_is_a_tie_at_the_start(spike):
-    # DESIGN §7: d(E, a) = 2 and the pursuer is 5/√2 = 2·Vp from the prevention ray: slack 0.
+    # definitions §7: d(E, a) = 2 and the pursuer is 5/√2 = 2·Vp from the prevention ray: slack 0.
     ref, sc = spike()
     cons = ref.constraints(sc.evader, sc.pursuer)
     assert len(cons) == 2  # (b, ccw) and (a, cw), by symmetry

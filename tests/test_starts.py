@@ -1,4 +1,4 @@
-"""Eq. 3.1 (DESIGN §2): escapes_at_once, the region distances behind it, and eq31_starts."""
+"""Eq. 3.1 (definitions §2): escapes_at_once, the region distances behind it, and eq31_starts."""
 
 from __future__ import annotations
 
