@@ -233,6 +233,39 @@ def write_reports(out: Path, rows: list[dict], settings: dict) -> None:
     os.replace(tmp, out / "compare.json")
 
 
+def merge(folders: list[Path], out: Path) -> int:
+    """Join the cells of several runs' compare.csv (the first folder's cell wins a duplicate) and
+    write the reports; refuses runs with other settings (SETTINGS) or an --out among the inputs."""
+    rows: dict[tuple, dict] = {}
+    first = None
+    for d in folders:
+        if d.resolve() == out.resolve():
+            print(f"error: --out {out} is one of the folders merged", file=sys.stderr)
+            return 2
+        for r in read_rows(d / "compare.csv"):
+            first = first or r
+            bad = [c for c in SETTINGS if str(r[c]) != str(first[c])]
+            if bad:
+                print(f"error: {d / 'compare.csv'} has other settings ({', '.join(bad)})", file=sys.stderr)
+                return 2
+            rows.setdefault(key_of(r), r)
+    if first is None:
+        print("error: no cells in " + ", ".join(str(d) for d in folders), file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    merged = list(rows.values())
+    with (out / "compare.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS)
+        w.writeheader()
+        w.writerows(merged)
+    settings = {c: first[c] for c in SETTINGS} | {"seed": int(first["seed"]), "steps": int(first["steps"]),
+                                                  "dt": float(first["dt"]), "n": int(first["n"]),
+                                                  "merged_from": [str(d) for d in folders], "git": git_describe()}
+    write_reports(out, merged, settings)
+    log(f"merged {len(merged)} cells from {len(folders)} folders into {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--maps", nargs="+", default=None, help="map names or files (default: every bundled map)")
@@ -248,7 +281,12 @@ def main(argv: list[str] | None = None) -> int:
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--force", action="store_true", help="overwrite existing results in --out")
     g.add_argument("--resume", action="store_true", help="keep the cells already in compare.csv, run the rest")
+    g.add_argument("--merge", nargs="+", type=Path, default=None, metavar="DIR",
+                   help="run nothing: join the compare.csv of these folders (runs split over processes or "
+                        "machines, same settings) into --out's compare.csv, .md and .json")
     args = ap.parse_args(argv)
+    if args.merge:
+        return merge(args.merge, args.out)
 
     mspecs = {}
     for m in args.maps or bundled_maps():
