@@ -757,23 +757,37 @@ def escape_kind(prm: SimParams, t: MapTensors, E_prev, E_new, ids, escape_ok):
     return kind, jnp.where(region == big, -1, region).astype(jnp.int32)
 
 
+def step_noise(cfg: SimConfig, key, dtype):
+    """One trajectory's noise from its key: per step a standard normal (random walk) and a uniform
+    (rvg_tour). → z (steps,), w (steps,)"""
+    kz, kw = jax.random.split(key)
+    return jax.random.normal(kz, (cfg.steps,), dtype=dtype), jax.random.uniform(kw, (cfg.steps,), dtype=dtype)
+
+
+def started(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState) -> TrajState:
+    """The start state with its start accounting (start_in_s, start_guarded, slack = P_0's score)."""
+    in_s, guarded, score = start_evaluation(cfg, prm, t, s0.E, s0.P)
+    return dataclasses.replace(s0, start_in_s=in_s, start_guarded=guarded, slack=score)
+
+
+def trace_row(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState) -> Trace:
+    """The trace row of one state: positions, the most urgent threat with t_e and t_pe, S-empty, slack."""
+    return Trace(s.E, s.P, *most_urgent(cfg, prm, t, s.E, s.P), s.s_empty, s.slack)
+
+
 def rollout(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, key):
     """``cfg.steps`` steps of one trajectory with ``lax.scan``. → (final state, Trace or None).
 
-    Per step a standard normal (random walk) and a uniform (rvg_tour) come from ``key``; the trace
-    (if ``cfg.trace_stride``) holds every ``trace_stride``-th state: (steps // stride, ...)."""
-    kz, kw = jax.random.split(key)
-    z = jax.random.normal(kz, (cfg.steps,), dtype=s0.E.dtype)
-    w = jax.random.uniform(kw, (cfg.steps,), dtype=s0.E.dtype)
-    return rollout_with_noise(cfg, prm, t, s0, z, w)
+    The noise comes from ``key`` (:func:`step_noise`); the trace (if ``cfg.trace_stride``) holds
+    every ``trace_stride``-th state: (steps // stride, ...)."""
+    return rollout_with_noise(cfg, prm, t, s0, *step_noise(cfg, key, s0.E.dtype))
 
 
 def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, z, w=None):
     """As :func:`rollout` with the per-step normals z (steps,) and uniforms w (steps,) given."""
     w = jnp.zeros_like(z) if w is None else w
     ns = jnp.arange(1, cfg.steps + 1, dtype=jnp.int32)
-    in_s, guarded, score = start_evaluation(cfg, prm, t, s0.E, s0.P)
-    s0 = dataclasses.replace(s0, start_in_s=in_s, start_guarded=guarded, slack=score)
+    s0 = started(cfg, prm, t, s0)
 
     def run(s, xs):
         def body(s, x):
@@ -790,7 +804,7 @@ def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajSt
 
     def block(s, xs):
         s2 = run(s, xs)
-        return s2, Trace(s2.E, s2.P, *most_urgent(cfg, prm, t, s2.E, s2.P), s2.s_empty, s2.slack)
+        return s2, trace_row(cfg, prm, t, s2)
 
     s, trace = jax.lax.scan(block, s0, blocks)
     rest = jax.tree_util.tree_map(lambda x: x[n_rec * stride :], (z, w, ns))

@@ -295,22 +295,11 @@ CHUNK = 4096
 SEGMENTS = 16
 
 
-def _started(cfg, prm, t, s: K.TrajState) -> K.TrajState:
-    """One start state with its start accounting, as :func:`pe_jax.kernel.rollout_with_noise` sets it."""
-    in_s, guarded, score = K.start_evaluation(cfg, prm, t, s.E, s.P)
-    return dataclasses.replace(s, start_in_s=in_s, start_guarded=guarded, slack=score)
-
-
-def _record(cfg, prm, t, s: K.TrajState) -> K.Trace:
-    """The trace row of one state, as the kernel's rollout records it after each stride."""
-    return K.Trace(s.E, s.P, *K.most_urgent(cfg, prm, t, s.E, s.P), s.s_empty, s.slack)
-
-
 @partial(jax.jit, static_argnums=0)
 def _start_rows(cfg, prm, t, s0):
     """The step-0 trace rows of B start states (s0 fields (B, ...)): the kernel's trace begins after
     the first stride. Not S-empty (no step taken yet); the slack is P_0's start score."""
-    return jax.vmap(lambda s: _record(cfg, prm, t, _started(cfg, prm, t, s)))(s0)
+    return jax.vmap(lambda s: K.trace_row(cfg, prm, t, K.started(cfg, prm, t, s)))(s0)
 
 
 @partial(jax.jit, static_argnums=(0, 5))
@@ -321,12 +310,10 @@ def _begin(cfg, prm, t, s0, keys, length: int):
     → (started state, z (B, length), w (B, length), step-0 trace rows or None)"""
 
     def one(s, key):
-        kz, kw = jax.random.split(key)
-        z = jax.random.normal(kz, (cfg.steps,), dtype=s.E.dtype)
-        w = jax.random.uniform(kw, (cfg.steps,), dtype=s.E.dtype)
-        s = _started(cfg, prm, t, s)
+        z, w = K.step_noise(cfg, key, s.E.dtype)
+        s = K.started(cfg, prm, t, s)
         pad = (0, length - cfg.steps)
-        return s, jnp.pad(z, pad), jnp.pad(w, pad), (_record(cfg, prm, t, s) if cfg.trace_stride else None)
+        return s, jnp.pad(z, pad), jnp.pad(w, pad), (K.trace_row(cfg, prm, t, s) if cfg.trace_stride else None)
 
     return jax.vmap(one)(s0, keys)
 
@@ -358,7 +345,7 @@ def _segment(cfg, prm, t, s, length: int, z, w, first, last):
 
         def block(s, b):
             s2 = run_(s, b)
-            return s2, _record(cfg, prm, t, s2)
+            return s2, K.trace_row(cfg, prm, t, s2)
 
         return jax.lax.scan(block, s, blocks)
 
