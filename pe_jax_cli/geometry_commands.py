@@ -269,7 +269,7 @@ def add_parsers(sub) -> None:
                    help="with --omega --method thesis: escape paths, tree (default) or simple:H")
     p.add_argument("--spacing", type=positive_float, default=None, metavar="S",
                    help="with --omega or --steps: sample spacing along the rays in map units "
-                        "(default: map scale / 200)")
+                        "(default: 1/200 of the longer side of the map's minimum-area rectangle)")
     p.set_defaults(func=cmd_draw)
 
     def omega_options(p, speeds: bool):
@@ -284,7 +284,7 @@ def add_parsers(sub) -> None:
                        help="escape paths for --method thesis: tree (the thesis' enumeration, tree RVG) or "
                             "simple:H (all taut simple paths of at most H vertices, cycles included)")
         p.add_argument("--spacing", type=positive_float, default=None, metavar="S",
-                       help="sample spacing along the rays in map units (default: map scale / 200)")
+                       help="sample spacing along the rays in map units (default: 1/200 of the longer side of the map's minimum-area rectangle)")
         p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("omega", help="Ω-borders at a speed pair: per (vertex, direction) the part of its prevention ray")

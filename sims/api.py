@@ -108,7 +108,8 @@ def map_tensors(geom: MapGeometry, vp: float, ve: float, *, method: str = "fixed
     parameter, so the second call at the same speeds loads them.
 
     ``method``: "fixedpoint" (the greatest Ω, default) or "thesis" (per escape path, ``paths``
-    "tree" or "simple:H"); ``spacing``: ray sample spacing in map units (default scale/200).
+    "tree" or "simple:H"); ``spacing``: ray sample spacing in map units (default 1/200 of the longer
+    side of the map's minimum-area rectangle, :func:`precompute.omega.default_spacing`).
     → (tensors, metadata): a :class:`~precompute.maptensors.MapTensors` (NumPy arrays) and a dict
     naming the map, its SHA-256, vp, ve, the method, spacing, the number of empty Ω-borders and
     the pe-jax version. Pass the pair to :func:`simulate` as ``tensors=`` to reuse it."""
