@@ -31,7 +31,7 @@ import pe_jax.kernel as K
 import pe_jax.tensors as PT
 from pe_jax import fields
 from pe_jax.spec import ESCAPE_KINDS, S_EMPTY_CAUSES, RunSpec
-from precompute.build import MapGeometry
+from precompute.build import MapGeometry, cache_dir  # cache_dir: one folder for geometry and tensors
 from precompute.errors import PeJaxError
 from precompute.omega import compute_omega, default_spacing
 from precompute.starts import eq31_starts, random_starts
@@ -55,11 +55,6 @@ def map_tensors(geom: MapGeometry, vp: float, ve: float, method: str = "fixedpoi
             "paths": paths if method == "thesis" else None, "spacing": res.legs.spacing,
             "empty_borders": len(res.empty_states()), "pe_jax_version": pe_jax.__version__}
     return build_tensors(geom, res), meta
-
-
-def cache_dir() -> Path:
-    """Where built tensors are kept: $PE_JAX_CACHE, else ~/.cache/pe-jax."""
-    return Path(os.environ.get("PE_JAX_CACHE") or Path.home() / ".cache" / "pe-jax")
 
 
 def _cache_entry(geom: MapGeometry, vp, ve, method, paths, spacing, field) -> tuple[dict, Path]:
