@@ -30,7 +30,7 @@ import pe_jax
 from precompute.build import MapGeometry
 from precompute.errors import PeJaxError
 from sims.draw import _label_reflex, _new_figure, _save, add_legend, plot_map
-from sims.stats import run_record
+from sims.stats import run_record, starts_label
 
 #: How many trajectories draw_trajectories picks when not told which.
 MAX_TRAJECTORIES = 6
@@ -327,7 +327,7 @@ def trajectories_title(geom: MapGeometry, paths: TrajectoryPaths, spec=None, res
     if spec is not None:
         text += (f" — {spec.evader} evader vs {spec.pursuer} pursuer, Vp/Ve = {spec.vp / spec.ve:.4g}, "
                  f"seed {spec.seed}\nΔt = {spec.dt:g}, T = {spec.steps} steps, {spec.geodesic} geodesics"
-                 + (", guard eq. 3.1" if spec.guard == "eq31" else "") + f", starts {_starts(spec)}")
+                 + (", guard eq. 3.1" if spec.guard == "eq31" else "") + f", starts {starts_label(spec)}")
     else:
         text += "\n"
     if results is not None:
@@ -338,12 +338,6 @@ def trajectories_title(geom: MapGeometry, paths: TrajectoryPaths, spec=None, res
     if paths.source == "rerun":
         text += "; paths rerun"
     return text
-
-
-def _starts(spec) -> str:
-    if spec.start is not None:
-        return "fixed"
-    return f"of scenario {spec.scenario}" if spec.scenario is not None else spec.starts
 
 
 # ----------------------------------------------------------------------------------------------
