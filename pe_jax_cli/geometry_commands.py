@@ -13,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedCo
 from rich.table import Table
 
 from pe_jax_cli.common import build, console, load, point, refuse_overwrite, speeds, status
-from pe_jax_cli.options import add_map_argument, add_tensor_options, positive_float
+from pe_jax_cli.options import add_map_argument, add_tensor_options, positive_float, positive_int, seed
 from precompute.errors import PeJaxError
 from precompute.omega import DIR_NAMES, compare_borders, compute_omega, critical_ratio, leg_distances
 from precompute.maptensors import save_tensors
@@ -232,12 +232,38 @@ def cmd_precompute(args) -> int:
     return 0
 
 
+def cmd_generate(args) -> int:
+    from precompute.mapio import parse_map
+    from sims.maps.generate import generate
+
+    out = Path(args.output)
+    refuse_overwrite(out, args.force)
+    m = generate(args.kind, args.reflex, args.seed, name=args.name or out.stem)
+    text = m.geojson()
+    spec = parse_map(text, fmt="geojson", name=m.name)  # what a later command reads, validated now
+    out.write_text(text)
+    plan = ", ".join(f"{k} {v}" for k, v in m.plan.items() if k not in ("kind", "seed"))
+    print(f"wrote {out}: {args.kind}, {plan}; scale {spec.tol.scale:g} m", file=sys.stderr)
+    return 0
+
+
 def add_parsers(sub) -> None:
     """Register the geometry commands on an argparse subparsers object."""
     p = sub.add_parser("info", help="summary of a map's geometry: reflex vertices, regions, graphs, timings")
     add_map_argument(p)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("generate", help="write a seeded office floor or gallery with a given number of reflex vertices")
+    p.add_argument("kind", choices=("office", "gallery"),
+                   help="office: an atrium and single-loaded wings of offices behind doors; gallery: a hall "
+                        "with exhibit walls (holes)")
+    p.add_argument("--reflex", type=positive_int, required=True, metavar="R", help="the number of reflex vertices")
+    p.add_argument("--seed", type=seed, default=0, help="the layout's seed (default 0)")
+    p.add_argument("--name", default=None, help="the map's name (default: the file's stem)")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.geojson")
+    p.add_argument("--force", action="store_true", help="overwrite FILE.geojson if it exists")
+    p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("geodesic", help="shortest path inside the map between two points")
     add_map_argument(p)

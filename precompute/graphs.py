@@ -6,6 +6,7 @@ import networkx as nx
 import numpy as np
 import shapely
 from shapely.geometry import Polygon
+from shapely.geometry.polygon import orient
 
 from precompute.errors import MapError
 from precompute.geometry import Bitangent, ReflexVertex, boundary_edges, cross, unit
@@ -32,13 +33,26 @@ def adjacency_graph(regions: list[Polygon], spec: MapSpec) -> nx.Graph:
     return g
 
 
+#: region pairs tested per block in the MVG: bounds its memory (measured, all 2.3 M pairs of a
+#: 2163-region floor at once took 14 GB)
+MVG_BLOCK = 20_000
+#: the share of ∂W's edges, the longest, that the MVG's centroid pruning tests
+PRUNE_EDGE_SHARE = 0.25
+
+
 def mutual_visibility_graph(regions: list[Polygon], spec: MapSpec, edges: np.ndarray | None = None) -> nx.Graph:
     """MVG: A ~ B iff int(conv(A ∪ B)) ⊂ W.
 
     A, B ⊂ W, so int(conv(A ∪ B)) leaves W exactly when some edge of ∂W enters the open hull; that
-    is tested by clipping each nearby boundary edge against the hull shrunk by ``tol.length``
-    (a Cyrus–Beck clip, vectorised over all (hull, edge) candidates from an STR-tree). Every region
-    is adjacent to itself (a self-loop on each node).
+    is tested by clipping each nearby boundary edge against the hull shrunk by ``tol.length`` (a
+    Cyrus–Beck clip, vectorised over all (pair, edge) candidates from an STR-tree's bounding-box
+    query). Every region is adjacent to itself (a self-loop on each node).
+
+    The hull of two convex regions is the intersection of the half-planes of their edges that keep
+    the other region inside, and of the two bridges (:func:`_pair_hulls`), all in NumPy: building
+    the hulls as shapely geometries cost 20 µs a pair, most of the MVG's time. A pair whose centroid
+    segment properly crosses an edge of ∂W is blocked without a clip (:func:`_centroids_blocked`).
+    Pairs go in blocks of :data:`MVG_BLOCK`, so memory stays flat as the region count grows.
     """
     n = len(regions)
     g = nx.Graph()
@@ -48,65 +62,163 @@ def mutual_visibility_graph(regions: list[Polygon], spec: MapSpec, edges: np.nda
         return g
     if edges is None:
         edges = boundary_edges(spec)
-    ii, jj = np.triu_indices(n, k=1)
-    # region vertices padded to a common count by repeating the last one (repeats leave hulls unchanged)
+    tol = spec.tol.length
+    # ccw region vertices padded to a common count by repeating the last one: a padded edge has zero
+    # length (never a half-plane) and a repeated point changes no hull; with each vertex's ring
+    # neighbours (previous, next), a padding copy having its original's
     coords = [np.asarray(r.exterior.coords)[:-1] for r in regions]
     kmax = max(len(c) for c in coords)
-    pad = np.stack([np.vstack([c, np.repeat(c[-1:], kmax - len(c), axis=0)]) for c in coords])
-    hulls = shapely.convex_hull(shapely.multipoints(np.concatenate([pad[ii], pad[jj]], axis=1)))
-    blocked = hulls_entered_by_edges(hulls, edges, spec.tol.length)
-    g.add_edges_from((int(i), int(j)) for i, j in zip(ii[~blocked], jj[~blocked]))
+
+    def padded(rows):
+        return np.concatenate([rows, np.repeat(rows[-1:], kmax - len(rows), axis=0)])
+
+    pts = np.stack([padded(c) for c in coords])  # (N, K, 2)
+    nbr = np.stack([padded(np.stack([np.roll(c, 1, axis=0), np.roll(c, -1, axis=0)], axis=1)) for c in coords])
+    arr = np.array(regions, dtype=object)
+    centroids = shapely.get_coordinates(shapely.centroid(arr))
+    inradius = shapely.distance(shapely.points(centroids), shapely.boundary(arr))
+    bounds = shapely.bounds(arr)
+    edge_tree = shapely.STRtree(shapely.linestrings(edges))
+    # the pruning needs only some edges to be sound; the longest walls block most pairs, and a tree of
+    # fewer edges answers a long centroid segment with fewer candidates
+    length = np.linalg.norm(edges[:, 1] - edges[:, 0], axis=1)
+    walls = edges[length >= np.quantile(length, 1 - PRUNE_EDGE_SHARE)]
+    wall_tree = shapely.STRtree(shapely.linestrings(walls))
+    ii, jj = np.triu_indices(n, k=1)
+    for s in range(0, len(ii), MVG_BLOCK):
+        i, j = ii[s : s + MVG_BLOCK], jj[s : s + MVG_BLOCK]
+        for e, tree in ((walls, wall_tree), (edges, edge_tree)):  # the long walls first, then every edge
+            keep = ~_centroids_blocked(centroids[i], centroids[j], np.minimum(inradius[i], inradius[j]), e, tree, tol)
+            i, j = i[keep], j[keep]
+        if len(i) == 0:
+            continue
+        a, b, valid, ok = _pair_hulls(pts[i], pts[j], nbr[i], nbr[j], tol)
+        lo = np.minimum(bounds[i, :2], bounds[j, :2])
+        hi = np.maximum(bounds[i, 2:], bounds[j, 2:])
+        c, e = edge_tree.query(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
+        blocked = _clip_enters(a, b, valid, c, edges[e], tol, len(i))
+        if not ok.all():  # no bridge found (degenerate): the hull from shapely, as before
+            bad = np.flatnonzero(~ok)
+            hulls = shapely.convex_hull(shapely.multipoints(np.concatenate([pts[i[bad]], pts[j[bad]]], axis=1)))
+            blocked[bad] = hulls_entered_by_edges(hulls, edges, tol, tree=edge_tree)
+        g.add_edges_from(zip(i[~blocked].tolist(), j[~blocked].tolist()))
     return g
 
 
-def hulls_entered_by_edges(hulls: np.ndarray, edges: np.ndarray, tol_len: float) -> np.ndarray:
-    """For convex polygons ``hulls`` (H,), whether some segment of ``edges`` (E, 2, 2) meets their interior
-    shrunk by ``tol_len``. Returns (H,) bool."""
-    H = len(hulls)
-    lines = shapely.linestrings(edges)
-    tree = shapely.STRtree(lines)
-    h_idx, e_idx = tree.query(hulls, predicate="intersects")
-    out = np.zeros(H, dtype=bool)
-    if len(h_idx) == 0:
+def _centroids_blocked(u: np.ndarray, v: np.ndarray, inradius: np.ndarray, edges: np.ndarray,
+                       tree: shapely.STRtree, tol: float) -> np.ndarray:
+    """(C,) whether the centroid segment u→v of each pair properly crosses an edge of ∂W, both ways by
+    more than ``tol``, where both centroids lie deeper than 2·``tol`` in their regions. Then the edge
+    enters the hull shrunk by ``tol`` for more than ``tol`` (distance to a convex set's boundary is
+    concave, so the crossing point is as deep as the shallower centroid): the pair is not in the MVG."""
+    c, e = tree.query(shapely.linestrings(np.stack([u, v], axis=1)))
+    out = np.zeros(len(u), dtype=bool)
+    if len(c) == 0:
         return out
-    # padded ccw hull vertices (H, K, 2) and a mask of real hull edges
-    xy, ring_of = shapely.get_coordinates(shapely.get_exterior_ring(hulls), return_index=True)
-    counts = np.bincount(ring_of, minlength=H)  # closed rings: first point repeated
-    K = int(counts.max()) - 1
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    local = np.arange(len(xy)) - starts[ring_of]
-    pad = np.zeros((H, K + 1, 2))
-    pad[ring_of, local] = xy
-    valid = np.arange(K)[None, :] < (counts - 1)[:, None]  # (H, K)
-    a = pad[:, :-1]
-    b = pad[:, 1:]
-    area2 = cross(a, b).sum(axis=1) * 1.0
-    flip = area2 < 0  # make each hull ccw by flipping its edge normals
+    p, q = edges[e, 0], edges[e, 1]
+    uv = v[c] - u[c]
+    pq = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d1 = cross(uv, p - u[c]) / np.linalg.norm(uv, axis=1)
+        d2 = cross(uv, q - u[c]) / np.linalg.norm(uv, axis=1)
+        d3 = cross(pq, u[c] - p) / np.linalg.norm(pq, axis=1)
+        d4 = cross(pq, v[c] - p) / np.linalg.norm(pq, axis=1)
+    proper = (d1 * d2 < 0) & (d3 * d4 < 0) & (np.minimum(np.abs(d1), np.abs(d2)) > tol) & (np.minimum(np.abs(d3), np.abs(d4)) > tol)
+    proper &= inradius[c] > 2 * tol
+    out[c[proper]] = True
+    return out
+
+
+def _pair_hulls(A: np.ndarray, B: np.ndarray, A_nbr: np.ndarray, B_nbr: np.ndarray, tol: float):
+    """Half-planes of conv(A ∪ B) for convex ccw polygons A, B (C, K, 2), padded by repeating a vertex;
+    ``A_nbr``, ``B_nbr`` (C, K, 2, 2): each vertex's previous and next vertex on its ring.
+
+    Rows: A's edges that keep every vertex of B on their left (within ``tol``·1e-3), the same of B's,
+    and the two bridges: the first pair (a, b) with both polygons on the left of a→b, and of b→a
+    (checked at the neighbours of a and of b only, which suffices for convex polygons). For regions
+    with disjoint interiors the hull's boundary is a chain of A, a bridge, a chain of B and a bridge,
+    so these rows are its facets' lines (more rows on the same lines change nothing).
+    → a, b (C, 2K+2, 2) row lines a→b with the hull on the left, valid (C, 2K+2), ok (C,) both bridges found.
+    """
+    eps = 1e-3 * tol
+    C, K, _ = A.shape
+    rows_a, rows_b, valid = [], [], []
+    for X, Y in ((A, B), (B, A)):  # X's edges that keep Y on their left
+        X1 = np.roll(X, -1, axis=1)
+        d = X1 - X
+        ln = np.linalg.norm(d, axis=-1)
+        side = cross(d[:, :, None, :], Y[:, None, :, :] - X[:, :, None, :])  # (C, K, K)
+        rows_a.append(X)
+        rows_b.append(X1)
+        valid.append((ln > eps) & (side >= -eps * ln[..., None]).all(axis=-1))
+    ok = np.ones(C, dtype=bool)
+    for X, Y, Xn, Yn in ((A, B, A_nbr, B_nbr), (B, A, B_nbr, A_nbr)):  # the bridge x_p → y_q, K² candidates
+        x = X[:, :, None, :]  # (C, K, 1, 2)
+        d = Y[:, None, :, :] - x  # (C, K, K, 2)
+        ln = np.linalg.norm(d, axis=-1)
+        lim = -eps * ln
+        good = ln > eps
+        for w in (Xn[:, :, None, 0], Xn[:, :, None, 1], Yn[:, None, :, 0], Yn[:, None, :, 1]):
+            good &= cross(d, w - x) >= lim
+        good = good.reshape(C, K * K)
+        first = np.argmax(good, axis=1)
+        found = good[np.arange(C), first]
+        ok &= found
+        rows_a.append(X[np.arange(C), first // K][:, None])
+        rows_b.append(Y[np.arange(C), first % K][:, None])
+        valid.append(found[:, None])
+    return np.concatenate(rows_a, axis=1), np.concatenate(rows_b, axis=1), np.concatenate(valid, axis=1), ok
+
+
+def _clip_enters(a: np.ndarray, b: np.ndarray, valid: np.ndarray, owner: np.ndarray, segs: np.ndarray,
+                 tol: float, count: int) -> np.ndarray:
+    """Cyrus–Beck: whether, for each convex polygon given by half-plane rows a→b (inside on the left,
+    (H, M, 2), ``valid`` (H, M)), some segment ``segs[k]`` (C, 2, 2) of it (``owner[k]``) runs inside
+    the polygon shrunk by ``tol`` for more than ``tol``. Returns (count,) bool."""
+    out = np.zeros(count, dtype=bool)
     ab = b - a
     ln = np.linalg.norm(ab, axis=-1)
     ln = np.where(valid & (ln > 0), ln, 1.0)
-    sign = np.where(flip, -1.0, 1.0)[:, None]
-    for s in range(0, len(h_idx), 200_000):
-        h, e = h_idx[s : s + 200_000], e_idx[s : s + 200_000]
-        p, q = edges[e, 0], edges[e, 1]  # (C, 2)
-        # signed distance inside each hull edge's line, at both segment ends: (C, K)
-        f0 = sign[h] * cross(ab[h], p[:, None, :] - a[h]) / ln[h] - tol_len
-        f1 = sign[h] * cross(ab[h], q[:, None, :] - a[h]) / ln[h] - tol_len
+    for s in range(0, len(owner), 200_000):
+        h, p, q = owner[s : s + 200_000], segs[s : s + 200_000, 0], segs[s : s + 200_000, 1]
+        # signed distance inside each row's line, at both segment ends: (C, M)
+        f0 = cross(ab[h], p[:, None, :] - a[h]) / ln[h] - tol
+        f1 = cross(ab[h], q[:, None, :] - a[h]) / ln[h] - tol
         df = f1 - f0
         with np.errstate(divide="ignore", invalid="ignore"):
             root = -f0 / df
-        lo = np.where(df > 0, root, -np.inf)  # f rises: feasible for s >= root
-        hi = np.where(df < 0, root, np.inf)  # f falls: feasible for s <= root
-        never = (np.abs(df) <= 0) & (f0 < 0)
-        lo = np.where(valid[h], lo, -np.inf)
-        hi = np.where(valid[h], hi, np.inf)
-        never &= valid[h]
+        v = valid[h]
+        lo = np.where(v & (df > 0), root, -np.inf)  # f rises: feasible for s >= root
+        hi = np.where(v & (df < 0), root, np.inf)  # f falls: feasible for s <= root
+        never = (v & (np.abs(df) <= 0) & (f0 < 0)).any(axis=1)
         s_lo = np.maximum(lo.max(axis=1), 0.0)
         s_hi = np.minimum(hi.min(axis=1), 1.0)
-        seg_len = np.linalg.norm(q - p, axis=1)
-        enters = (~never.any(axis=1)) & ((s_hi - s_lo) * seg_len > tol_len)
+        enters = ~never & ((s_hi - s_lo) * np.linalg.norm(q - p, axis=1) > tol)
         np.logical_or.at(out, h[enters], True)
     return out
+
+
+def hulls_entered_by_edges(hulls: np.ndarray, edges: np.ndarray, tol_len: float,
+                           tree: shapely.STRtree | None = None) -> np.ndarray:
+    """For convex polygons ``hulls`` (H,) (shapely), whether some segment of ``edges`` (E, 2, 2) meets
+    their interior shrunk by ``tol_len``. ``tree``: an STR-tree of ``edges`` as linestrings, when the
+    caller has one. Returns (H,) bool."""
+    if tree is None:
+        tree = shapely.STRtree(shapely.linestrings(edges))
+    h_idx, e_idx = tree.query(hulls, predicate="intersects")
+    if len(h_idx) == 0:
+        return np.zeros(len(hulls), dtype=bool)
+    # padded hull vertices (H, K+1, 2), each ring made ccw, and a mask of real hull edges
+    hulls = shapely.orient_polygons(hulls) if hasattr(shapely, "orient_polygons") else np.array(
+        [orient(h) for h in hulls], dtype=object)
+    xy, ring_of = shapely.get_coordinates(shapely.get_exterior_ring(hulls), return_index=True)
+    counts = np.bincount(ring_of, minlength=len(hulls))  # closed rings: first point repeated
+    K = int(counts.max()) - 1
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    pad = np.zeros((len(hulls), K + 1, 2))
+    pad[ring_of, np.arange(len(xy)) - starts[ring_of]] = xy
+    valid = np.arange(K)[None, :] < (counts - 1)[:, None]
+    return _clip_enters(pad[:, :-1], pad[:, 1:], valid, h_idx, edges[e_idx], tol_len, len(hulls))
 
 
 def reduced_visibility_graph(reflex: list[ReflexVertex], bitans: list[Bitangent]) -> nx.Graph:

@@ -289,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
         return merge(args.merge, args.out)
 
     mspecs = {}
-    for m in args.maps or bundled_maps():
+    for m in args.maps or bundled_maps(large=False):
         sp = resolve_map(m)
         mspecs[sp.name] = sp
     maps = list(mspecs)

@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     maps_dir.mkdir(parents=True, exist_ok=True)
 
     rows = []
-    for name in bundled_maps():
+    for name in bundled_maps(large=False):
         spec = resolve_map(name)
         with console.status(f"{name}: geometry"):
             geom = build_geometry(spec)

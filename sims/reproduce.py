@@ -422,7 +422,7 @@ def verify_all(out: Path, quick: bool) -> dict:
     from sims.maps import bundled_maps
 
     plan = V.VerifyPlan(**(VERIFY_QUICK if quick else VERIFY_FULL))
-    maps = list(VERIFY_MAPS or bundled_maps())
+    maps = list(VERIFY_MAPS or bundled_maps(large=False))
     rows = []
     for name in maps:
         data = V.verify_map(name, out / name, plan, force=True)

@@ -85,11 +85,12 @@ RESOLUTION = 1e-3  # the README's ±10⁻³ (critical_ratio's default)
 
 
 def test_the_bundled_maps_are_the_ones_measured():
-    assert bundled_maps() == sorted(["comb", "l_shape", "office58", "office58_tree", "pillar5",
-                                     "pillar5_with_corners", "spike", "zigzag4"])
+    assert bundled_maps(large=False) == sorted(["comb", "l_shape", "office58", "office58_tree", "pillar5",
+                                                "pillar5_with_corners", "spike", "zigzag4"])
+    assert bundled_maps() == sorted(bundled_maps(large=False) + ["office128", "office256"])
 
 
-@pytest.mark.parametrize("name", bundled_maps())
+@pytest.mark.parametrize("name", bundled_maps(large=False))
 def test_critical_ratio_as_stated(name):
     g = geometry(name)
     c = O.critical_ratio(g, "fixedpoint", resolution=RESOLUTION)

@@ -269,6 +269,6 @@ def test_reproduce_verify_quick_every_map(tmp_path):
     data = R.run("verify", tmp_path, quick=True)
     from sims.maps import bundled_maps
 
-    assert [r["map"] for r in data["maps"]] == bundled_maps()
+    assert [r["map"] for r in data["maps"]] == bundled_maps(large=False)
     for r in data["maps"]:
         assert (tmp_path / r["map"] / "report.md").exists()

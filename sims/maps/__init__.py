@@ -9,10 +9,17 @@ from precompute.errors import MapError
 from precompute.mapio import MapSpec, load_map
 
 
-def bundled_maps() -> list[str]:
-    """Names of the bundled maps."""
+#: generated floors for scaling studies (``pe-jax generate office --reflex R --seed 0``): their geometry
+#: alone takes 10–50 s and their distance fields much longer, so the loops over every bundled map
+#: (the demo's pictures, ``reproduce verify``, the critical-ratio test) leave them out
+LARGE_MAPS = ("office128", "office256")
+
+
+def bundled_maps(large: bool = True) -> list[str]:
+    """Names of the bundled maps; ``large=False`` leaves out :data:`LARGE_MAPS`."""
     root = resources.files(__name__)
-    return sorted(p.name[: -len(".geojson")] for p in root.iterdir() if p.name.endswith(".geojson"))
+    names = sorted(p.name[: -len(".geojson")] for p in root.iterdir() if p.name.endswith(".geojson"))
+    return names if large else [n for n in names if n not in LARGE_MAPS]
 
 
 def bundled_map_path(name: str) -> Path:
