@@ -97,7 +97,7 @@ def with_field(t: MapTensors, tol: float, chunk: int = 2048, on_progress=None) -
 def _guard_node_values(x, t: MapTensors, tol):
     """Exact d(x, R) and d(x, Prev(R)) for every region R at one node. → (2N,)"""
     ids, ok = G.regions_of(x, t, tol)
-    seen = (t.mvg[jnp.maximum(ids, 0)] & ok[:, None]).any(axis=0)
+    seen = G.seen_rows(G.mvg_words_of(ids, ok, t), t.num_regions)
     d, _, _ = G.distances_to_regions(x, G.reflex_direct(x, t, tol), seen, t, tol)
     return jnp.concatenate([d, G.prevention_distances(d, t)])
 

@@ -140,6 +140,24 @@ def regions_of(p, t: MapTensors, tol):
     return ids, inside & (ids >= 0)
 
 
+def mvg_words_of(ids, ok, t: MapTensors):
+    """The MVG rows of the valid regions ``ids`` (…, C) ORed, as packed words (…, W) (MapTensors
+    ``mvg_words``): the regions MVG-adjacent to some region of the point. 32 regions per word, so a
+    grid cell listing many regions costs C·N/32 here, not C·N."""
+    rows = jnp.where(ok[..., None], t.mvg_words[jnp.maximum(ids, 0)], 0)  # (…, C, W)
+    return jax.lax.reduce(rows, jnp.zeros((), rows.dtype), jax.lax.bitwise_or, (rows.ndim - 2,))
+
+
+def word_bits(words, regions):
+    """Whether each region of ``regions`` (K…) is set in packed words (…, W). → (…, K…) bool"""
+    return ((words[..., regions >> 5] >> (regions & 31)) & 1) == 1
+
+
+def seen_rows(words, N: int):
+    """The packed words (…, W) unpacked to (…, N) bool."""
+    return word_bits(words, jnp.arange(N))
+
+
 def regions_seen(ids_a, ok_a, ids_b, t: MapTensors):
     """For each region of list b, whether some (valid) region of list a is MVG-adjacent to it. → (Cb,)
     bool; surveillance holds iff it is true for some valid region of b."""

@@ -328,7 +328,7 @@ def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
 # the pursuer's reply (shared by the S-set pursuer and the adversary that models it)
 
 
-@partial(jax.tree_util.register_dataclass, data_fields=["cands", "slots", "d_omega", "mvg_rows", "d_prev"],
+@partial(jax.tree_util.register_dataclass, data_fields=["cands", "slots", "d_omega", "mvg_words", "d_prev"],
          meta_fields=[])
 @dataclass(frozen=True)
 class Reply:
@@ -337,7 +337,8 @@ class Reply:
     cands: jax.Array  # (C, 2)
     slots: Slots
     d_omega: jax.Array  # (C, T)
-    mvg_rows: jax.Array  # (C, N) bool: the regions MVG-adjacent to some region of each candidate
+    mvg_words: jax.Array  # (C, W) int32: the regions MVG-adjacent to some region of each candidate, packed
+    #                         (G.mvg_words_of; G.word_bits tests regions, G.seen_rows unpacks)
     d_prev: jax.Array | None  # (C, N) d(c, Prev(R)) with the guard, else None
 
 
@@ -352,12 +353,13 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts) -> Reply:
     slots = threat_slots(cfg, t, P, prm.tol)
     d_omega = jax.vmap(lambda c: omega_distances(cfg, t, c, slots, prm.tol))(pts)
     ids, ok = jax.vmap(lambda c: G.regions_of(c, t, prm.tol))(pts)
-    # one (N,) row per candidate, so each evader position costs C·Cr lookups instead of C·Cr²
-    mvg_rows = (t.mvg[jnp.maximum(ids, 0)] & ok[..., None]).any(axis=1)
+    # one row per candidate, so each evader position costs C·Cr lookups instead of C·Cr²
+    words = G.mvg_words_of(ids, ok, t)  # (C, W)
     d_prev = None
     if cfg.guard == "eq31":
-        d_prev = jax.vmap(lambda c, seen: prevention_distances(cfg.geodesic, t, c, seen, prm.tol))(pts, mvg_rows)
-    return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_rows=mvg_rows, d_prev=d_prev)
+        seen = G.seen_rows(words, t.mvg.shape[0])
+        d_prev = jax.vmap(lambda c, sn: prevention_distances(cfg.geodesic, t, c, sn, prm.tol))(pts, seen)
+    return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_words=words, d_prev=d_prev)
 
 
 def region_distances(mode: str, t: MapTensors, X, seen, tol):
@@ -386,7 +388,7 @@ def guard_slacks(prm: SimParams, d_E, d_prev, escapable):
 def _seen_rows(t: MapTensors, Xs, tol):
     """(O, N) bool: the regions MVG-adjacent to some region of each point of Xs (O, 2)."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, tol))(Xs)
-    return (t.mvg[jnp.maximum(ids, 0)] & ok[..., None]).any(axis=1)
+    return G.seen_rows(G.mvg_words_of(ids, ok, t), t.mvg.shape[0])
 
 
 def s_set_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, pts):
@@ -415,14 +417,15 @@ def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
     """:func:`judge_many` with the eq. 5.1 part apart: region_ok (O, C), score (O, C) (= eq. 5.1's min
     slack without the guard; min(it, guard slack) with it) and eq. 5.1's min slack (O, C)."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, prm.tol))(Xs)  # (O, Cr)
-    region_ok = (ctx.mvg_rows[:, jnp.maximum(ids, 0)] & ok[None]).any(axis=-1).T
+    region_ok = (G.word_bits(ctx.mvg_words, jnp.maximum(ids, 0)) & ok[None]).any(axis=-1).T
     view = jax.vmap(lambda X: evader_view(cfg, t, X, ctx.slots, prm.tol))(Xs)
     slack = min_slacks(prm, view, ctx.d_omega, ctx.slots)
     if cfg.guard != "eq31":
         return region_ok, slack, slack
-    seen = (t.mvg[jnp.maximum(ids, 0)] & ok[..., None]).any(axis=1)  # (O, N)
+    N = t.mvg.shape[0]
+    seen = G.seen_rows(G.mvg_words_of(ids, ok, t), N)  # (O, N)
     d_E = jax.vmap(lambda X, sn: region_distances(cfg.geodesic, t, X, sn, prm.tol))(Xs, seen)
-    return region_ok, jnp.minimum(slack, guard_slacks(prm, d_E, ctx.d_prev, ~ctx.mvg_rows)), slack
+    return region_ok, jnp.minimum(slack, guard_slacks(prm, d_E, ctx.d_prev, ~G.seen_rows(ctx.mvg_words, N))), slack
 
 
 def start_in_s(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
@@ -583,7 +586,7 @@ def region_dashes(cfg: SimConfig, prm: SimParams, t: MapTensors, E, ctx: Reply, 
     tolerance) with whether there is one. → (G, 2), (G,) bool, (2,), () bool"""
     seen_E = _seen_rows(t, E[None], prm.tol)[0]
     d_E = region_distances(cfg.geodesic, t, E, seen_E, prm.tol)
-    escapable = ~ctx.mvg_rows[0]
+    escapable = ~G.seen_rows(ctx.mvg_words[0], t.mvg.shape[0])
     gap = jnp.where(escapable, d_E / prm.ve - ctx.d_prev[0] / prm.vp, jnp.inf)
     chosen = jnp.sort(jnp.argsort(gap, stable=True)[: min(REGION_DASHES, gap.shape[0])])
     dash_to = jax.vmap(lambda r: towards_region(prm, t, E, r, hop, seen_E))

@@ -25,7 +25,7 @@ import numpy as np
 
 from precompute.errors import PeJaxError
 
-FORMAT_VERSION = 8  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values
+FORMAT_VERSION = 9  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values; 9: mvg_words
 
 
 class ArtifactError(PeJaxError):
@@ -45,6 +45,7 @@ class MapTensors(NamedTuple):
     region_edges: np.ndarray  # (N, M, 2, 2) the ccw edge (a, b) of each half-plane row (padding: zeros)
     region_bbox: np.ndarray  # (N, 4) xmin, ymin, xmax, ymax
     mvg: np.ndarray  # (N, N) bool, true diagonal
+    mvg_words: np.ndarray  # (N, ⌈N/32⌉) int32: mvg packed, bit b of word w ↔ region 32·w + b (see tensors.mvg_words)
     threats: np.ndarray  # (N, R, 2) bool, threats[j, v, δ] for a pursuer in region j
     reflex_xy: np.ndarray  # (R, 2)
     reflex_e_a: np.ndarray  # (R, 2)
@@ -90,7 +91,7 @@ class MapTensors(NamedTuple):
         R, N = self.num_reflex, self.num_regions
         expect = {
             "region_halfplanes": (N, None, 3), "region_valid": (N, None), "region_bbox": (N, 4),
-            "mvg": (N, N), "threats": (N, R, 2), "reflex_xy": (R, 2), "reflex_e_a": (R, 2),
+            "mvg": (N, N), "mvg_words": (N, max(1, -(-N // 32))), "threats": (N, R, 2), "reflex_xy": (R, 2), "reflex_e_a": (R, 2),
             "reflex_e_b": (R, 2), "reflex_sweep": (R,), "reflex_dist": (R, R),
             "prevention_ray": (R, 2, 2, 2), "omega_samples": (R, 2, None, 2), "omega_mask": (R, 2, None),
             "omega_segments": (R, 2, None, 2, 2), "omega_segment_valid": (R, 2, None),

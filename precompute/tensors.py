@@ -84,6 +84,7 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
         region_edges=region_edges,
         region_bbox=bbox,
         mvg=geom.mvg_mat.copy(),
+        mvg_words=mvg_words(geom.mvg_mat),
         threats=geom.threats.copy(),
         reflex_xy=np.array([v.xy for v in geom.reflex]).reshape(R, 2),
         reflex_e_a=np.array([v.e_a for v in geom.reflex]).reshape(R, 2),
@@ -115,6 +116,19 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
     )
     t.validate()
     return t
+
+
+def mvg_words(mvg: np.ndarray) -> np.ndarray:
+    """The MVG's rows packed 32 regions to an int32 word: (N, N) bool → (N, ⌈N/32⌉) int32, bit b of
+    word w ↔ region 32·w + b. The kernel ORs the rows of a point's regions a word at a time: with
+    unpacked rows that OR cost (regions per grid cell) × N per candidate, measured 97 % of a random-walk
+    step on a generated floor whose fan of bitangents put 33 regions in one grid cell."""
+    N = mvg.shape[0]
+    W = max(1, -(-N // 32))
+    bits = np.zeros((N, W * 32), dtype=bool)
+    bits[:, :N] = mvg
+    packed = np.packbits(bits.reshape(N, W, 32), axis=-1, bitorder="little")  # (N, W, 4) bytes, low first
+    return np.ascontiguousarray(packed).view("<u4").reshape(N, W).view(np.int32)
 
 
 def region_reflex(geom: MapGeometry) -> np.ndarray:

@@ -8,6 +8,7 @@ office58's takes minutes on two cores (58 reflex vertices, 290 columns), so its 
 from __future__ import annotations
 
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,7 +26,10 @@ from precompute.tolerances import kernel_tolerance
 
 pytestmark = pytest.mark.x64  # float64 fields against the exact float64 geodesics
 
-FAST = ["l_shape", "spike", "zigzag4", "pillar5"]
+#: a generated office floor (``pe-jax generate office --reflex 16 --seed 0``, issue 14): the error
+#: bound holds on maps the fixtures were not tuned on
+GENERATED = str(Path(__file__).parent / "data" / "gen_office16.geojson")
+FAST = ["l_shape", "spike", "zigzag4", "pillar5", pytest.param(GENERATED, id="gen_office16")]
 FIXTURES = FAST + [pytest.param("office58", marks=pytest.mark.slow)]
 DT = 0.05
 

@@ -85,7 +85,7 @@ def _plan_office(reflex: int) -> tuple[int, int, int, int]:
         raise MapError(f"an office floor needs at least 6 reflex vertices (one wing, one door), not {reflex}")
     wings = max(1, round(reflex / REFLEX_PER_WING))
     rest = reflex - 2 * wings
-    pillars = rest // 40  # in the larger offices, about one per 10 offices
+    pillars = rest // 40  # in some offices, about one per 10
     doors = (rest - 4 * pillars) // 4
     notches = rest - 4 * pillars - 4 * doors
     if notches > doors:  # too few offices for the L-shapes: fewer pillars
@@ -105,7 +105,6 @@ def office_floor(reflex: int, seed: int = 0, name: str | None = None) -> Generat
     pieces = []
     offices = []  # (x0, y0, x1, y1) of each office
     y = 0.0
-    corridors = []
     for k in range(wings):
         corridor0, corridor1 = y, y + CORRIDOR
         office0, office1 = corridor1 + WALL, _r2(corridor1 + WALL + depth[k])
@@ -117,7 +116,6 @@ def office_floor(reflex: int, seed: int = 0, name: str | None = None) -> Generat
             pieces.append(box(lo, corridor1, lo + DOOR, office0))  # the door through the corridor wall
             x = _r2(x + w + WALL)
         length = max(x - WALL, ATRIUM + 2 * WALL + 3.0)
-        corridors.append((corridor0, corridor1))
         pieces.append(box(ATRIUM, corridor0, _r2(length), corridor1))  # the corridor, open to the atrium
         y = _r2(office1 + WALL)
     top = y - WALL
@@ -139,8 +137,7 @@ def office_floor(reflex: int, seed: int = 0, name: str | None = None) -> Generat
         cx, cy = _r2((x0 + x1) / 2), _r2(y0 + 0.6 * (y1 - y0))
         free = free.difference(box(cx - PILLAR / 2, cy - PILLAR / 2, cx + PILLAR / 2, cy + PILLAR / 2))
     free = _clean(free)
-    c0, c1 = corridors[0]
-    mid = _r2((c0 + c1) / 2)
+    mid = CORRIDOR / 2  # both players on the first corridor's axis, the pursuer in the atrium
     scenario = {"name": "default", "pursuer": [1.0, mid], "evader": [ATRIUM + 3.0, mid], "ve": 1.0, "vp": 1.5}
     plan = {"kind": "office", "reflex": reflex, "seed": seed, "wings": wings, "offices": doors,
             "pillars": pillars, "l_shaped_offices": notches}
