@@ -300,7 +300,12 @@ def main() -> None:
               f"field {row['field'].get('build_s', row['field'].get('build_s_estimated')):.0f} s, "
               f"random walk {row['kernel']['random_walk/thesis']['updates_per_s']:,.0f} upd/s "
               f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
-    rows.sort(key=lambda r: (not r["generated"], r["reflex"]))
+        write_report(sorted(rows, key=lambda r: (not r["generated"], r["reflex"])), args)  # after every map
+    print((args.out / "scaling.md").read_text())
+
+
+def write_report(rows, args) -> None:
+    """OUT/scaling.json, scaling.md and scaling.png from the rows measured so far."""
     import jax
 
     import pe_jax
@@ -314,7 +319,6 @@ def main() -> None:
     md = table(rows) + "\n\nFitted exponents against the region count N (generated maps): " + ", ".join(
         f"{k} ∝ N^{v:.2f}" for k, v in exps.items()) + "\n\n`*`: estimated from the build rate (see benchmarks/scaling.py).\n"
     (args.out / "scaling.md").write_text(md)
-    print(md)
 
 
 if __name__ == "__main__":
