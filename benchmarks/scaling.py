@@ -50,7 +50,7 @@ class _Budget(Exception):
 
 def _field_rate(fn, t, tol, budget: float, chunk: int):
     """Run ``fn(t, tol, chunk=…)`` (a field build) for at most ``budget`` s after its first chunk.
-    → (values or None if stopped, first chunk s, nodes/s over the later chunks, seconds)"""
+    → (result or None if stopped, first chunk s, nodes/s over the later chunks, seconds spent, nodes done)"""
     marks = []
     t0 = time.perf_counter()
 
@@ -74,9 +74,8 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
 
     import jax
 
-    import pe_jax.kernel as K
     from pe_jax import fields
-    from pe_jax.simulate import kernel_setup
+    from pe_jax.simulate import time_batch
     from pe_jax.spec import RunSpec
     from precompute.build import build_geometry
     from precompute.mapio import parse_map
@@ -135,17 +134,8 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
     for evader in ("random_walk", "adversary"):
         for g in ("none", "eq31"):
             run_spec = RunSpec(vp=args.ratio, ve=1.0, steps=args.steps, n=args.n, evader=evader, guard=g)
-            td, cfg, prm, dtype = kernel_setup(geom, tensors, run_spec)
-            s0 = K.initial_state(E0.astype(dtype), P0.astype(dtype), np.zeros(args.n, dtype))
-            t0 = time.perf_counter()
-            jax.block_until_ready(K.simulate_batch(cfg, prm, td, s0, keys))
-            first_s = time.perf_counter() - t0
-            runs = []
-            for _ in range(3 if first_s < 30 else 1):  # the slowest (guarded adversary, office256): one
-                t0 = time.perf_counter()
-                jax.block_until_ready(K.simulate_batch(cfg, prm, td, s0, keys))
-                runs.append(time.perf_counter() - t0)
-            run_s = float(np.median(runs))
+            # the slowest (the guarded adversary on the large floors): one repeat
+            run_s, first_s, _, _ = time_batch(geom, tensors, run_spec, E0, P0, keys, 3, one_if_first_over=30)
             row["kernel"][f"{evader}/{'guarded' if g == 'eq31' else 'thesis'}"] = {
                 "updates_per_s": args.n * args.steps / run_s, "compile_s": max(first_s - run_s, 0.0)}
     row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

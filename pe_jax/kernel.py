@@ -328,7 +328,7 @@ def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
 # the pursuer's reply (shared by the S-set pursuer and the adversary that models it)
 
 
-@partial(jax.tree_util.register_dataclass, data_fields=["cands", "slots", "d_omega", "mvg_words", "d_prev"],
+@partial(jax.tree_util.register_dataclass, data_fields=["cands", "slots", "d_omega", "mvg_words", "escapable", "d_prev"],
          meta_fields=[])
 @dataclass(frozen=True)
 class Reply:
@@ -339,6 +339,7 @@ class Reply:
     d_omega: jax.Array  # (C, T)
     mvg_words: jax.Array  # (C, W) int32: the regions MVG-adjacent to some region of each candidate, packed
     #                         (G.mvg_words_of; G.word_bits tests regions, G.seen_rows unpacks)
+    escapable: jax.Array | None  # (C, N) bool with the guard (the regions no region of c sees), else None
     d_prev: jax.Array | None  # (C, N) d(c, Prev(R)) with the guard, else None
 
 
@@ -355,11 +356,12 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts) -> Reply:
     ids, ok = jax.vmap(lambda c: G.regions_of(c, t, prm.tol))(pts)
     # one row per candidate, so each evader position costs C·Cr lookups instead of C·Cr²
     words = G.mvg_words_of(ids, ok, t)  # (C, W)
-    d_prev = None
-    if cfg.guard == "eq31":
+    escapable = d_prev = None
+    if cfg.guard == "eq31":  # unpacked once per context: every judge of the step reuses it
         seen = G.seen_rows(words, t.mvg.shape[0])
+        escapable = ~seen
         d_prev = jax.vmap(lambda c, sn: prevention_distances(cfg.geodesic, t, c, sn, prm.tol))(pts, seen)
-    return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_words=words, d_prev=d_prev)
+    return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_words=words, escapable=escapable, d_prev=d_prev)
 
 
 def region_distances(mode: str, t: MapTensors, X, seen, tol):
@@ -422,10 +424,9 @@ def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
     slack = min_slacks(prm, view, ctx.d_omega, ctx.slots)
     if cfg.guard != "eq31":
         return region_ok, slack, slack
-    N = t.mvg.shape[0]
-    seen = G.seen_rows(G.mvg_words_of(ids, ok, t), N)  # (O, N)
+    seen = G.seen_rows(G.mvg_words_of(ids, ok, t), t.mvg.shape[0])  # (O, N)
     d_E = jax.vmap(lambda X, sn: region_distances(cfg.geodesic, t, X, sn, prm.tol))(Xs, seen)
-    return region_ok, jnp.minimum(slack, guard_slacks(prm, d_E, ctx.d_prev, ~G.seen_rows(ctx.mvg_words, N))), slack
+    return region_ok, jnp.minimum(slack, guard_slacks(prm, d_E, ctx.d_prev, ctx.escapable)), slack
 
 
 def start_in_s(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
@@ -586,7 +587,7 @@ def region_dashes(cfg: SimConfig, prm: SimParams, t: MapTensors, E, ctx: Reply, 
     tolerance) with whether there is one. → (G, 2), (G,) bool, (2,), () bool"""
     seen_E = _seen_rows(t, E[None], prm.tol)[0]
     d_E = region_distances(cfg.geodesic, t, E, seen_E, prm.tol)
-    escapable = ~G.seen_rows(ctx.mvg_words[0], t.mvg.shape[0])
+    escapable = ctx.escapable[0]
     gap = jnp.where(escapable, d_E / prm.ve - ctx.d_prev[0] / prm.vp, jnp.inf)
     chosen = jnp.sort(jnp.argsort(gap, stable=True)[: min(REGION_DASHES, gap.shape[0])])
     dash_to = jax.vmap(lambda r: towards_region(prm, t, E, r, hop, seen_E))

@@ -281,6 +281,28 @@ def kernel_setup(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, on_field
     return t, cfg, prm, dtype
 
 
+def time_batch(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, E0, P0, keys, repeats: int = 3,
+               one_if_first_over: float | None = None):
+    """Time the kernel on one batch: the first call (compilation included), then the median of
+    ``repeats`` more (only one where the first took over ``one_if_first_over`` s). E0, P0 (B, 2),
+    keys (B,). → (median run s, first call s, device tensors, float dtype); for benchmarks."""
+    import time
+
+    t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
+    s0 = K.initial_state(np.asarray(E0).astype(dtype), np.asarray(P0).astype(dtype), np.zeros(len(E0), dtype))
+    t0 = time.perf_counter()
+    jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
+    first = time.perf_counter() - t0
+    if one_if_first_over is not None and first > one_if_first_over:
+        repeats = 1
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
+        runs.append(time.perf_counter() - t0)
+    return float(np.median(runs)), first, t, dtype
+
+
 TRACE_COLUMNS = ("E_x", "E_y", "P_x", "P_y", "threat", "t_e", "t_pe", "s_empty", "slack")
 
 #: Trajectories per batch of :func:`run` (its default ``chunk``): memory stays flat however large n is.

@@ -151,8 +151,7 @@ def _write_table(path: Path, results: dict, metadata: dict | None = None) -> Non
 def cmd_bench(args) -> int:
     import jax
 
-    import pe_jax.kernel as K
-    from pe_jax.simulate import cached_tensors, kernel_setup
+    from pe_jax.simulate import cached_tensors, time_batch
 
     spec = load(args.map, quiet=args.json)
     geom = build(spec, quiet=args.json)
@@ -166,18 +165,8 @@ def cmd_bench(args) -> int:
     keys = jax.random.split(jax.random.key(args.seed), args.n)
 
     def measure(spec_):
-        """(median run seconds, first call's seconds, kernel tensors) of the batch under ``spec_``."""
-        t, cfg, prm, dtype = kernel_setup(geom, tensors, spec_)
-        s0 = K.initial_state(E0.astype(dtype), P0.astype(dtype), np.zeros(args.n, dtype))
-        t0 = time.perf_counter()
-        jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
-        first_ = time.perf_counter() - t0
-        runs = []
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
-            runs.append(time.perf_counter() - t0)
-        return float(np.median(runs)), first_, t, dtype
+        """(median run seconds, first call's seconds, kernel tensors, dtype) of the batch under ``spec_``."""
+        return time_batch(geom, tensors, spec_, E0, P0, keys, args.repeats)
 
     run_s, first, t, dtype = measure(run_spec)
     updates = args.n * args.steps / run_s

@@ -57,7 +57,7 @@ class GeneratedMap:
     plan: dict
 
     def geojson(self) -> str:
-        """The map as a GeoJSON FeatureCollection (the format ``pe-jax`` reads), one line per ring."""
+        """The map as a GeoJSON FeatureCollection (the format ``pe-jax`` reads), on one line."""
         rings = [self.polygon.exterior, *self.polygon.interiors]
         coords = [[[round(x, 2), round(y, 2)] for x, y in r.coords] for r in rings]
         props = {"name": self.name, "description": self.description, "generator": self.plan,
