@@ -36,6 +36,9 @@ from precompute.tolerances import kernel_tolerance
 WALL_MARGIN = 1000.0
 #: The guarded adversary's region dashes: towards this many escapable regions of least t_e − t_pe.
 REGION_DASHES = 4
+#: The field mode's guard minimum is taken over this many escapable regions of least lower bound
+#: first, and over all N only where that bound does not certify it (:func:`field_guard_slacks`).
+GUARD_REGIONS = 32
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,7 @@ class SimConfig:
     guard: str  # "none" or "eq31": the S set judged by (pe_jax.spec.GUARDS)
     start_guard: bool  # evaluate the exact guard at t = 0 (start_guarded): with the guard or guarded starts
     local_moves: bool = False  # moves test only the field cell's edges (needs every move ≤ the margin)
+    guard_window: int = 1  # m: every move ends within m field cells of its start (field_guard_slacks' bound)
 
     def __post_init__(self):
         for side, name, registry in (("evader", self.evader, EVADER_POLICIES),
@@ -328,7 +332,8 @@ def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
 # the pursuer's reply (shared by the S-set pursuer and the adversary that models it)
 
 
-@partial(jax.tree_util.register_dataclass, data_fields=["cands", "slots", "d_omega", "mvg_words", "escapable", "d_prev"],
+@partial(jax.tree_util.register_dataclass,
+         data_fields=["cands", "slots", "d_omega", "mvg_words", "escapable", "d_prev", "cand_corners", "prev_upper"],
          meta_fields=[])
 @dataclass(frozen=True)
 class Reply:
@@ -339,8 +344,12 @@ class Reply:
     d_omega: jax.Array  # (C, T)
     mvg_words: jax.Array  # (C, W) int32: the regions MVG-adjacent to some region of each candidate, packed
     #                         (G.mvg_words_of; G.word_bits tests regions, G.seen_rows unpacks)
-    escapable: jax.Array | None  # (C, N) bool with the guard (the regions no region of c sees), else None
-    d_prev: jax.Array | None  # (C, N) d(c, Prev(R)) with the guard, else None
+    escapable: jax.Array | None  # (C, N) bool with the guard in the exact mode (the regions no region of c
+    #                               sees; the field mode reads them from mvg_words where needed), else None
+    d_prev: jax.Array | None  # (C, N) d(c, Prev(R)) with the guard in the exact mode, else None
+    cand_corners: F.Corners | None  # (C, 4) each: the candidates' field corners, with the guard in the field mode
+    prev_upper: jax.Array | None  # (N,) with the guard in the field mode: ≥ d(c, Prev(R)) for every
+    #                                candidate c that has R escapable (−inf where none has; +inf if unknown)
 
 
 def reply_context(cfg: SimConfig, prm: SimParams, t: MapTensors, P) -> Reply:
@@ -356,12 +365,16 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts) -> Reply:
     ids, ok = jax.vmap(lambda c: G.regions_of(c, t, prm.tol))(pts)
     # one row per candidate, so each evader position costs C·Cr lookups instead of C·Cr²
     words = G.mvg_words_of(ids, ok, t)  # (C, W)
-    escapable = d_prev = None
-    if cfg.guard == "eq31":  # unpacked once per context: every judge of the step reuses it
+    escapable = d_prev = cand_corners = prev_upper = None
+    if cfg.guard == "eq31" and cfg.geodesic == "field":  # d(c, Prev(R)) at the regions each judge selects
+        cand_corners = jax.vmap(lambda c: F.corners(c, t, prm.tol))(pts)
+        prev_upper = prevention_upper_bound(cfg, t, P, pts, cand_corners, words)
+    elif cfg.guard == "eq31":  # unpacked once per context: every judge of the step reuses it
         seen = G.seen_rows(words, t.mvg.shape[0])
         escapable = ~seen
         d_prev = jax.vmap(lambda c, sn: prevention_distances(cfg.geodesic, t, c, sn, prm.tol))(pts, seen)
-    return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_words=words, escapable=escapable, d_prev=d_prev)
+    return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_words=words, escapable=escapable, d_prev=d_prev,
+                 cand_corners=cand_corners, prev_upper=prev_upper)
 
 
 def region_distances(mode: str, t: MapTensors, X, seen, tol):
@@ -387,6 +400,83 @@ def guard_slacks(prm: SimParams, d_E, d_prev, escapable):
     return jnp.where(escapable[None], gap, jnp.inf).min(axis=-1)
 
 
+# The guard's minimum in the field mode, pruned (docs/step.md "The eq. 3.1 guard"). Every field value
+# at a point is a convex combination of the values at the corners of its cell, so the nodes of a
+# window of cells around E' (around P) bound d(E', R) from below (d(c, Prev(R)) from above) for every
+# option E' (candidate c) in the window: lb(R) = min d(·, R)·vp/ve − max d(·, Prev(R)) ≤ every gap
+# at R. The exact gaps at the GUARD_REGIONS regions of least lb give the minimum wherever it is at or
+# below the next lb; elsewhere that next lb, a lower bound of the minimum, stands in for it, so the
+# guard errs on its own side. A fallback to all N regions was measured and dropped: under vmap a
+# lax.cond on the batch's flag (or a while_loop) that never ran still cost the step 1.8× on the CPU,
+# and no uncertified minimum occurred in the runs the README's "Scale" counts.
+
+
+def _window_values(x, m: int, t: MapTensors, lo: int, size: int):
+    """Columns [lo, lo + size) of the guard's field at the nodes of the cells within m cells of x's
+    cell (the window; a block clamped to the grid, so near its border a shifted window that still
+    holds them), and which of those nodes lie in W: (n, n, size), (n, n) bool with n = 2m + 2."""
+    i, j = G.field_cell(x, t)
+    gx, gy = t.field_node_inside.shape
+    n = min(2 * m + 2, gx, gy)
+    block = jax.lax.dynamic_slice(t.guard_values, (i - m, j - m, jnp.asarray(lo, i.dtype)), (n, n, size))
+    return block, jax.lax.dynamic_slice(t.field_node_inside, (i - m, j - m), (n, n))
+
+
+def _within_window(xs, x, m: int, t: MapTensors):
+    """Every point of xs (K, 2) lies in a field cell within m cells of x's. → () bool"""
+    i, j = G.field_cell(x, t)
+    ik, jk = jax.vmap(lambda p: G.field_cell(p, t))(xs)
+    return ((jnp.abs(ik - i) <= m) & (jnp.abs(jk - j) <= m)).all()
+
+
+def prevention_upper_bound(cfg: SimConfig, t: MapTensors, P, pts, cand_corners: F.Corners, words):
+    """An upper bound of d(c, Prev(R)) over the candidates ``pts`` (C, 2) that have R escapable
+    (``words`` (C, W): their packed MVG rows): the largest value at the W nodes of P's window; −inf
+    where no candidate has R escapable, +inf everywhere if a candidate lies outside the window or sees
+    no corner (its value is then inf). → (N,)"""
+    N = t.mvg.shape[0]
+    values, inside = _window_values(P, cfg.guard_window, t, N, N)
+    upper = jnp.where(inside[..., None], values, -jnp.inf).max(axis=(0, 1))
+    bounded = _within_window(pts, P, cfg.guard_window, t) & (cand_corners.w.sum(-1) > 0).all()
+    seen_by_all = jax.lax.reduce(words, jnp.full((), -1, words.dtype), jax.lax.bitwise_and, (0,))  # (W,)
+    escapable_by_some = ~G.seen_rows(seen_by_all, N)
+    return jnp.where(escapable_by_some, jnp.where(bounded, upper, jnp.inf), -jnp.inf)
+
+
+def field_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True):
+    """:func:`guard_slacks` of the evader positions Xs (O, 2) against ctx's candidates in the field
+    mode. ``pruned`` (the step's judges): from O·C·GUARD_REGIONS gaps instead of O·C·N, equal to
+    the minimum where the lower bound certifies it, else a lower bound of it (the comment above);
+    it needs the options within cfg.guard_window cells of Xs[0] and the candidates within as many of
+    P (else the bound is −inf). Not ``pruned``: all N regions, for any points. → (O, C)"""
+    return pruned_guard_slacks(cfg, prm, t, ctx, Xs, pruned)[0]
+
+
+def pruned_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True):
+    """:func:`field_guard_slacks` (O, C) and whether each is the exact minimum over all regions (O, C)."""
+    N = t.mvg.shape[0]
+    corners_X = jax.vmap(lambda X: F.corners(X, t, prm.tol))(Xs)
+    d_prev_at = lambda cols: jax.vmap(lambda c: F.interpolate(c, N + cols, t, t.guard_values))(ctx.cand_corners)  # noqa: E731
+    d_E_at = lambda cols: jax.vmap(lambda c: F.interpolate(c, cols, t, t.guard_values))(corners_X)  # noqa: E731
+    k = GUARD_REGIONS
+    if N <= k or not pruned:
+        every = jnp.arange(N)
+        slack = guard_slacks(prm, d_E_at(every), d_prev_at(every), ~G.seen_rows(ctx.mvg_words, N))
+        return slack, jnp.ones(slack.shape, bool)
+    lower = _window_values(Xs[0], cfg.guard_window, t, 0, N)[0].min(axis=(0, 1))
+    lower = jnp.where(_within_window(Xs, Xs[0], cfg.guard_window, t), lower, -jnp.inf)
+    bound = lower * (prm.vp / prm.ve) - ctx.prev_upper
+    bound = jnp.where(jnp.isnan(bound), -jnp.inf, bound)  # inf − inf: nothing known
+    # every region left out has a bound ≥ the largest chosen one; the outputs are used whole, since
+    # slicing them makes XLA's CPU backend turn top_k into a full sort (measured: 110 µs at N = 697)
+    neg, chosen = jax.lax.top_k(-bound, k)
+    next_bound = -neg.min()
+    slack = guard_slacks(prm, d_E_at(chosen), d_prev_at(chosen), ~G.word_bits(ctx.mvg_words, chosen))
+    blind = corners_X.w.sum(-1) <= 0  # an option that sees no corner: d(E', ·) = inf, its slacks exact
+    exact = (next_bound == jnp.inf) | (slack <= next_bound) | blind[:, None]
+    return jnp.where(exact, slack, next_bound), exact
+
+
 def _seen_rows(t: MapTensors, Xs, tol):
     """(O, N) bool: the regions MVG-adjacent to some region of each point of Xs (O, 2)."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, tol))(Xs)
@@ -400,12 +490,13 @@ def s_set_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, pts):
     d(point, Ω(v, δ)) (+inf where none constrains). A point is in S iff region_ok and slack ≥ −tol
     (:func:`s_set_choice`). With ``cfg.guard`` the min slack is the guarded score, min(eq. 5.1 slack,
     guard slack). Unbatched; vmap or jit it as needed (``cfg`` static)."""
-    return judge(cfg, prm, t, context_for(cfg, prm, t, P, pts), E)
+    return judge(cfg, prm, t, context_for(cfg, prm, t, P, pts), E, pruned=False)
 
 
-def judge(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, X):
-    """Each candidate against the evader at X: region_ok (C,) and min slack (C,) (the score with the guard)."""
-    region_ok, score, _ = judge_parts(cfg, prm, t, ctx, X[None])
+def judge(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, X, pruned: bool = True):
+    """Each candidate against the evader at X: region_ok (C,) and min slack (C,) (the score with the
+    guard; ``pruned``: :func:`field_guard_slacks`)."""
+    region_ok, score, _ = judge_parts(cfg, prm, t, ctx, X[None], pruned)
     return region_ok[0], score[0]
 
 
@@ -415,7 +506,7 @@ def judge_many(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
     return judge_parts(cfg, prm, t, ctx, Xs)[:2]
 
 
-def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
+def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True):
     """:func:`judge_many` with the eq. 5.1 part apart: region_ok (O, C), score (O, C) (= eq. 5.1's min
     slack without the guard; min(it, guard slack) with it) and eq. 5.1's min slack (O, C)."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, prm.tol))(Xs)  # (O, Cr)
@@ -424,6 +515,8 @@ def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
     slack = min_slacks(prm, view, ctx.d_omega, ctx.slots)
     if cfg.guard != "eq31":
         return region_ok, slack, slack
+    if cfg.geodesic == "field":
+        return region_ok, jnp.minimum(slack, field_guard_slacks(cfg, prm, t, ctx, Xs, pruned)), slack
     seen = G.seen_rows(G.mvg_words_of(ids, ok, t), t.mvg.shape[0])  # (O, N)
     d_E = jax.vmap(lambda X, sn: region_distances(cfg.geodesic, t, X, sn, prm.tol))(Xs, seen)
     return region_ok, jnp.minimum(slack, guard_slacks(prm, d_E, ctx.d_prev, ctx.escapable)), slack
@@ -587,8 +680,14 @@ def region_dashes(cfg: SimConfig, prm: SimParams, t: MapTensors, E, ctx: Reply, 
     tolerance) with whether there is one. → (G, 2), (G,) bool, (2,), () bool"""
     seen_E = _seen_rows(t, E[None], prm.tol)[0]
     d_E = region_distances(cfg.geodesic, t, E, seen_E, prm.tol)
-    escapable = ctx.escapable[0]
-    gap = jnp.where(escapable, d_E / prm.ve - ctx.d_prev[0] / prm.vp, jnp.inf)
+    escapable = ~G.seen_rows(ctx.mvg_words[0], t.mvg.shape[0])
+    if cfg.geodesic == "field":
+        N = t.mvg.shape[0]
+        d_prev = F.interpolate(jax.tree_util.tree_map(lambda a: a[0], ctx.cand_corners), N + jnp.arange(N), t,
+                               t.guard_values)
+    else:
+        d_prev = ctx.d_prev[0]
+    gap = jnp.where(escapable, d_E / prm.ve - d_prev / prm.vp, jnp.inf)
     chosen = jnp.sort(jnp.argsort(gap, stable=True)[: min(REGION_DASHES, gap.shape[0])])
     dash_to = jax.vmap(lambda r: towards_region(prm, t, E, r, hop, seen_E))
     j = _lowest_within(gap, time_tol(prm))
@@ -849,13 +948,16 @@ def config_for(t: MapTensors, spec: RunSpec, prm: SimParams | None = None) -> Si
     in the field's margin (which needs ``prm``)."""
     if spec.geodesic == "field" and not np.asarray(t.field_values).shape[0]:
         raise PeJaxError("the field geodesic mode needs the distance field: pe_jax.fields.with_field(tensors, tol)")
-    local = False
+    local, window = False, 1
     if prm is not None:
         longest = float(max(prm.vp, prm.ve) * prm.dt)
         local = spec.geodesic == "field" and longest <= float(np.asarray(t.field_frame)[3])
+        if spec.geodesic == "field":
+            window = max(1, int(np.ceil(longest / float(np.asarray(t.field_frame)[2]))))
     if spec.guard == "eq31" and spec.geodesic == "field" and not np.asarray(t.guard_values).shape[0]:
         raise PeJaxError("the guard in the field mode needs the guard's field: pe_jax.fields.guard_field(tensors, tol)")
     return SimConfig(steps=spec.steps, n_headings=spec.n_headings, evader=spec.evader, pursuer=spec.pursuer,
                      max_threats=int(np.asarray(t.max_threats)), trace_stride=spec.trace_stride,
                      evader_headings=spec.evader_headings, geodesic=spec.geodesic, guard=spec.guard,
-                     start_guard=spec.guard == "eq31" or spec.starts == "guarded", local_moves=local)
+                     start_guard=spec.guard == "eq31" or spec.starts == "guarded", local_moves=local,
+                     guard_window=window)

@@ -181,3 +181,50 @@ def test_guard_field_within_the_error_bound(name):
     bound = F.error_bound(t)
     print(f"{name}: guard columns |field − exact| max {err.max():.4g} ({err.max() / bound:.1%} of √2·h = {bound:.4g})")
     assert err.max() <= bound + 1e-9
+
+
+# ----------------------------------------------------------------------------------------------
+# the guard's pruned minimum (pe_jax.kernel.field_guard_slacks)
+
+
+@lru_cache(maxsize=None)
+def guard_tensors(name: str):
+    g, t, tol = field_tensors(name)
+    return g, t._replace(guard_values=jnp.asarray(F.guard_field(t, tol))), tol
+
+
+def _pruned_and_full(name: str, n: int):
+    """The step's pruned guard slacks, their exact flags and the slacks over all regions, for n
+    surveilled (E, P) pairs with E's adversary options (E and its moves, as the adversary's)."""
+    g, t, tol = guard_tensors(name)
+    spec = spec_for(name, 1, DT, evader="adversary", guard="eq31", geodesic="field")
+    prm = spec.kernel_params(g.spec.tol.scale, np.float64)
+    cfg = spec.kernel_config(t, prm)
+    E, P = surveilled_starts(g, n, seed=3)
+
+    def one(E, P):
+        ctx = K.reply_context(cfg, prm, t, P)
+        moved, _ = jax.vmap(lambda u: K.move(cfg, E, u, prm.ve * prm.dt, t, prm.tol))(K.headings(cfg.evader_headings, E.dtype))
+        Xs = jnp.concatenate([E[None], moved])
+        pruned, exact = K.pruned_guard_slacks(cfg, prm, t, ctx, Xs)
+        return pruned, exact, K.field_guard_slacks(cfg, prm, t, ctx, Xs, pruned=False)
+
+    return (np.asarray(x) for x in jax.jit(jax.vmap(one))(jnp.asarray(E), jnp.asarray(P)))
+
+
+@pytest.mark.parametrize("name, regions", [("zigzag4", 3), pytest.param(GENERATED, None, id="gen_office16")])
+def test_the_pruned_guard_is_the_minimum_where_it_says_so_and_below_it_elsewhere(name, regions, monkeypatch):
+    """Where the lower bound certifies the pruned minimum it equals the minimum over all N regions;
+    elsewhere it is below it (the guard errs on its own side). With 3 regions (zigzag4) both cases
+    occur; with the step's GUARD_REGIONS on a generated floor every minimum is certified."""
+    if regions is not None:
+        monkeypatch.setattr(K, "GUARD_REGIONS", regions)
+    pruned, exact, full = _pruned_and_full(name, 200)
+    assert K.GUARD_REGIONS < guard_tensors(name)[1].mvg.shape[0]  # the pruning is exercised
+    np.testing.assert_array_equal(pruned[exact], full[exact])
+    assert (pruned <= full).all()
+    print(f"{name}: {exact.mean():.2%} of {exact.size} guard minima certified with {K.GUARD_REGIONS} regions")
+    if regions is not None:
+        assert 0.2 < exact.mean() < 1.0
+    else:
+        assert exact.all()
