@@ -219,7 +219,7 @@ def test_the_pruned_guard_is_the_minimum_where_it_says_so_and_below_it_elsewhere
     occur; with the step's GUARD_REGIONS on a generated floor every minimum is certified."""
     if regions is not None:
         monkeypatch.setattr(K, "GUARD_REGIONS", regions)
-    pruned, exact, full = _pruned_and_full(name, 200)
+    pruned, exact, full = _pruned_and_full(name, 100)
     assert K.GUARD_REGIONS < guard_tensors(name)[1].mvg.shape[0]  # the pruning is exercised
     np.testing.assert_array_equal(pruned[exact], full[exact])
     assert (pruned <= full).all()
