@@ -36,8 +36,8 @@ from precompute.tolerances import kernel_tolerance
 WALL_MARGIN = 1000.0
 #: The guarded adversary's region dashes: towards this many escapable regions of least t_e − t_pe.
 REGION_DASHES = 4
-#: The field mode's guard minimum is taken over this many escapable regions of least lower bound
-#: first, and over all N only where that bound does not certify it (:func:`field_guard_slacks`).
+#: The field mode's guard minimum is taken over this many regions of least lower bound: exact where
+#: the bound certifies it, else replaced by a lower bound of it (:func:`field_guard_slacks`).
 GUARD_REGIONS = 32
 
 
@@ -405,8 +405,8 @@ def guard_slacks(prm: SimParams, d_E, d_prev, escapable):
 # window of cells around E' (around P) bound d(E', R) from below (d(c, Prev(R)) from above) for every
 # option E' (candidate c) in the window: lb(R) = min d(·, R)·vp/ve − max d(·, Prev(R)) ≤ every gap
 # at R. The exact gaps at the GUARD_REGIONS regions of least lb give the minimum wherever it is at or
-# below the next lb; elsewhere that next lb, a lower bound of the minimum, stands in for it, so the
-# guard errs on its own side. A fallback to all N regions was measured and dropped: under vmap a
+# below the largest chosen lb; elsewhere that lb, a lower bound of the minimum, stands in for it, so
+# the guard errs on its own side. A fallback to all N regions was measured and dropped: under vmap a
 # lax.cond on the batch's flag (or a while_loop) that never ran still cost the step 1.8× on the CPU,
 # and no uncertified minimum occurred in the runs the README's "Scale" counts.
 
