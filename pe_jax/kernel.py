@@ -257,9 +257,10 @@ class EvaderView:
     adm: jax.Array  # (T,) bool
 
 
-def evader_view(cfg: SimConfig, t: MapTensors, X, slots: Slots, tol) -> EvaderView:
+def evader_view(cfg: SimConfig, t: MapTensors, X, slots: Slots, tol, corners: F.Corners | None = None) -> EvaderView:
+    """What the S set needs of the evader at X; in the field mode from X's ``corners`` (computed if not given)."""
     if cfg.geodesic == "field":
-        c = F.corners(X, t, tol)
+        c = F.corners(X, t, tol) if corners is None else corners
         dist = F.interpolate(c, slots.v, t)
         # where X sees v (within the field's error) the geodesic's last leg is X → v itself: classify
         # φ = v → X exactly, as the exact mode does. A corner's class can lie across a sector
@@ -274,10 +275,11 @@ def evader_view(cfg: SimConfig, t: MapTensors, X, slots: Slots, tol) -> EvaderVi
     return EvaderView(dist=dist, adm=jnp.take_along_axis(adm, slots.d[:, None], axis=1)[:, 0])
 
 
-def omega_distances(cfg: SimConfig, t: MapTensors, c, slots: Slots, tol):
-    """d(c, Ω(v, δ)) per slot. → (T,)"""
+def omega_distances(cfg: SimConfig, t: MapTensors, c, slots: Slots, tol, corners: F.Corners | None = None):
+    """d(c, Ω(v, δ)) per slot; in the field mode from c's ``corners`` (computed if not given). → (T,)"""
     if cfg.geodesic == "field":
-        return F.interpolate(F.corners(c, t, tol), F.omega_columns(slots.v, slots.d, t.reflex_xy.shape[0]), t)
+        corners = F.corners(c, t, tol) if corners is None else corners
+        return F.interpolate(corners, F.omega_columns(slots.v, slots.d, t.reflex_xy.shape[0]), t)
     return G.distance_to_omega(c, G.reflex_direct(c, t, tol), slots.v, slots.d, t, tol)
 
 
@@ -361,18 +363,20 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts) -> Reply:
     """What judging the points ``pts`` (C, 2) as pursuer positions needs from the pursuer at P (its
     threat slots) without the evader's next position."""
     slots = threat_slots(cfg, t, P, prm.tol)
-    d_omega = jax.vmap(lambda c: omega_distances(cfg, t, c, slots, prm.tol))(pts)
+    # the field mode's corners of each candidate serve its Ω distances and its guard distances
+    corners = jax.vmap(lambda c: F.corners(c, t, prm.tol))(pts) if cfg.geodesic == "field" else None
+    d_omega = jax.vmap(lambda c, cn: omega_distances(cfg, t, c, slots, prm.tol, cn))(pts, corners)
     ids, ok = jax.vmap(lambda c: G.regions_of(c, t, prm.tol))(pts)
     # one row per candidate, so each evader position costs C·Cr lookups instead of C·Cr²
     words = G.mvg_words_of(ids, ok, t)  # (C, W)
     escapable = d_prev = cand_corners = prev_upper = None
     if cfg.guard == "eq31" and cfg.geodesic == "field":  # d(c, Prev(R)) at the regions each judge selects
-        cand_corners = jax.vmap(lambda c: F.corners(c, t, prm.tol))(pts)
+        cand_corners = corners
         prev_upper = prevention_upper_bound(cfg, t, P, pts, cand_corners, words)
     elif cfg.guard == "eq31":  # unpacked once per context: every judge of the step reuses it
         seen = G.seen_rows(words, t.mvg.shape[0])
         escapable = ~seen
-        d_prev = jax.vmap(lambda c, sn: prevention_distances(cfg.geodesic, t, c, sn, prm.tol))(pts, seen)
+        d_prev = jax.vmap(lambda c, sn: prevention_distances(t, c, sn, prm.tol))(pts, seen)
     return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_words=words, escapable=escapable, d_prev=d_prev,
                  cand_corners=cand_corners, prev_upper=prev_upper)
 
@@ -385,11 +389,9 @@ def region_distances(mode: str, t: MapTensors, X, seen, tol):
     return G.distances_to_regions(X, G.reflex_direct(X, t, tol), seen, t, tol)[0]
 
 
-def prevention_distances(mode: str, t: MapTensors, c, seen, tol):
-    """d(c, Prev(R)) for every region R in geodesic ``mode``. → (N,)"""
-    N = t.mvg.shape[0]
-    if mode == "field":
-        return F.interpolate(F.corners(c, t, tol), N + jnp.arange(N), t, t.guard_values)
+def prevention_distances(t: MapTensors, c, seen, tol):
+    """d(c, Prev(R)) for every region R, exactly (the field mode reads its guard columns at the
+    regions a judge selects: :func:`pruned_guard_slacks`). → (N,)"""
     return G.prevention_distances(G.distances_to_regions(c, G.reflex_direct(c, t, tol), seen, t, tol)[0], t)
 
 
@@ -443,19 +445,23 @@ def prevention_upper_bound(cfg: SimConfig, t: MapTensors, P, pts, cand_corners: 
     return jnp.where(escapable_by_some, jnp.where(bounded, upper, jnp.inf), -jnp.inf)
 
 
-def field_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True):
+def field_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True,
+                       corners_X: F.Corners | None = None):
     """:func:`guard_slacks` of the evader positions Xs (O, 2) against ctx's candidates in the field
     mode. ``pruned`` (the step's judges): from O·C·GUARD_REGIONS gaps instead of O·C·N, equal to
     the minimum where the lower bound certifies it, else a lower bound of it (the comment above);
     it needs the options within cfg.guard_window cells of Xs[0] and the candidates within as many of
-    P (else the bound is −inf). Not ``pruned``: all N regions, for any points. → (O, C)"""
-    return pruned_guard_slacks(cfg, prm, t, ctx, Xs, pruned)[0]
+    P (else the bound is −inf). Not ``pruned``: all N regions, for any points. ``corners_X``: the
+    field corners of Xs (computed if not given). → (O, C)"""
+    return pruned_guard_slacks(cfg, prm, t, ctx, Xs, pruned, corners_X)[0]
 
 
-def pruned_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True):
+def pruned_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True,
+                        corners_X: F.Corners | None = None):
     """:func:`field_guard_slacks` (O, C) and whether each is the exact minimum over all regions (O, C)."""
     N = t.mvg.shape[0]
-    corners_X = jax.vmap(lambda X: F.corners(X, t, prm.tol))(Xs)
+    if corners_X is None:
+        corners_X = jax.vmap(lambda X: F.corners(X, t, prm.tol))(Xs)
     d_prev_at = lambda cols: jax.vmap(lambda c: F.interpolate(c, N + cols, t, t.guard_values))(ctx.cand_corners)  # noqa: E731
     d_E_at = lambda cols: jax.vmap(lambda c: F.interpolate(c, cols, t, t.guard_values))(corners_X)  # noqa: E731
     k = GUARD_REGIONS
@@ -511,12 +517,13 @@ def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, p
     slack without the guard; min(it, guard slack) with it) and eq. 5.1's min slack (O, C)."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, prm.tol))(Xs)  # (O, Cr)
     region_ok = (G.word_bits(ctx.mvg_words, jnp.maximum(ids, 0)) & ok[None]).any(axis=-1).T
-    view = jax.vmap(lambda X: evader_view(cfg, t, X, ctx.slots, prm.tol))(Xs)
+    corners = jax.vmap(lambda X: F.corners(X, t, prm.tol))(Xs) if cfg.geodesic == "field" else None
+    view = jax.vmap(lambda X, cn: evader_view(cfg, t, X, ctx.slots, prm.tol, cn))(Xs, corners)
     slack = min_slacks(prm, view, ctx.d_omega, ctx.slots)
     if cfg.guard != "eq31":
         return region_ok, slack, slack
     if cfg.geodesic == "field":
-        return region_ok, jnp.minimum(slack, field_guard_slacks(cfg, prm, t, ctx, Xs, pruned)), slack
+        return region_ok, jnp.minimum(slack, field_guard_slacks(cfg, prm, t, ctx, Xs, pruned, corners)), slack
     seen = G.seen_rows(G.mvg_words_of(ids, ok, t), t.mvg.shape[0])  # (O, N)
     d_E = jax.vmap(lambda X, sn: region_distances(cfg.geodesic, t, X, sn, prm.tol))(Xs, seen)
     return region_ok, jnp.minimum(slack, guard_slacks(prm, d_E, ctx.d_prev, ctx.escapable)), slack
@@ -532,7 +539,7 @@ def exact_guard_slack(prm: SimParams, t: MapTensors, E, P):
     """The guard slack of the point P against the evader at E with exact distances (any mode). → ()"""
     seen_E, seen_P = _seen_rows(t, jnp.stack([E, P]), prm.tol)
     d_E = region_distances("exact", t, E, seen_E, prm.tol)
-    d_prev = prevention_distances("exact", t, P, seen_P, prm.tol)
+    d_prev = prevention_distances(t, P, seen_P, prm.tol)
     return guard_slacks(prm, d_E[None], d_prev[None], ~seen_P[None])[0, 0]
 
 

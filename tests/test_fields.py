@@ -228,3 +228,21 @@ def test_the_pruned_guard_is_the_minimum_where_it_says_so_and_below_it_elsewhere
         assert 0.2 < exact.mean() < 1.0
     else:
         assert exact.all()
+
+
+def test_the_pruned_guard_compiles_to_top_k_not_a_sort():
+    """XLA's CPU backend turns a top_k whose outputs are sliced into a full stable sort (measured:
+    110 µs against 10 µs a trajectory at 697 regions); the pruned guard must keep the TopK call. In
+    float32, the runs' width: the CPU backend has TopK for float32 only."""
+    g, t, tol = guard_tensors(GENERATED)
+    t = jax.tree_util.tree_map(lambda a: a.astype(np.float32) if a.dtype == np.float64 else a, t)
+    spec = spec_for(GENERATED, 1, DT, evader="random_walk", guard="eq31", geodesic="field")
+    prm = spec.kernel_params(g.spec.tol.scale, np.float32)
+    cfg = spec.kernel_config(t, prm)
+    E, P = (x.astype(np.float32) for x in surveilled_starts(g, 8, seed=3))
+
+    def one(E, P):
+        return K.field_guard_slacks(cfg, prm, t, K.reply_context(cfg, prm, t, P), E[None])
+
+    hlo = jax.jit(jax.vmap(one)).lower(jnp.asarray(E), jnp.asarray(P)).compile().as_text()
+    assert "TopK" in hlo and " sort(" not in hlo
