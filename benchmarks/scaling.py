@@ -19,7 +19,7 @@ map is measured in its own process, so that its peak RSS is its own:
   missing nodes are filled with copies of the computed ones: the kernel's work does not depend on
   the values (fixed shapes, no data-dependent control flow), so the speed is right, but those runs'
   escape numbers mean nothing and are not reported (``field_placeholder``);
-- peak RSS.
+- peak RSS, and the peak after each stage (`peak_rss_mb_after`: where it is reached).
 
 Writes ``OUT/scaling.json`` (one row per map, with the machine and versions), ``OUT/scaling.md`` (the
 README's table) and ``OUT/scaling.png``: log–log curves against the region count with the fitted
@@ -42,6 +42,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _peak_rss_mb() -> float:
+    """The process's peak RSS so far (Linux: ru_maxrss in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 class _Budget(Exception):
@@ -89,15 +94,18 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
     spec = resolve_map(name) if reflex is None else parse_map(generate("office", reflex, 0).geojson(), name=name)
     row: dict = {"map": name, "map_sha256": spec.sha256, "generated": reflex is not None or name in LARGE_MAPS}
     geom = build_geometry(spec)
+    peaks = {"geometry": _peak_rss_mb()}  # the peak RSS after each stage: where the peak is reached
     row.update(reflex=geom.num_reflex, regions=geom.num_regions, edges=len(geom.edges),
                mvg_edges=geom.mvg.number_of_edges() - geom.num_regions, bitangents=len(geom.bitangents),
                geometry_s={k: round(v, 4) for k, v in geom.timings.items()})
     t0 = time.perf_counter()
     omega = compute_omega(geom, args.ratio)
     row["omega_s"] = time.perf_counter() - t0
+    peaks["omega"] = _peak_rss_mb()
     t0 = time.perf_counter()
     t = build_tensors(geom, omega)
     row["tensors_s"] = time.perf_counter() - t0
+    peaks["tensors"] = _peak_rss_mb()
     f32 = 4
     gx, gy = t.field_node_inside.shape
     guard_other = np.asarray(t.region_edges).nbytes + np.asarray(t.reflex_region_dist).nbytes
@@ -119,12 +127,14 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
                     "build_s" if field_t is not None else "build_s_estimated": spent if field_t is not None else first + nodes / rate}
     if field_t is None:  # timing only: copies of computed nodes (the kernel's work does not depend on values)
         field_t = _placeholder_field(t, fields, tol)
+    peaks["field"] = _peak_rss_mb()
     guard, first, rate, spent, done = _field_rate(fields.guard_field, field_t, tol, args.field_budget, 1024)
     row["guard_field"] = {"first_chunk_s": first, "nodes_per_s": rate, "measured_s": spent, "done_nodes": done,
                           "complete": guard is not None,
                           "build_s" if guard is not None else "build_s_estimated": spent if guard is not None else first + nodes / rate}
     if guard is None:
         guard = _placeholder_guard(field_t)
+    peaks["guard_field"] = _peak_rss_mb()
     row["field_placeholder"] = not (row["field"]["complete"] and row["guard_field"]["complete"])
     tensors = field_t._replace(guard_values=guard)
     rng = np.random.default_rng(0)
@@ -138,7 +148,9 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
             run_s, first_s, _, _ = time_batch(geom, tensors, run_spec, E0, P0, keys, 3, one_if_first_over=30)
             row["kernel"][f"{evader}/{'guarded' if g == 'eq31' else 'thesis'}"] = {
                 "updates_per_s": args.n * args.steps / run_s, "compile_s": max(first_s - run_s, 0.0)}
-    row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            peaks[f"{evader}/{'guarded' if g == 'eq31' else 'thesis'}"] = _peak_rss_mb()
+    row["peak_rss_mb"] = _peak_rss_mb()
+    row["peak_rss_mb_after"] = peaks
     return row
 
 
@@ -163,7 +175,9 @@ def _placeholder_guard(t):
     gx, gy = t.field_node_inside.shape
     N = t.num_regions
     rng = np.random.default_rng(0)
-    return rng.uniform(0, 10, size=(gx, gy, 2 * N)).astype(np.float32)
+    values = rng.random((gx, gy, 2 * N), dtype=np.float32)  # float32 throughout: one copy of the field
+    values *= 10
+    return values
 
 
 # ----------------------------------------------------------------------------------------------

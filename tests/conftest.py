@@ -1,5 +1,7 @@
 """Test configuration: the tests' own cache, the x64 marker, the fixtures, hypothesis profiles.
 
+- XLA's compiled programs are cached on disk in ``.pytest_cache/xla`` (``JAX_COMPILATION_CACHE_DIR``
+  overrides it), for every worker and subprocess of the run and for the next run.
 - Built tensors are cached on disk (pe_jax.simulate.cached_tensors): the tests always use a cache
   folder of their own, whatever ``PE_JAX_CACHE`` says, so they never write into a user's cache.
 - ``@pytest.mark.x64`` (or ``pytestmark = pytest.mark.x64`` in a module) runs a test with JAX's x64
@@ -14,11 +16,18 @@
 
 import os
 import tempfile
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, settings
 
 os.environ["PE_JAX_CACHE"] = tempfile.mkdtemp(prefix="pe-jax-test-cache-")
+# XLA's compiled programs on disk, shared by the xdist workers and the CLI subprocesses (they inherit
+# the environment): measured, a cold suite 509 → 467 s (programs compiled twice within a run), a warm
+# one 225 s. Compilation is more than half of the suite. Set before anything imports JAX.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "xla"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 * 2**30))  # least recently used evicted
 
 import helpers  # noqa: E402 (after the cache folder is set)
 
