@@ -295,12 +295,36 @@ def distances_to_regions(p, direct, seen, t: MapTensors, tol):
     x0, inside = closest_points_of_regions(p, t, tol)
     sees = seen | inside | segments_clear_from(p, x0, t, tol)
     straight_len = jnp.where(sees, jnp.sqrt(((x0 - p) ** 2).sum(-1)), jnp.inf)
-    via = jnp.min(direct[:, None] + t.reflex_region_dist, axis=0) if t.reflex_xy.shape[0] else jnp.full(
+    via = min_plus(direct, t.reflex_region_dist) if t.reflex_xy.shape[0] else jnp.full(
         straight_len.shape, jnp.inf, straight_len.dtype)
     dist = jnp.where(inside, 0.0, jnp.minimum(straight_len, via))
     return dist, x0, inside | (straight_len <= via + tol)
 
 
+# Rows per block of min_plus' loop (measured on office128's guard field, chunks of 1024 nodes).
+MIN_PLUS_BLOCK = 16
+
+
+def min_plus(v, M):
+    """min over k of v[k] + M[k, :] for v (K,), M (K, N): a loop over blocks of MIN_PLUS_BLOCK rows
+    with a running minimum. → (N,)
+
+    At once, XLA's CPU backend materialised the (K, N) plane for every vmapped point before reducing
+    it (it rewrites long reductions into reduce-windows, which take no fused producer): 12 GB for
+    the guard field's chunks of 1024 nodes on office128, its peak RSS, and twice the time."""
+    K, N = M.shape
+    nb = -(-K // MIN_PLUS_BLOCK)
+    pad = nb * MIN_PLUS_BLOCK - K
+    v = jnp.pad(v, (0, pad), constant_values=jnp.inf).reshape(nb, MIN_PLUS_BLOCK)
+    M = jnp.pad(M, ((0, pad), (0, 0))).reshape(nb, MIN_PLUS_BLOCK, N)
+
+    def block(low, vm):
+        vb, Mb = vm
+        return jnp.minimum(low, jnp.min(vb[:, None] + Mb, axis=0)), None
+
+    return jax.lax.scan(block, jnp.full((N,), jnp.inf, M.dtype), (v, M))[0]
+
+
 def prevention_distances(d_regions, t: MapTensors):
     """d(p, Prev(R)) = min over the regions R' MVG-adjacent to R of d(p, R'), from d_regions (N,). → (N,)"""
-    return jnp.min(jnp.where(t.mvg, d_regions[:, None], jnp.inf), axis=0)
+    return min_plus(d_regions, jnp.where(t.mvg, 0.0, jnp.inf).astype(d_regions.dtype))
