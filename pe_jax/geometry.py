@@ -245,7 +245,7 @@ def distance_to_segments(p, direct, segs, ok, from_reflex, t: MapTensors, tol):
     (T, S) and from_reflex (R, T) the exact d(u, set) of every reflex vertex u. The nearest point of a
     segment is an end or the foot of the perpendicular from the last bend (p or a reflex vertex).
     ``direct`` = reflex_direct(p). Sets with no valid segment give inf. → (T,)"""
-    via = jnp.min(direct[:, None] + from_reflex, axis=0)  # (T,)
+    via = min_plus(direct, from_reflex)  # (T,)
     a, b = segs[..., 0, :], segs[..., 1, :]
     ab = b - a
     L2 = jnp.maximum((ab * ab).sum(-1), _tiny(ab))
@@ -301,18 +301,23 @@ def distances_to_regions(p, direct, seen, t: MapTensors, tol):
     return dist, x0, inside | (straight_len <= via + tol)
 
 
-# Rows per block of min_plus' loop (measured on office128's guard field, chunks of 1024 nodes).
+# min_plus loops over blocks of MIN_PLUS_BLOCK rows where M has at least MIN_PLUS_LOOP_SIZE entries,
+# and reduces at once below (measured on office128's fields, chunks of 1024/2048 nodes; the loop made
+# office58's exact-mode kernel compile 2× longer, where its planes were small anyway).
 MIN_PLUS_BLOCK = 16
+MIN_PLUS_LOOP_SIZE = 1 << 14
 
 
 def min_plus(v, M):
-    """min over k of v[k] + M[k, :] for v (K,), M (K, N): a loop over blocks of MIN_PLUS_BLOCK rows
-    with a running minimum. → (N,)
+    """min over k of v[k] + M[k, :] for v (K,), M (K, N). → (N,)
 
-    At once, XLA's CPU backend materialised the (K, N) plane for every vmapped point before reducing
-    it (it rewrites long reductions into reduce-windows, which take no fused producer): 12 GB for
-    the guard field's chunks of 1024 nodes on office128, its peak RSS, and twice the time."""
+    For a large M, a loop over row blocks with a running minimum: at once, XLA's CPU backend
+    materialised the (K, N) plane for every vmapped point before reducing it (it rewrites long
+    reductions into reduce-windows, which take no fused producer): 12 GB for the guard field's
+    chunks of 1024 nodes on office128, its peak RSS, and 5× the time."""
     K, N = M.shape
+    if K * N < MIN_PLUS_LOOP_SIZE:
+        return jnp.min(v[:, None] + M, axis=0)
     nb = -(-K // MIN_PLUS_BLOCK)
     pad = nb * MIN_PLUS_BLOCK - K
     v = jnp.pad(v, (0, pad), constant_values=jnp.inf).reshape(nb, MIN_PLUS_BLOCK)

@@ -174,3 +174,25 @@ def test_rounding_directions_by_cross_products_agree_with_angles(name):
     by_angle = G.rounding_directions(jnp.asarray(idx), jnp.asarray(q), t, tol)
     by_cross = G.rounding_directions_by_cross(jnp.asarray(idx), jnp.asarray(q), t, tol)
     np.testing.assert_array_equal(np.asarray(by_angle), np.asarray(by_cross))
+
+
+@pytest.mark.parametrize("K_rows,N_cols", [(7, 5), (300, 301)])  # below and above MIN_PLUS_LOOP_SIZE
+def test_min_plus_is_the_plain_reduction(K_rows, N_cols):
+    rng = np.random.default_rng(K_rows)
+    v = rng.uniform(0, 10, (64, K_rows))
+    v[:, ::3] = np.inf  # invisible reflex vertices
+    M = np.where(rng.random((K_rows, N_cols)) < 0.3, rng.uniform(0, 10, (K_rows, N_cols)), np.inf)
+    M[:, 0] = np.inf  # a column no row reaches
+    got = jax.jit(jax.vmap(lambda x: G.min_plus(x, jnp.asarray(M))))(v)
+    np.testing.assert_array_equal(np.asarray(got), np.min(v[:, :, None] + M[None], axis=1))
+
+
+def test_min_plus_does_not_materialise_the_plane_per_point():
+    # the reason it loops (geometry.min_plus): reduced at once, XLA's CPU backend kept the vmapped
+    # (B, K, N) plane, 12 GB for a chunk of office128's guard field; measured here: 277 MB at once
+    # (MIN_PLUS_LOOP_SIZE raised), 1 MB looped. M is an argument: a constant M was fused either way.
+    B, K_rows, N_cols = 256, 512, 512
+    f = jax.jit(jax.vmap(G.min_plus, in_axes=(0, None)))
+    compiled = f.lower(jnp.zeros((B, K_rows), jnp.float32), jnp.zeros((K_rows, N_cols), jnp.float32)).compile()
+    temp, plane = compiled.memory_analysis().temp_size_in_bytes, B * K_rows * N_cols * 4
+    assert temp < plane / 8, (temp, plane)
