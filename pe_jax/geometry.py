@@ -192,9 +192,7 @@ def reflex_direct(p, t: MapTensors, tol):
 def geodesic_to_reflex(p, direct, t: MapTensors, tol):
     """Geodesic d(p, v) for every reflex v and the point q before v on that path (q = p when v is
     visible). ``direct`` = reflex_direct(p). → distances (R,), q (R, 2)."""
-    via = direct[:, None] + t.reflex_dist  # (R_u, R_v)
-    best_u = jnp.argmin(via, axis=0)
-    dist = jnp.min(via, axis=0)
+    dist, best_u = min_plus(direct, t.reflex_dist, with_argmin=True)  # over the first bend u, (R_v,)
     R = t.reflex_xy.shape[0]
     prev = t.reflex_pred[best_u, jnp.arange(R)]
     q = jnp.where((direct <= dist + tol)[:, None], p[None, :], t.reflex_xy[prev])
@@ -308,8 +306,9 @@ MIN_PLUS_BLOCK = 16
 MIN_PLUS_LOOP_SIZE = 1 << 14
 
 
-def min_plus(v, M):
-    """min over k of v[k] + M[k, :] for v (K,), M (K, N). → (N,)
+def min_plus(v, M, with_argmin: bool = False):
+    """min over k of v[k] + M[k, :] for v (K,), M (K, N). → (N,), and with ``with_argmin`` also the
+    least k attaining it (jnp.argmin's choice) (N,) int32.
 
     For a large M, a loop over row blocks with a running minimum: at once, XLA's CPU backend
     materialised the (K, N) plane for every vmapped point before reducing it (it rewrites long
@@ -317,17 +316,27 @@ def min_plus(v, M):
     chunks of 1024 nodes on office128, its peak RSS, and 5× the time."""
     K, N = M.shape
     if K * N < MIN_PLUS_LOOP_SIZE:
-        return jnp.min(v[:, None] + M, axis=0)
+        plane = v[:, None] + M
+        low = jnp.min(plane, axis=0)
+        return (low, jnp.argmin(plane, axis=0).astype(jnp.int32)) if with_argmin else low
     nb = -(-K // MIN_PLUS_BLOCK)
     pad = nb * MIN_PLUS_BLOCK - K
     v = jnp.pad(v, (0, pad), constant_values=jnp.inf).reshape(nb, MIN_PLUS_BLOCK)
     M = jnp.pad(M, ((0, pad), (0, 0))).reshape(nb, MIN_PLUS_BLOCK, N)
 
-    def block(low, vm):
-        vb, Mb = vm
-        return jnp.minimum(low, jnp.min(vb[:, None] + Mb, axis=0)), None
+    def block(carry, blk):
+        low, arg = carry
+        vb, Mb, first = blk
+        plane = vb[:, None] + Mb
+        b_low = jnp.min(plane, axis=0)
+        better = b_low < low  # strictly: an earlier block keeps a tie, as argmin does
+        b_arg = first + jnp.argmin(plane, axis=0).astype(jnp.int32) if with_argmin else arg
+        return (jnp.where(better, b_low, low), jnp.where(better, b_arg, arg)), None
 
-    return jax.lax.scan(block, jnp.full((N,), jnp.inf, M.dtype), (v, M))[0]
+    start = (jnp.full((N,), jnp.inf, M.dtype), jnp.zeros((N,), jnp.int32))
+    firsts = jnp.arange(nb, dtype=jnp.int32) * MIN_PLUS_BLOCK
+    low, arg = jax.lax.scan(block, start, (v, M, firsts))[0]
+    return (low, arg) if with_argmin else low
 
 
 def prevention_distances(d_regions, t: MapTensors):

@@ -183,8 +183,13 @@ def test_min_plus_is_the_plain_reduction(K_rows, N_cols):
     v[:, ::3] = np.inf  # invisible reflex vertices
     M = np.where(rng.random((K_rows, N_cols)) < 0.3, rng.uniform(0, 10, (K_rows, N_cols)), np.inf)
     M[:, 0] = np.inf  # a column no row reaches
-    got = jax.jit(jax.vmap(lambda x: G.min_plus(x, jnp.asarray(M))))(v)
-    np.testing.assert_array_equal(np.asarray(got), np.min(v[:, :, None] + M[None], axis=1))
+    v, M = np.round(v), np.round(M)  # ties, where argmin takes the least k
+    low, arg = jax.jit(jax.vmap(lambda x: G.min_plus(x, jnp.asarray(M), with_argmin=True)))(v)
+    plane = v[:, :, None] + M[None]
+    np.testing.assert_array_equal(np.asarray(low), plane.min(axis=1))
+    np.testing.assert_array_equal(np.asarray(arg), plane.argmin(axis=1))
+    assert (plane == plane.min(axis=1, keepdims=True)).sum(axis=1).max() > 1  # not vacuous: some ties
+    np.testing.assert_array_equal(np.asarray(jax.jit(jax.vmap(lambda x: G.min_plus(x, jnp.asarray(M))))(v)), np.asarray(low))
 
 
 def test_min_plus_does_not_materialise_the_plane_per_point():
