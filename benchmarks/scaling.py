@@ -15,7 +15,10 @@ map is measured in its own process, so that its peak RSS is its own:
   the first (which compiles) for up to ``--field-budget`` seconds each. A field that finishes in
   the budget is measured whole; otherwise its time is the rate × its node count (``*_estimated``);
 - compile time and updates/s (median of 3; of 1 where the first call took over 30 s) of ``random_walk`` and ``adversary`` against the thesis'
-  S set and the guarded one, float32, field mode. Where a field did not finish in the budget, its
+  S set and the guarded one, float32, field mode. Each is timed with ``--steps`` and with 1 step: the
+  difference gives the step rate (``updates_per_s``), and the rest the start's accounting per
+  trajectory (``start_ms_per_trajectory``: with the guard, the exact eq. 3.1 guard at t = 0, which
+  on office256 took 95 % of a 10-step batch); ``updates_per_s_with_start`` is the plain rate. Where a field did not finish in the budget, its
   missing nodes are filled with copies of the computed ones: the kernel's work does not depend on
   the values (fixed shapes, no data-dependent control flow), so the speed is right, but those runs'
   escape numbers mean nothing and are not reported (``field_placeholder``);
@@ -143,11 +146,17 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
     row["kernel"] = {}
     for evader in ("random_walk", "adversary"):
         for g in ("none", "eq31"):
-            run_spec = RunSpec(vp=args.ratio, ve=1.0, steps=args.steps, n=args.n, evader=evader, guard=g)
-            # the slowest (the guarded adversary on the large floors): one repeat
-            run_s, first_s, _, _ = time_batch(geom, tensors, run_spec, E0, P0, keys, 3, one_if_first_over=30)
+            timed = {}
+            for steps in (1, args.steps):  # the start's accounting (the exact guard at t = 0) apart
+                run_spec = RunSpec(vp=args.ratio, ve=1.0, steps=steps, n=args.n, evader=evader, guard=g)
+                # the slowest (the guarded adversary on the large floors): one repeat
+                timed[steps] = time_batch(geom, tensors, run_spec, E0, P0, keys, 3, one_if_first_over=30)[:2]
+            (one_s, _), (run_s, first_s) = timed[1], timed[args.steps]
+            step_s = max(run_s - one_s, 1e-9) / (args.steps - 1)  # one step of the whole batch
             row["kernel"][f"{evader}/{'guarded' if g == 'eq31' else 'thesis'}"] = {
-                "updates_per_s": args.n * args.steps / run_s, "compile_s": max(first_s - run_s, 0.0)}
+                "updates_per_s": args.n / step_s, "updates_per_s_with_start": args.n * args.steps / run_s,
+                "start_ms_per_trajectory": 1e3 * max(one_s - step_s, 0.0) / args.n,
+                "compile_s": max(first_s - run_s, 0.0)}
             peaks[f"{evader}/{'guarded' if g == 'eq31' else 'thesis'}"] = _peak_rss_mb()
     row["peak_rss_mb"] = _peak_rss_mb()
     row["peak_rss_mb_after"] = peaks
@@ -213,6 +222,8 @@ def series(rows) -> dict:
         "µs/update random_walk guarded": [1e6 / r["kernel"]["random_walk/guarded"]["updates_per_s"] for r in rows],
         "µs/update adversary": [1e6 / r["kernel"]["adversary/thesis"]["updates_per_s"] for r in rows],
         "µs/update adversary guarded": [1e6 / r["kernel"]["adversary/guarded"]["updates_per_s"] for r in rows],
+        "µs start per trajectory, guarded": [1e3 * r["kernel"]["random_walk/guarded"]["start_ms_per_trajectory"]
+                                            for r in rows],
         "peak RSS MB": [r["peak_rss_mb"] for r in rows],
     }
 
@@ -221,8 +232,9 @@ def table(rows) -> str:
     k = lambda r, a, b: f"{r['kernel'][f'{a}/{b}']['updates_per_s']:,.0f}"  # noqa: E731
     est = lambda f: (f"{f['build_s']:.0f}" if "build_s" in f else f"~{f['build_s_estimated']:.0f}*")  # noqa: E731
     lines = ["| map | R | regions | MVG edges | geometry s (MVG) | Ω s | tensors s | field s | guard field s | "
-             "tensors / field / guard MB | upd/s random_walk (guarded) | upd/s adversary (guarded) | compile s | peak RSS MB |",
-             "|" + "---|" * 14]
+             "tensors / field / guard MB | upd/s random_walk (guarded) | upd/s adversary (guarded) | "
+             "guarded start ms/trajectory | compile s | peak RSS MB |",
+             "|" + "---|" * 15]
     for r in rows:
         b = r["bytes"]
         lines.append(
@@ -233,6 +245,7 @@ def table(rows) -> str:
             f"{(b['guard_values_f32'] + b['guard_other']) / 1e6:.0f} | "
             f"{k(r, 'random_walk', 'thesis')} ({k(r, 'random_walk', 'guarded')}) | "
             f"{k(r, 'adversary', 'thesis')} ({k(r, 'adversary', 'guarded')}) | "
+            f"{r['kernel']['random_walk/guarded'].get('start_ms_per_trajectory', float('nan')):.2f} | "
             f"{r['kernel']['random_walk/thesis']['compile_s']:.1f} | {r['peak_rss_mb']:.0f} |")
     return "\n".join(lines)
 
@@ -248,8 +261,9 @@ def plot(rows, path: Path) -> dict:
     s = series(gen)
     panels = {"precompute (s)": ["geometry s", "MVG s", "Ω fixed point s", "tensor build s", "distance field s", "guard field s"],
               "memory (MB)": ["tensors MB (no fields)", "distance field MB", "guard MB", "peak RSS MB"],
-              "kernel (µs per trajectory-step)": ["µs/update random_walk", "µs/update random_walk guarded",
-                                                  "µs/update adversary", "µs/update adversary guarded"]}
+              "kernel (µs per trajectory-step; the start per trajectory)": ["µs/update random_walk", "µs/update random_walk guarded",
+                                                  "µs/update adversary", "µs/update adversary guarded",
+                                                  "µs start per trajectory, guarded"]}
     exps = {name: fit(x, ys) for name, ys in s.items()}
     fig, axes = plt.subplots(1, 3, figsize=(18, 5.5))
     for ax, (title, names) in zip(axes, panels.items()):
