@@ -152,10 +152,12 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
                 # the slowest (the guarded adversary on the large floors): one repeat
                 timed[steps] = time_batch(geom, tensors, run_spec, E0, P0, keys, 3, one_if_first_over=30)[:2]
             (one_s, _), (run_s, first_s) = timed[1], timed[args.steps]
-            step_s = max(run_s - one_s, 1e-9) / (args.steps - 1)  # one step of the whole batch
+            # one step of the whole batch; nan where the difference is within the noise (a short batch)
+            step_s = (run_s - one_s) / (args.steps - 1) if run_s > 1.2 * one_s else float("nan")
             row["kernel"][f"{evader}/{'guarded' if g == 'eq31' else 'thesis'}"] = {
                 "updates_per_s": args.n / step_s, "updates_per_s_with_start": args.n * args.steps / run_s,
-                "start_ms_per_trajectory": 1e3 * max(one_s - step_s, 0.0) / args.n,
+                "start_ms_per_trajectory": 1e3 * max(one_s - (run_s / args.steps if np.isnan(step_s) else step_s), 0.0)
+                / args.n,
                 "compile_s": max(first_s - run_s, 0.0)}
             peaks[f"{evader}/{'guarded' if g == 'eq31' else 'thesis'}"] = _peak_rss_mb()
     row["peak_rss_mb"] = _peak_rss_mb()
