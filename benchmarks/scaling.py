@@ -16,9 +16,10 @@ map is measured in its own process, so that its peak RSS is its own:
   the budget is measured whole; otherwise its time is the rate × its node count (``*_estimated``);
 - compile time and updates/s (median of 3; of 1 where the first call took over 30 s) of ``random_walk`` and ``adversary`` against the thesis'
   S set and the guarded one, float32, field mode. Each is timed with ``--steps`` and with 1 step: the
-  difference gives the step rate (``updates_per_s``), and the rest the start's accounting per
-  trajectory (``start_ms_per_trajectory``: with the guard, the exact eq. 3.1 guard at t = 0, which
-  on office256 took 95 % of a 10-step batch); ``updates_per_s_with_start`` is the plain rate. Where a field did not finish in the budget, its
+  difference gives the step rate (``updates_per_s``; nan where it is within the noise), and the rest
+  the start's accounting per trajectory (``start_ms_per_trajectory``: with the guard, the exact eq.
+  3.1 guard at t = 0, which on office256 took 95 % of a 10-step batch); ``updates_per_s_with_start``
+  is the plain rate. Where a field did not finish in the budget, its
   missing nodes are filled with copies of the computed ones: the kernel's work does not depend on
   the values (fixed shapes, no data-dependent control flow), so the speed is right, but those runs'
   escape numbers mean nothing and are not reported (``field_placeholder``);
@@ -154,10 +155,10 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
             (one_s, _), (run_s, first_s) = timed[1], timed[args.steps]
             # one step of the whole batch; nan where the difference is within the noise (a short batch)
             step_s = (run_s - one_s) / (args.steps - 1) if run_s > 1.2 * one_s else float("nan")
+            a_step = run_s / args.steps if np.isnan(step_s) else step_s  # (the mean, start included, if nan)
             row["kernel"][f"{evader}/{'guarded' if g == 'eq31' else 'thesis'}"] = {
                 "updates_per_s": args.n / step_s, "updates_per_s_with_start": args.n * args.steps / run_s,
-                "start_ms_per_trajectory": 1e3 * max(one_s - (run_s / args.steps if np.isnan(step_s) else step_s), 0.0)
-                / args.n,
+                "start_ms_per_trajectory": 1e3 * max(one_s - a_step, 0.0) / args.n,
                 "compile_s": max(first_s - run_s, 0.0)}
             peaks[f"{evader}/{'guarded' if g == 'eq31' else 'thesis'}"] = _peak_rss_mb()
     row["peak_rss_mb"] = _peak_rss_mb()
@@ -296,6 +297,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("out/scaling"))
     ap.add_argument("--one", nargs=2, metavar=("NAME", "R"), help=argparse.SUPPRESS)  # the child's job
     args = ap.parse_args()
+    if args.steps < 2:
+        ap.error("--steps must be at least 2 (the step rate is the difference from a 1-step run)")
     if args.one:
         name, r = args.one
         print(json.dumps(measure_one(name, None if r == "-" else int(r), args)))
