@@ -60,10 +60,7 @@ def main() -> None:
     t = build_tensors(geom, compute_omega(geom, 1.5))
     dev = PT.to_device(t)
     tol = jnp.asarray(kernel_tolerance(spec.tol.scale, x64=False), dev.edges.dtype)
-    x0, y0, h = (float(v) for v in np.asarray(t.field_frame)[:3])
-    gx, gy = t.field_node_inside.shape
-    X, Y = np.meshgrid(x0 + h * np.arange(gx), y0 + h * np.arange(gy), indexing="ij")
-    nodes = np.stack([X.ravel(), Y.ravel()], 1)[np.asarray(t.field_node_inside).ravel()]
+    nodes, _ = fields.field_nodes(t)
     print(f"{args.map}: R {t.num_reflex}, N {t.num_regions}, {len(nodes)} field nodes")
     for name, fn, chunk in (("guard field", fields._guard_chunk, args.guard_chunk),
                             ("distance field", fields._values_chunk, args.field_chunk)):

@@ -65,32 +65,48 @@ def _values_chunk(xs, t: MapTensors, tol):
     return jax.vmap(lambda x: _node_values(x, t, tol))(xs)
 
 
+def field_nodes(t: MapTensors):
+    """The field's nodes in W: their points (K, 2) and their rows (K,) in the flattened (GX·GY) grid."""
+    x0, y0, h = (float(v) for v in np.asarray(t.field_frame)[:3])
+    gx, gy = t.field_node_inside.shape
+    X, Y = np.meshgrid(x0 + h * np.arange(gx), y0 + h * np.arange(gy), indexing="ij")
+    rows = np.flatnonzero(np.asarray(t.field_node_inside).ravel())
+    return np.stack([X.ravel(), Y.ravel()], axis=1)[rows], rows
+
+
+def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress):
+    """``chunk_fn(xs, device tensors, tol)`` over the field's nodes in chunks of ``chunk`` (the last one
+    padded: one compiled shape), calling ``on_progress(done, total)`` after each. → yields (rows of
+    the chunk's nodes, its outputs as NumPy, cut to those nodes)"""
+    dev = PT.to_device(t)
+    pts, rows = field_nodes(t)
+    tol_ = jnp.asarray(tol, dev.edges.dtype)
+    for start in range(0, len(pts), chunk):
+        block = pts[start : start + chunk]
+        xs = jnp.asarray(np.concatenate([block, np.repeat(block[-1:], chunk - len(block), axis=0)]), dev.edges.dtype)
+        out = jax.tree_util.tree_map(lambda a: np.asarray(a)[: len(block)], chunk_fn(xs, dev, tol_))
+        yield rows[start : start + len(block)], out
+        if on_progress is not None:
+            on_progress(min(start + chunk, len(pts)), len(pts))
+
+
+def _field_dtype():
+    """float64 if JAX has x64 enabled, else float32 (the fields' values)."""
+    return np.float64 if jnp.zeros(()).dtype == jnp.float64 else np.float32
+
+
 def with_field(t: MapTensors, tol: float, chunk: int = 2048, on_progress=None) -> MapTensors:
     """``t`` (NumPy arrays, as precompute/ made it) with ``field_values`` and ``field_admissible``
     filled in by the exact kernel functions, in float64 if JAX has x64 enabled, else float32.
     ``on_progress(done, total)`` is called after each chunk of nodes."""
     if t.has_field:
         return t
-    dev = PT.to_device(t)
-    x0, y0, h = (float(v) for v in np.asarray(t.field_frame)[:3])
     gx, gy = t.field_node_inside.shape
-    X, Y = np.meshgrid(x0 + h * np.arange(gx), y0 + h * np.arange(gy), indexing="ij")
-    inside = np.asarray(t.field_node_inside).ravel()
-    pts = np.stack([X.ravel(), Y.ravel()], axis=1)[inside]
     R = t.num_reflex
-    values = np.full((gx * gy, 5 * R), np.inf, dtype=np.float32 if dev.edges.dtype == jnp.float32 else np.float64)
+    values = np.full((gx * gy, 5 * R), np.inf, dtype=_field_dtype())
     bits = np.zeros((gx * gy, R), dtype=np.uint8)
-    rows = np.flatnonzero(inside)
-    tol_ = jnp.asarray(tol, dev.edges.dtype)
-    for start in range(0, len(pts), chunk):
-        block = pts[start : start + chunk]
-        pad = chunk - len(block)  # one compiled shape for every chunk
-        xs = jnp.asarray(np.concatenate([block, np.repeat(block[-1:], pad, axis=0)]), dev.edges.dtype)
-        v, b = _values_chunk(xs, dev, tol_)
-        values[rows[start : start + len(block)]] = np.asarray(v)[: len(block)]
-        bits[rows[start : start + len(block)]] = np.asarray(b)[: len(block)]
-        if on_progress is not None:
-            on_progress(min(start + chunk, len(pts)), len(pts))
+    for rows, (v, b) in _by_chunks(_values_chunk, t, tol, chunk, on_progress):
+        values[rows], bits[rows] = v, b
     return t._replace(field_values=values.reshape(gx, gy, 5 * R), field_admissible=bits.reshape(gx, gy, R))
 
 
@@ -111,23 +127,11 @@ def guard_field(t: MapTensors, tol: float, chunk: int = 1024, on_progress=None) 
     """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes: exact d(·, R) at [0, N)
     and d(·, Prev(R)) at N + R (docs/step.md "The eq. 3.1 guard"), inf at nodes outside W; float64
     with x64, else float32. They do not depend on the speeds: one per map and float width."""
-    dev = PT.to_device(t)
-    x0, y0, h = (float(v) for v in np.asarray(t.field_frame)[:3])
     gx, gy = t.field_node_inside.shape
-    X, Y = np.meshgrid(x0 + h * np.arange(gx), y0 + h * np.arange(gy), indexing="ij")
-    inside = np.asarray(t.field_node_inside).ravel()
-    pts = np.stack([X.ravel(), Y.ravel()], axis=1)[inside]
     N = t.num_regions
-    values = np.full((gx * gy, 2 * N), np.inf, dtype=np.float32 if dev.edges.dtype == jnp.float32 else np.float64)
-    rows = np.flatnonzero(inside)
-    tol_ = jnp.asarray(tol, dev.edges.dtype)
-    for start in range(0, len(pts), chunk):
-        block = pts[start : start + chunk]
-        pad = chunk - len(block)
-        xs = jnp.asarray(np.concatenate([block, np.repeat(block[-1:], pad, axis=0)]), dev.edges.dtype)
-        values[rows[start : start + len(block)]] = np.asarray(_guard_chunk(xs, dev, tol_))[: len(block)]
-        if on_progress is not None:
-            on_progress(min(start + chunk, len(pts)), len(pts))
+    values = np.full((gx * gy, 2 * N), np.inf, dtype=_field_dtype())
+    for rows, v in _by_chunks(_guard_chunk, t, tol, chunk, on_progress):
+        values[rows] = v
     return values.reshape(gx, gy, 2 * N)
 
 
