@@ -1,4 +1,4 @@
-"""How often the field mode's pruned guard minimum is certified exact (pe_jax.kernel.pruned_guard_slacks):
+"""How often the field mode's pruned guard minimum is certified exact (pe_jax.kernel.field_guard_slacks):
 runs a guarded batch from random starts with traces, then judges every step's pair (P_t, E_{t+1})
 again and counts the minima the lower bound does not certify (those the step replaced by a lower bound).
 
@@ -46,7 +46,7 @@ def main() -> None:
 
     def certified(P_t, E_next):  # the step's main judge: P_t's candidates against E_{t+1}
         ctx = K.reply_context(cfg, prm, t, P_t)
-        return K.pruned_guard_slacks(cfg, prm, t, ctx, E_next[None])[1].all()
+        return K.field_guard_slacks(cfg, prm, t, ctx, E_next[None])[1].all()
 
     ok = np.asarray(jax.jit(jax.vmap(certified))(jnp.asarray(P[:, :-1].reshape(-1, 2)),
                                                   jnp.asarray(E[:, 1:].reshape(-1, 2)))).reshape(args.n, args.steps)

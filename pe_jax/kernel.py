@@ -381,17 +381,23 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts) -> Reply:
                  cand_corners=cand_corners, prev_upper=prev_upper)
 
 
+def guard_columns(corners: F.Corners, cols, t: MapTensors):
+    """The guard's field columns ``cols`` (K,) interpolated at a point's ``corners``: d(·, R) at
+    column R, d(·, Prev(R)) at N + R. → (K,)"""
+    return F.interpolate(corners, cols, t, t.guard_values)
+
+
 def region_distances(mode: str, t: MapTensors, X, seen, tol):
     """d(X, R) for every region (docs/step.md "The eq. 3.1 guard"), from the guard's field columns in
     the ``field`` geodesic mode; ``seen`` (N,): the regions MVG-adjacent to a region of X. → (N,)"""
     if mode == "field":
-        return F.interpolate(F.corners(X, t, tol), jnp.arange(t.mvg.shape[0]), t, t.guard_values)
+        return guard_columns(F.corners(X, t, tol), jnp.arange(t.mvg.shape[0]), t)
     return G.distances_to_regions(X, G.reflex_direct(X, t, tol), seen, t, tol)[0]
 
 
 def prevention_distances(t: MapTensors, c, seen, tol):
     """d(c, Prev(R)) for every region R, exactly (the field mode reads its guard columns at the
-    regions a judge selects: :func:`pruned_guard_slacks`). → (N,)"""
+    regions a judge selects: :func:`field_guard_slacks`). → (N,)"""
     return G.prevention_distances(G.distances_to_regions(c, G.reflex_direct(c, t, tol), seen, t, tol)[0], t)
 
 
@@ -448,22 +454,17 @@ def prevention_upper_bound(cfg: SimConfig, t: MapTensors, P, pts, cand_corners: 
 def field_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True,
                        corners_X: F.Corners | None = None):
     """:func:`guard_slacks` of the evader positions Xs (O, 2) against ctx's candidates in the field
-    mode. ``pruned`` (the step's judges): from O·C·GUARD_REGIONS gaps instead of O·C·N, equal to
-    the minimum where the lower bound certifies it, else a lower bound of it (the comment above);
-    it needs the options within cfg.guard_window cells of Xs[0] and the candidates within as many of
-    P (else the bound is −inf). Not ``pruned``: all N regions, for any points. ``corners_X``: the
-    field corners of Xs (computed if not given). → (O, C)"""
-    return pruned_guard_slacks(cfg, prm, t, ctx, Xs, pruned, corners_X)[0]
-
-
-def pruned_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True,
-                        corners_X: F.Corners | None = None):
-    """:func:`field_guard_slacks` (O, C) and whether each is the exact minimum over all regions (O, C)."""
+    mode, and whether each is the exact minimum over all regions. ``pruned`` (the step's judges):
+    from O·C·GUARD_REGIONS gaps instead of O·C·N, equal to the minimum where the lower bound
+    certifies it, else a lower bound of it (the comment above); it needs the options within
+    cfg.guard_window cells of Xs[0] and the candidates within as many of P (else the bound is −inf).
+    Not ``pruned``: all N regions, for any points. ``corners_X``: the field corners of Xs (computed if
+    not given). → slack (O, C), exact (O, C) bool"""
     N = t.mvg.shape[0]
     if corners_X is None:
         corners_X = jax.vmap(lambda X: F.corners(X, t, prm.tol))(Xs)
-    d_prev_at = lambda cols: jax.vmap(lambda c: F.interpolate(c, N + cols, t, t.guard_values))(ctx.cand_corners)  # noqa: E731
-    d_E_at = lambda cols: jax.vmap(lambda c: F.interpolate(c, cols, t, t.guard_values))(corners_X)  # noqa: E731
+    d_prev_at = lambda cols: jax.vmap(lambda c: guard_columns(c, N + cols, t))(ctx.cand_corners)  # noqa: E731
+    d_E_at = lambda cols: jax.vmap(lambda c: guard_columns(c, cols, t))(corners_X)  # noqa: E731
     k = GUARD_REGIONS
     if N <= k or not pruned:
         every = jnp.arange(N)
@@ -523,7 +524,7 @@ def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, p
     if cfg.guard != "eq31":
         return region_ok, slack, slack
     if cfg.geodesic == "field":
-        return region_ok, jnp.minimum(slack, field_guard_slacks(cfg, prm, t, ctx, Xs, pruned, corners)), slack
+        return region_ok, jnp.minimum(slack, field_guard_slacks(cfg, prm, t, ctx, Xs, pruned, corners)[0]), slack
     seen = G.seen_rows(G.mvg_words_of(ids, ok, t), t.mvg.shape[0])  # (O, N)
     d_E = jax.vmap(lambda X, sn: region_distances(cfg.geodesic, t, X, sn, prm.tol))(Xs, seen)
     return region_ok, jnp.minimum(slack, guard_slacks(prm, d_E, ctx.d_prev, ctx.escapable)), slack
@@ -690,8 +691,7 @@ def region_dashes(cfg: SimConfig, prm: SimParams, t: MapTensors, E, ctx: Reply, 
     escapable = ~G.seen_rows(ctx.mvg_words[0], t.mvg.shape[0])
     if cfg.geodesic == "field":
         N = t.mvg.shape[0]
-        d_prev = F.interpolate(jax.tree_util.tree_map(lambda a: a[0], ctx.cand_corners), N + jnp.arange(N), t,
-                               t.guard_values)
+        d_prev = guard_columns(jax.tree_util.tree_map(lambda a: a[0], ctx.cand_corners), N + jnp.arange(N), t)
     else:
         d_prev = ctx.d_prev[0]
     gap = jnp.where(escapable, d_E / prm.ve - d_prev / prm.vp, jnp.inf)

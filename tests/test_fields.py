@@ -206,8 +206,8 @@ def _pruned_and_full(name: str, n: int):
         ctx = K.reply_context(cfg, prm, t, P)
         moved, _ = jax.vmap(lambda u: K.move(cfg, E, u, prm.ve * prm.dt, t, prm.tol))(K.headings(cfg.evader_headings, E.dtype))
         Xs = jnp.concatenate([E[None], moved])
-        pruned, exact = K.pruned_guard_slacks(cfg, prm, t, ctx, Xs)
-        return pruned, exact, K.field_guard_slacks(cfg, prm, t, ctx, Xs, pruned=False)
+        pruned, exact = K.field_guard_slacks(cfg, prm, t, ctx, Xs)
+        return pruned, exact, K.field_guard_slacks(cfg, prm, t, ctx, Xs, pruned=False)[0]
 
     return (np.asarray(x) for x in jax.jit(jax.vmap(one))(jnp.asarray(E), jnp.asarray(P)))
 
@@ -242,7 +242,7 @@ def test_the_pruned_guard_compiles_to_top_k_not_a_sort():
     E, P = (x.astype(np.float32) for x in surveilled_starts(g, 8, seed=3))
 
     def one(E, P):
-        return K.field_guard_slacks(cfg, prm, t, K.reply_context(cfg, prm, t, P), E[None])
+        return K.field_guard_slacks(cfg, prm, t, K.reply_context(cfg, prm, t, P), E[None])[0]
 
     hlo = jax.jit(jax.vmap(one)).lower(jnp.asarray(E), jnp.asarray(P)).compile().as_text()
     assert "TopK" in hlo and " sort(" not in hlo
