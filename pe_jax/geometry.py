@@ -299,26 +299,19 @@ def distances_to_regions(p, direct, seen, t: MapTensors, tol):
     return dist, x0, inside | (straight_len <= via + tol)
 
 
-# min_plus loops over blocks of MIN_PLUS_BLOCK rows where M has at least MIN_PLUS_LOOP_SIZE entries,
-# and reduces at once below (measured on office128's fields, chunks of 1024/2048 nodes; the loop made
-# office58's exact-mode kernel compile 2× longer, where its planes were small anyway).
+# Rows per block of min_plus' loop (measured on office128's fields: 8, 16 and 32 gave the same time).
 MIN_PLUS_BLOCK = 16
-MIN_PLUS_LOOP_SIZE = 1 << 14
 
 
 def min_plus(v, M, with_argmin: bool = False):
     """min over k of v[k] + M[k, :] for v (K,), M (K, N). → (N,), and with ``with_argmin`` also the
     least k attaining it (jnp.argmin's choice) (N,) int32.
 
-    For a large M, a loop over row blocks with a running minimum: at once, XLA's CPU backend
+    A loop over row blocks with a running minimum: at once, XLA's CPU backend
     materialised the (K, N) plane for every vmapped point before reducing it (it rewrites long
     reductions into reduce-windows, which take no fused producer): 12 GB for the guard field's
     chunks of 1024 nodes on office128, its peak RSS, and 5× the time."""
     K, N = M.shape
-    if K * N < MIN_PLUS_LOOP_SIZE:
-        plane = v[:, None] + M
-        low = jnp.min(plane, axis=0)
-        return (low, jnp.argmin(plane, axis=0).astype(jnp.int32)) if with_argmin else low
     nb = -(-K // MIN_PLUS_BLOCK)
     pad = nb * MIN_PLUS_BLOCK - K
     v = jnp.pad(v, (0, pad), constant_values=jnp.inf).reshape(nb, MIN_PLUS_BLOCK)

@@ -176,7 +176,7 @@ def test_rounding_directions_by_cross_products_agree_with_angles(name):
     np.testing.assert_array_equal(np.asarray(by_angle), np.asarray(by_cross))
 
 
-@pytest.mark.parametrize("K_rows,N_cols", [(7, 5), (300, 301)])  # below and above MIN_PLUS_LOOP_SIZE
+@pytest.mark.parametrize("K_rows,N_cols", [(7, 5), (300, 301)])  # one block, and many with a ragged last
 def test_min_plus_is_the_plain_reduction(K_rows, N_cols):
     rng = np.random.default_rng(K_rows)
     v = rng.uniform(0, 10, (64, K_rows))
@@ -195,7 +195,7 @@ def test_min_plus_is_the_plain_reduction(K_rows, N_cols):
 def test_min_plus_does_not_materialise_the_plane_per_point():
     # the reason it loops (geometry.min_plus): reduced at once, XLA's CPU backend kept the vmapped
     # (B, K, N) plane, 12 GB for a chunk of office128's guard field; measured here: 277 MB at once
-    # (MIN_PLUS_LOOP_SIZE raised), 1 MB looped. M is an argument: a constant M was fused either way.
+    # (jnp.min(v[:, None] + M, axis=0)), 1 MB looped. M is an argument: a constant M was fused either way.
     B, K_rows, N_cols = 256, 512, 512
     f = jax.jit(jax.vmap(G.min_plus, in_axes=(0, None)))
     compiled = f.lower(jnp.zeros((B, K_rows), jnp.float32), jnp.zeros((K_rows, N_cols), jnp.float32)).compile()
