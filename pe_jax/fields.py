@@ -29,6 +29,7 @@ import numpy as np
 
 from pe_jax import geometry as G
 from pe_jax import tensors as PT
+from pe_jax import visibility as VIS
 from precompute.maptensors import MapTensors
 
 #: A visible corner keeps at least this weight, so a point on a cell side still uses its corners.
@@ -46,23 +47,68 @@ def error_bound_of(t: MapTensors):
     return jnp.sqrt(2.0) * t.field_frame[2]
 
 
-def _node_values(x, t: MapTensors, tol):
-    """Exact values at one node x: (5R,) distances and (R,) admissibility bits."""
+def _states(R: int):
+    """The field's 2R states (v, δ) in column order: v (2R,), δ (2R,)."""
+    return jnp.repeat(jnp.arange(R), 2), jnp.tile(jnp.arange(2), R)
+
+
+def _node_queries(x, t: MapTensors):
+    """The points whose visibility from node x the distance field needs, in :func:`_split_vis`'s
+    order: the reflex vertices, the candidates of every Ω-border segment and of every prevention ray
+    (geometry.segment_candidates). → (R + 6R·S + 6R, 2)"""
+    v, d = _states(t.reflex_xy.shape[0])
+    omega = G.segment_candidates(x, t.omega_segments[v, d])
+    ray = G.segment_candidates(x, t.prevention_ray[v, d][:, None])
+    return jnp.concatenate([t.reflex_xy, omega.reshape(-1, 2), ray.reshape(-1, 2)])
+
+
+def _split_vis(vis, t: MapTensors):
+    """:func:`_node_queries`' visibility (…) split into reflex (R,), Ω (2R, S, 3) and ray (2R, 1, 3)."""
+    R, S = t.reflex_xy.shape[0], t.omega_segments.shape[2]
+    return vis[:R], vis[R : R + 6 * R * S].reshape(2 * R, S, 3), vis[R + 6 * R * S :].reshape(2 * R, 1, 3)
+
+
+def _distance_target_sets(t: MapTensors):
+    """The target sets of :func:`_node_queries` (pe_jax.visibility): vertices (T, 2, 2), whether each
+    is wanted (T,), and each query's set (Q,). A reflex vertex is its own set; a segment's three
+    candidates share the segment."""
+    R, S = t.num_reflex, t.omega_segments.shape[2]
+    reflex = np.repeat(np.asarray(t.reflex_xy)[:, None], 2, axis=1)
+    verts = np.concatenate([reflex, np.asarray(t.omega_segments).reshape(-1, 2, 2),
+                            np.asarray(t.prevention_ray).reshape(-1, 2, 2)])
+    valid = np.concatenate([np.ones(R, bool), np.asarray(t.omega_segment_valid).ravel(), np.ones(2 * R, bool)])
+    query_set = np.concatenate([np.arange(R), R + np.repeat(np.arange(2 * R * S), 3), R + 2 * R * S + np.repeat(np.arange(2 * R), 3)])
+    return verts, valid, query_set
+
+
+def _node_values(x, t: MapTensors, tol, vis=None):
+    """Exact values at one node x: (5R,) distances and (R,) admissibility bits; ``vis`` (Q,) the
+    visibility of :func:`_node_queries` where the caller has it (else tested against every wall)."""
     R = t.reflex_xy.shape[0]
-    direct = G.reflex_direct(x, t, tol)
+    vis_r, vis_o, vis_ray = _split_vis(vis, t) if vis is not None else (None, None, None)
+    direct = G.reflex_direct(x, t, tol, vis_r)
     dist, q = G.geodesic_to_reflex(x, direct, t, tol)
     adm = G.rounding_directions(jnp.arange(R), q, t, tol)
     bits = adm[:, 0].astype(jnp.uint8) * ADM_CCW + adm[:, 1].astype(jnp.uint8) * ADM_CW
-    v = jnp.repeat(jnp.arange(R), 2)
-    d = jnp.tile(jnp.arange(2), R)
-    omega = G.distance_to_omega(x, direct, v, d, t, tol)
-    ray = G.distance_to_prevention_ray(x, direct, v, d, t, tol)
+    v, d = _states(R)
+    omega = G.distance_to_omega(x, direct, v, d, t, tol, vis_o)
+    ray = G.distance_to_prevention_ray(x, direct, v, d, t, tol, vis_ray)
     return jnp.concatenate([dist, omega, ray]), bits
 
 
 @jax.jit
 def _values_chunk(xs, t: MapTensors, tol):
     return jax.vmap(lambda x: _node_values(x, t, tol))(xs)
+
+
+@jax.jit
+def _values_chunk_from(xs, vis, t: MapTensors, tol):
+    return jax.vmap(lambda x, s: _node_values(x, t, tol, s))(xs, vis)
+
+
+@jax.jit
+def _queries_chunk(xs, t: MapTensors, tol):
+    return jax.vmap(lambda x: _node_queries(x, t))(xs)
 
 
 def field_nodes(t: MapTensors):
@@ -74,20 +120,55 @@ def field_nodes(t: MapTensors):
     return np.stack([X.ravel(), Y.ravel()], axis=1)[rows], rows
 
 
-def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress):
-    """``chunk_fn(xs, device tensors, tol)`` over the field's nodes in chunks of ``chunk`` (the last one
-    padded: one compiled shape), calling ``on_progress(done, total)`` after each. → yields (rows of
-    the chunk's nodes, its outputs as NumPy, cut to those nodes)"""
-    dev = PT.to_device(t)
+def _node_chunks(t: MapTensors, chunk: int, by_tiles: bool):
+    """The field's nodes in chunks of at most ``chunk``: (rows, points). With ``by_tiles`` each chunk
+    holds whole tiles of visibility.TILE_LEVELS[0] nodes a side (so that a chunk's tiles are
+    tested once), as many as fit."""
     pts, rows = field_nodes(t)
+    if not by_tiles:
+        return [(rows[s : s + chunk], pts[s : s + chunk]) for s in range(0, len(pts), chunk)]
+    gy = t.field_node_inside.shape[1]
+    k0 = VIS.TILE_LEVELS[0]
+    i, j = np.divmod(rows, gy)
+    tile = (i // k0) * (gy // k0 + 1) + j // k0
+    order = np.argsort(tile, kind="stable")
+    rows, pts, tile = rows[order], pts[order], tile[order]
+    starts = np.flatnonzero(np.r_[True, np.diff(tile) != 0])
+    cuts = [0]
+    for first, end in zip(starts, np.r_[starts[1:], len(rows)]):
+        if end - cuts[-1] > chunk and first > cuts[-1]:
+            cuts.append(first)
+        while end - cuts[-1] > chunk:  # a tile of more nodes than a chunk
+            cuts.append(cuts[-1] + chunk)
+    cuts.append(len(rows))
+    return [(rows[a:b], pts[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+
+
+def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, queries=None):
+    """``chunk_fn(xs, device tensors, tol)`` over the field's nodes in chunks of ``chunk`` (the last one
+    padded: one compiled shape), calling ``on_progress(done, total)`` after each; with ``queries`` =
+    (query_fn, target sets), ``chunk_fn(xs, vis, device tensors, tol)`` with each node's visibility
+    of ``query_fn(xs, tensors, tol)`` from pe_jax.visibility. → yields (rows of the chunk's nodes, its
+    outputs as NumPy, cut to those nodes)"""
+    dev = PT.to_device(t)
     tol_ = jnp.asarray(tol, dev.edges.dtype)
-    for start in range(0, len(pts), chunk):
-        block = pts[start : start + chunk]
+    chunks = _node_chunks(t, chunk, by_tiles=queries is not None)
+    total, done = sum(len(r) for r, _ in chunks), 0
+    gy = t.field_node_inside.shape[1]
+    for rows, block in chunks:
         xs = jnp.asarray(np.concatenate([block, np.repeat(block[-1:], chunk - len(block), axis=0)]), dev.edges.dtype)
-        out = jax.tree_util.tree_map(lambda a: np.asarray(a)[: len(block)], chunk_fn(xs, dev, tol_))
-        yield rows[start : start + len(block)], out
+        if queries is None:
+            out = chunk_fn(xs, dev, tol_)
+        else:
+            query_fn, (verts, valid, query_set) = queries
+            ij = np.stack(np.divmod(rows, gy), axis=1)
+            vis = VIS.visible(ij, xs, query_fn(xs, dev, tol_), query_set, verts, valid, dev, tol_)
+            out = chunk_fn(xs, jnp.asarray(vis), dev, tol_)
+        out = jax.tree_util.tree_map(lambda a: np.asarray(a)[: len(block)], out)
+        yield rows, out
+        done += len(rows)
         if on_progress is not None:
-            on_progress(min(start + chunk, len(pts)), len(pts))
+            on_progress(done, total)
 
 
 def _field_dtype():
@@ -95,26 +176,55 @@ def _field_dtype():
     return np.float64 if jnp.zeros(()).dtype == jnp.float64 else np.float32
 
 
-def with_field(t: MapTensors, tol: float, chunk: int = 2048, on_progress=None) -> MapTensors:
+def with_field(t: MapTensors, tol: float, chunk: int = 2048, on_progress=None, culled: bool = True) -> MapTensors:
     """``t`` (NumPy arrays, as precompute/ made it) with ``field_values`` and ``field_admissible``
     filled in by the exact kernel functions, in float64 if JAX has x64 enabled, else float32.
-    ``on_progress(done, total)`` is called after each chunk of nodes."""
+    ``on_progress(done, total)`` is called after each chunk of nodes. ``culled`` tests visibility
+    with pe_jax.visibility's tiles (the same answers); ``False`` tests every wall at every node."""
     if t.has_field:
         return t
     gx, gy = t.field_node_inside.shape
     R = t.num_reflex
     values = np.full((gx * gy, 5 * R), np.inf, dtype=_field_dtype())
     bits = np.zeros((gx * gy, R), dtype=np.uint8)
-    for rows, (v, b) in _by_chunks(_values_chunk, t, tol, chunk, on_progress):
+    chunks = (_by_chunks(_values_chunk_from, t, tol, chunk, on_progress, (_queries_chunk, _distance_target_sets(t)))
+              if culled else _by_chunks(_values_chunk, t, tol, chunk, on_progress))
+    for rows, (v, b) in chunks:
         values[rows], bits[rows] = v, b
     return t._replace(field_values=values.reshape(gx, gy, 5 * R), field_admissible=bits.reshape(gx, gy, R))
 
 
-def _guard_node_values(x, t: MapTensors, tol):
-    """Exact d(x, R) and d(x, Prev(R)) for every region R at one node. → (2N,)"""
+def _guard_queries(x, t: MapTensors, tol):
+    """The points whose visibility from node x the guard field needs: each region's closest point
+    (geometry.closest_points_of_regions), then the reflex vertices. → (N + R, 2)"""
+    x0, _ = G.closest_points_of_regions(x, t, tol)
+    return jnp.concatenate([x0, t.reflex_xy])
+
+
+@jax.jit
+def _guard_queries_chunk(xs, t: MapTensors, tol):
+    return jax.vmap(lambda x: _guard_queries(x, t, tol))(xs)
+
+
+def _guard_target_sets(t: MapTensors):
+    """The target sets of :func:`_guard_queries`: each region's vertices (padded with its first), each
+    reflex vertex. → vertices (N + R, M, 2), wanted (N + R,), each query's set (N + R,)"""
+    N, R = t.num_regions, t.num_reflex
+    starts = np.asarray(t.region_edges)[:, :, 0]  # (N, M, 2)
+    valid = np.asarray(t.region_valid)
+    regions = np.where(valid[..., None], starts, starts[:, :1])
+    reflex = np.repeat(np.asarray(t.reflex_xy)[:, None], regions.shape[1], axis=1)
+    return np.concatenate([regions, reflex]), np.ones(N + R, bool), np.arange(N + R)
+
+
+def _guard_node_values(x, t: MapTensors, tol, vis=None):
+    """Exact d(x, R) and d(x, Prev(R)) for every region R at one node; ``vis`` (N + R,) the
+    visibility of :func:`_guard_queries` where the caller has it. → (2N,)"""
+    N = t.num_regions
     ids, ok = G.regions_of(x, t, tol)
-    seen = G.seen_rows(G.mvg_words_of(ids, ok, t), t.num_regions)
-    d, _, _ = G.distances_to_regions(x, G.reflex_direct(x, t, tol), seen, t, tol)
+    seen = G.seen_rows(G.mvg_words_of(ids, ok, t), N)
+    clear, vis_r = (None, None) if vis is None else (vis[:N], vis[N:])
+    d, _, _ = G.distances_to_regions(x, G.reflex_direct(x, t, tol, vis_r), seen, t, tol, clear)
     return jnp.concatenate([d, G.prevention_distances(d, t)])
 
 
@@ -123,14 +233,22 @@ def _guard_chunk(xs, t: MapTensors, tol):
     return jax.vmap(lambda x: _guard_node_values(x, t, tol))(xs)
 
 
-def guard_field(t: MapTensors, tol: float, chunk: int = 1024, on_progress=None) -> np.ndarray:
+@jax.jit
+def _guard_chunk_from(xs, vis, t: MapTensors, tol):
+    return jax.vmap(lambda x, s: _guard_node_values(x, t, tol, s))(xs, vis)
+
+
+def guard_field(t: MapTensors, tol: float, chunk: int = 1024, on_progress=None, culled: bool = True) -> np.ndarray:
     """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes: exact d(·, R) at [0, N)
     and d(·, Prev(R)) at N + R (docs/step.md "The eq. 3.1 guard"), inf at nodes outside W; float64
-    with x64, else float32. They do not depend on the speeds: one per map and float width."""
+    with x64, else float32. They do not depend on the speeds: one per map and float width.
+    ``culled`` as in :func:`with_field`."""
     gx, gy = t.field_node_inside.shape
     N = t.num_regions
     values = np.full((gx * gy, 2 * N), np.inf, dtype=_field_dtype())
-    for rows, v in _by_chunks(_guard_chunk, t, tol, chunk, on_progress):
+    chunks = (_by_chunks(_guard_chunk_from, t, tol, chunk, on_progress, (_guard_queries_chunk, _guard_target_sets(t)))
+              if culled else _by_chunks(_guard_chunk, t, tol, chunk, on_progress))
+    for rows, v in chunks:
         values[rows] = v
     return values.reshape(gx, gy, 2 * N)
 

@@ -182,9 +182,10 @@ def segments_clear_from(p, Q, t: MapTensors, tol):
     return ~blocked
 
 
-def reflex_direct(p, t: MapTensors, tol):
-    """|p − u| for reflex vertices u visible from p, inf otherwise. → (R,)"""
-    vis = segments_clear_from(p, t.reflex_xy, t, tol)
+def reflex_direct(p, t: MapTensors, tol, vis=None):
+    """|p − u| for reflex vertices u visible from p, inf otherwise; ``vis`` (R,) is
+    segments_clear_from(p, reflex vertices) where the caller has it (pe_jax.visibility). → (R,)"""
+    vis = segments_clear_from(p, t.reflex_xy, t, tol) if vis is None else vis
     dist = jnp.sqrt(((t.reflex_xy - p) ** 2).sum(-1))
     return jnp.where(vis | (dist <= tol), dist, jnp.inf)
 
@@ -238,35 +239,43 @@ def rounding_directions_by_cross(v_idx, q, t: MapTensors, tol, ang_tol=None):
     return jnp.stack([~in_b | at_v, ~in_a | at_v], axis=-1)
 
 
-def distance_to_segments(p, direct, segs, ok, from_reflex, t: MapTensors, tol):
-    """Geodesic distance from p to each of T sets of segments: segs (T, S, 2, 2) with validity ok
-    (T, S) and from_reflex (R, T) the exact d(u, set) of every reflex vertex u. The nearest point of a
-    segment is an end or the foot of the perpendicular from the last bend (p or a reflex vertex).
-    ``direct`` = reflex_direct(p). Sets with no valid segment give inf. → (T,)"""
-    via = min_plus(direct, from_reflex)  # (T,)
+def segment_candidates(p, segs):
+    """The points of segments (…, 2, 2) nearest p can be: the ends and the foot of the perpendicular
+    from p. → (…, 3, 2) [a, b, foot]"""
     a, b = segs[..., 0, :], segs[..., 1, :]
     ab = b - a
     L2 = jnp.maximum((ab * ab).sum(-1), _tiny(ab))
     s = jnp.clip(((p - a) * ab).sum(-1) / L2, 0.0, 1.0)
     foot = a + s[..., None] * ab
-    cands = jnp.stack([a, b, foot], axis=-2)  # (T, S, 3, 2)
-    vis = segments_clear_from(p, cands.reshape(-1, 2), t, tol).reshape(cands.shape[:-1])
+    return jnp.stack([a, b, foot], axis=-2)
+
+
+def distance_to_segments(p, direct, segs, ok, from_reflex, t: MapTensors, tol, vis=None):
+    """Geodesic distance from p to each of T sets of segments: segs (T, S, 2, 2) with validity ok
+    (T, S) and from_reflex (R, T) the exact d(u, set) of every reflex vertex u. The nearest point of a
+    segment is an end or the foot of the perpendicular from the last bend (p or a reflex vertex).
+    ``direct`` = reflex_direct(p); ``vis`` (T, S, 3), where the caller has it, whether p sees each
+    :func:`segment_candidates` point. Sets with no valid segment give inf. → (T,)"""
+    via = min_plus(direct, from_reflex)  # (T,)
+    cands = segment_candidates(p, segs)  # (T, S, 3, 2)
+    if vis is None:
+        vis = segments_clear_from(p, cands.reshape(-1, 2), t, tol).reshape(cands.shape[:-1])
     dist = jnp.sqrt(((cands - p) ** 2).sum(-1))
     direct_seg = jnp.where(vis & ok[..., None], dist, jnp.inf).min(axis=(-1, -2))
     return jnp.minimum(via, direct_seg)
 
 
-def distance_to_omega(p, direct, v_idx, d_idx, t: MapTensors, tol):
+def distance_to_omega(p, direct, v_idx, d_idx, t: MapTensors, tol, vis=None):
     """Geodesic d(p, Ω(v, δ)) for the states (v_idx, d_idx) (T,); empty borders give inf. → (T,)"""
     return distance_to_segments(p, direct, t.omega_segments[v_idx, d_idx], t.omega_segment_valid[v_idx, d_idx],
-                                t.omega_from_reflex[:, v_idx, d_idx], t, tol)
+                                t.omega_from_reflex[:, v_idx, d_idx], t, tol, vis)
 
 
-def distance_to_prevention_ray(p, direct, v_idx, d_idx, t: MapTensors, tol):
+def distance_to_prevention_ray(p, direct, v_idx, d_idx, t: MapTensors, tol, vis=None):
     """Geodesic d(p, ρ(v, δ)) to the whole prevention rays of the states (T,). → (T,)"""
     segs = t.prevention_ray[v_idx, d_idx][:, None]  # (T, 1, 2, 2)
     ok = jnp.ones(segs.shape[:2], dtype=bool)
-    return distance_to_segments(p, direct, segs, ok, t.ray_from_reflex[:, v_idx, d_idx], t, tol)
+    return distance_to_segments(p, direct, segs, ok, t.ray_from_reflex[:, v_idx, d_idx], t, tol, vis)
 
 
 def closest_points_of_regions(p, t: MapTensors, tol):
@@ -284,14 +293,15 @@ def closest_points_of_regions(p, t: MapTensors, tol):
     return jnp.where(inside[:, None], p[None, :], x0), inside
 
 
-def distances_to_regions(p, direct, seen, t: MapTensors, tol):
+def distances_to_regions(p, direct, seen, t: MapTensors, tol, clear=None):
     """Geodesic d(p, R) to every closed region R (docs/step.md "The eq. 3.1 guard"): 0 inside R, else
     min(|p x0| if p sees x0, min over visible reflex w of |p w| + d(w, R)); ``seen`` (N,) marks the
     regions some region of p is MVG-adjacent to (p sees all of them), ``direct`` = reflex_direct(p)
-    (visible vertices within tol of p excluded where the caller needs a first bend).
+    (visible vertices within tol of p excluded where the caller needs a first bend), ``clear`` (N,)
+    where the caller has it: segments_clear_from(p, x0).
     → distances (N,), x0 (N, 2), straight (N,) bool (the straight leg to x0 is the geodesic)"""
     x0, inside = closest_points_of_regions(p, t, tol)
-    sees = seen | inside | segments_clear_from(p, x0, t, tol)
+    sees = seen | inside | (segments_clear_from(p, x0, t, tol) if clear is None else clear)
     straight_len = jnp.where(sees, jnp.sqrt(((x0 - p) ** 2).sum(-1)), jnp.inf)
     via = min_plus(direct, t.reflex_region_dist) if t.reflex_xy.shape[0] else jnp.full(
         straight_len.shape, jnp.inf, straight_len.dtype)

@@ -1,0 +1,253 @@
+"""Which of its query points each field node sees, with the walls culled by tiles of nodes.
+
+The fields (:mod:`pe_jax.fields`) need, at every node x, the closed-W segment test x → q
+(:func:`pe_jax.geometry.segments_clear_from`) for thousands of query points q: the reflex vertices,
+the ends and feet of the Ω-border and prevention-ray segments, the regions' closest points. Against
+all E walls that is most of the fields' cost, and it grows as R² per node (office256: 8.7 ms a
+node). Yet from a small square of nodes most queries are hidden behind one wall, and the rest can
+meet only a few walls. So the nodes are grouped into square tiles of k × k nodes, coarse to fine
+(:data:`TILE_LEVELS`), and every query point belongs to a *target set* T (a point, a segment, a
+region: the query lies in conv(T)). For a tile Q and a target set T, one wall edge e = a → b is
+
+- a **certificate** that no node of Q sees any query of T, when every segment from Q to T crosses e
+  properly: the line of e separates Q from T, and a lies to the left of every line x → y (x ∈ Q,
+  y ∈ T) and b to its right (or the mirror), each by more than :data:`CERT_MARGIN` tolerances.
+  Each of these distances is a concave function of x for fixed y and of y for fixed x (a linear
+  function minus a multiple of |y − x|), so it is least at a corner of Q and a vertex of T: checking
+  those pairs proves it for the whole tile. Then the kernel's test finds the proper crossing too.
+- or a **candidate**, unless an axis separates e from the hull conv(Q ∪ T) by more than
+  :data:`CULL_MARGIN` tolerances: the bounding box, the line of e, or a line through a corner of Q and
+  a vertex of T that supports the hull. An edge so far from every segment of the hull cannot block
+  one: each of :func:`pe_jax.geometry._edge_blocks`' tests needs the edge within the tolerance of the
+  segment.
+
+A finer tile tests only its parent's candidates, and a node only its finest tile's, with the same
+``_edge_blocks`` on the same numbers as ``segments_clear_from``: the answers are the same
+(``tests/test_fields.py`` checks it node for node). The coarsest level is tested against every wall
+at once; the finer ones and the nodes as flat lists of (tile or node, query, wall) triples.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pe_jax import geometry as G
+
+#: Tile sides in nodes, coarse to fine; each divides the one before. Measured on office128
+#: (benchmarks/precompute_costs.py): see the README's "Scale".
+TILE_LEVELS = (16, 4)
+#: A certificate needs its separations to exceed this many tolerances (the kernel's own test needs
+#: one; the rest absorbs the rounding of the two computations).
+CERT_MARGIN = 3.0
+#: An edge is culled only when an axis separates it from the hull by more than this many tolerances.
+CULL_MARGIN = 10.0
+#: The coarsest level's (tile, set) pairs go through in blocks of this many (against every wall), the
+#: flat lists in chunks of FLAT_CHUNK; a last, partial one is padded to a power of two of at least
+#: a sixteenth of that (few compiled shapes, little padding).
+DENSE_BLOCK = 2048
+FLAT_CHUNK = 1 << 20
+
+
+def _blocks(n: int, block: int):
+    """(start, length, padded length) of the blocks that cover n items."""
+    for start in range(0, n, block):
+        m = min(block, n - start)
+        yield start, m, block if m == block else max(block // 16, 1 << (m - 1).bit_length())
+
+
+def _frames(lo, hi, verts, tol):
+    """What the edge tests need of one tile (lo, hi corners (2,)) and one target set (V, 2): the hull's
+    points (4 + V, 2) and bounding box, and for every (corner i, vertex j) the unit direction of the
+    line i → j (4, V, 2), its corner, whether it is degenerate (corner on the vertex), and which side
+    of it the whole hull lies on (+1 left, −1 right, 0 neither: not a supporting line)."""
+    corners = jnp.stack([lo, jnp.stack([hi[0], lo[1]]), jnp.stack([lo[0], hi[1]]), hi])  # (4, 2)
+    pts = jnp.concatenate([corners, verts])  # (4 + V, 2)
+    d = verts[None, :, :] - corners[:, None, :]  # (4, V, 2)
+    ld = jnp.sqrt((d * d).sum(-1))
+    degenerate = ld <= tol
+    n = d / jnp.where(degenerate, 1.0, ld)[..., None]
+    side = G.cross(n[:, :, None, :], pts[None, None, :, :] - corners[:, None, None, :])  # (4, V, 4 + V)
+    slack = CULL_MARGIN * tol / 2
+    support = jnp.where((side >= -slack).all(-1), 1, jnp.where((side <= slack).all(-1), -1, 0))
+    support = jnp.where(degenerate, 0, support).astype(jnp.int8)
+    return dict(pts=pts, lo=pts.min(0), hi=pts.max(0), corners=corners, n=n, degenerate=degenerate, support=support)
+
+
+def _edge_tests(f, a, b, tol):
+    """(certificate, candidate) of the wall a → b for one frame of :func:`_frames` (module docstring)."""
+    cm, m = CERT_MARGIN * tol, CULL_MARGIN * tol
+    e = b - a
+    le = jnp.sqrt((e * e).sum(-1))
+    side_e = G.cross(e, f["pts"] - a) / le  # (4 + V,): of the hull's points from the edge's line
+    nq = 4
+    sep = ((side_e[:nq] < -cm).all() & (side_e[nq:] > cm).all()) | ((side_e[:nq] > cm).all() & (side_e[nq:] < -cm).all())
+    sa = G.cross(f["n"], a - f["corners"][:, None, :])  # (4, V): of a from each line corner → vertex
+    sb = G.cross(f["n"], b - f["corners"][:, None, :])
+    ok = ~f["degenerate"]
+    straddle = (ok & (sa > cm) & (sb < -cm)).all() | (ok & (sa < -cm) & (sb > cm)).all()
+    box = (jnp.maximum(a, b) >= f["lo"] - m).all() & (jnp.minimum(a, b) <= f["hi"] + m).all()
+    line_apart = (side_e > m).all() | (side_e < -m).all()
+    beyond = ((f["support"] == 1) & (sa < -m) & (sb < -m)) | ((f["support"] == -1) & (sa > m) & (sb > m))
+    return sep & straddle, box & ~line_apart & ~beyond.any()
+
+
+@jax.jit
+def _frames_of(lo, hi, verts, tol):
+    """:func:`_frames` for each (tile, set) pair: lo, hi (P, 2), verts (P, V, 2)."""
+    return jax.vmap(lambda l, h, v: _frames(l, h, v, tol))(lo, hi, verts)
+
+
+@jax.jit
+def _dense_tests(frames, edges, tol):
+    """Every frame (P) against every edge (E, 2, 2) → certified (P,), candidates (P, E)."""
+    def one(f):
+        cert, cand = jax.vmap(lambda e: _edge_tests(f, e[0], e[1], tol))(edges)
+        return cert.any(), cand
+    return jax.vmap(one)(frames)
+
+
+@jax.jit
+def _flat_tests(frame_ids, edge_ids, frames, edges, tol):
+    """Frame ``frame_ids[k]`` against edge ``edge_ids[k]`` for each triple k → certificate, candidate (F,)."""
+    def one(i, k):
+        f = jax.tree_util.tree_map(lambda a: a[i], frames)
+        return _edge_tests(f, edges[k, 0], edges[k, 1], tol)
+    return jax.vmap(one)(frame_ids, edge_ids)
+
+
+@jax.jit
+def _flat_blocks(node_ids, query_ids, edge_ids, points, queries, edges, wedges, tol):
+    """Whether wall ``edge_ids[k]`` blocks node ``node_ids[k]``'s query ``query_ids[k]`` (points
+    (K, 2), queries (K, Q, 2)) for each triple k, with segments_clear_from's numbers. → (F,) bool"""
+    p = points[node_ids]
+    q = queries[node_ids, query_ids]
+    d = q - p
+    ld = jnp.sqrt((d * d).sum(-1)) + G._tiny(d)
+    u = d / ld[:, None]
+    e = edges[edge_ids]
+    return G._edge_blocks(p, q, d, ld, u, e[:, 0], e[:, 1], wedges[edge_ids], tol)
+
+
+def _pad(a, n):
+    return np.concatenate([a, np.repeat(a[-1:] if len(a) else np.zeros((1,) + a.shape[1:], a.dtype), n - len(a), axis=0)])
+
+
+def _frames_padded(lo, hi, verts, tol, dtype, n=None):
+    """:func:`_frames_of`, the inputs padded to n rows (default: a power of two)."""
+    n = 1 << max(len(lo) - 1, 0).bit_length() if n is None else n
+    return _frames_of(jnp.asarray(_pad(lo, n), dtype), jnp.asarray(_pad(hi, n), dtype), jnp.asarray(_pad(verts, n), dtype), tol)
+
+
+def _expand(counts):
+    """For groups of counts[g] members: each member's group and its index within it. → (g, i)"""
+    counts = np.asarray(counts, np.int64)
+    owner = np.repeat(np.arange(len(counts)), counts)
+    return owner, np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
+def _ragged(keys, n):
+    """Members of each of n groups given each member's group ``keys``: (order, start, count) with
+    the members of group g at order[start[g] : start[g] + count[g]]."""
+    order = np.argsort(keys, kind="stable")
+    count = np.bincount(keys, minlength=n)
+    return order, np.cumsum(count) - count, count
+
+
+def _run_flat(fn, idx, *rest):
+    """``fn(*index arrays, *rest)`` over the flat index arrays ``idx`` (each (n,)) in chunks of
+    FLAT_CHUNK. → tuple of its outputs as NumPy (n,)"""
+    outs = []
+    for s, m, size in _blocks(len(idx[0]), FLAT_CHUNK):
+        res = fn(*(jnp.asarray(_pad(a[s : s + m].astype(np.int32), size)) for a in idx), *rest)
+        outs.append([np.asarray(r)[:m] for r in (res if isinstance(res, tuple) else (res,))])
+    if not outs:
+        return tuple(np.zeros(0, bool) for _ in range(2 if fn is _flat_tests else 1))
+    return tuple(np.concatenate(parts) for parts in zip(*outs))
+
+
+def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, levels=None):
+    """Whether each node sees each of its query points: ``segments_clear_from(points[n], queries[n])``
+    for every node n, computed with the tiles of the module docstring.
+
+    node_ij (K, 2) int: the nodes' grid indices; points (K, 2) and queries (K, Q, 2) in the device
+    dtype (jax arrays); query_set (Q,) int: each query's target set, whose vertices set_verts (T, V, 2)
+    (NumPy; pad by repeating a vertex) hold every query of the set in their hull, for every node;
+    set_valid (T,) bool: the sets wanted (the queries of the others are reported unseen, untested);
+    ``t`` the device tensors; ``levels`` the tile sides (default :data:`TILE_LEVELS`). → (K, Q) bool (NumPy)"""
+    levels = TILE_LEVELS if levels is None else levels
+    dtype = t.edges.dtype
+    x0, y0, h = (float(v) for v in np.asarray(t.field_frame)[:3])
+    gx, gy = t.field_node_inside.shape
+    K, Q = queries.shape[:2]
+    T = len(set_verts)
+    node_ij = np.asarray(node_ij)
+
+    def squares(keys, k):
+        i0, j0 = keys[:, 0] * k, keys[:, 1] * k
+        lo = np.stack([x0 + h * i0, y0 + h * j0], 1)
+        hi = np.stack([x0 + h * np.minimum(i0 + k - 1, gx - 1), y0 + h * np.minimum(j0 + k - 1, gy - 1)], 1)
+        return lo, hi
+
+    # groups: (tile, set) pairs not certified, each with its candidate walls g_edge[g_start[g] : + g_count[g]]
+    k0 = levels[0]
+    tiles, node_tile = np.unique(node_ij // k0, axis=0, return_inverse=True)
+    sets = np.flatnonzero(set_valid)
+    g_tile, g_set = np.repeat(np.arange(len(tiles)), len(sets)), np.tile(sets, len(tiles))
+    lo, hi = squares(tiles, k0)
+    cert, cand = np.empty(len(g_tile), bool), np.empty((len(g_tile), t.edges.shape[0]), bool)
+    for s, m, size in _blocks(len(g_tile), DENSE_BLOCK):
+        rows = slice(s, s + m)
+        frames = _frames_padded(lo[g_tile[rows]], hi[g_tile[rows]], set_verts[g_set[rows]], tol, dtype, size)
+        c, k = _dense_tests(frames, t.edges, tol)
+        cert[rows], cand[rows] = np.asarray(c)[:m], np.asarray(k)[:m]
+    g_tile, g_set, cand = g_tile[~cert], g_set[~cert], cand[~cert]
+    owner, g_edge = np.nonzero(cand)
+    g_count = np.bincount(owner, minlength=len(g_tile))
+
+    for k in levels[1:]:
+        children, node_tile = np.unique(node_ij // k, axis=0, return_inverse=True)
+        parent = np.unique(children * k // k0, axis=0, return_inverse=True)[1].ravel()
+        c_order, c_start, c_count = _ragged(parent, len(tiles))
+        # every child of a group's tile inherits the group's set and walls
+        grp, i = _expand(c_count[g_tile])
+        c_tile, c_set = c_order[c_start[g_tile[grp]] + i], g_set[grp]
+        g_start = np.cumsum(g_count) - g_count
+        cg, i = _expand(g_count[grp])  # triples: child group, parent wall
+        tri_edge = g_edge[g_start[grp[cg]] + i]
+        lo, hi = squares(children, k)
+        frames = _frames_padded(lo[c_tile], hi[c_tile], set_verts[c_set], tol, dtype)
+        c_cert, c_cand = _run_flat(_flat_tests, (cg, tri_edge), frames, t.edges, tol)
+        keep = np.bincount(cg[c_cert], minlength=len(c_tile)) == 0
+        sel = keep[cg] & c_cand
+        g_tile, g_set = c_tile[keep], c_set[keep]
+        g_edge, g_count = tri_edge[sel], np.bincount((np.cumsum(keep) - 1)[cg[sel]], minlength=len(g_tile))
+        tiles, k0 = children, k
+    node_tile = node_tile.ravel()
+
+    # the nodes of each group's tile × the queries of its set, node by node (so that a node's
+    # queries are read in order): seen unless one of the group's walls blocks it
+    by_tile = np.argsort(g_tile, kind="stable")
+    g_start = np.cumsum(g_count) - g_count
+    owner, i = _expand(g_count[by_tile])
+    g_edge = g_edge[g_start[by_tile][owner] + i]
+    g_tile, g_set, g_count = g_tile[by_tile], g_set[by_tile], g_count[by_tile]
+    q_order, q_start, q_count = _ragged(np.asarray(query_set), T)
+    item_group, i = _expand(q_count[g_set])  # a tile's items: its groups' queries
+    item_query = q_order[q_start[g_set[item_group]] + i]
+    items = np.bincount(g_tile[item_group], minlength=len(tiles))
+    item_start = np.cumsum(items) - items
+    n_order, n_start, n_count = _ragged(node_tile, len(tiles))
+    pt, i = _expand(n_count * items)
+    node = n_order[n_start[pt] + i // items[pt]]
+    item = item_start[pt] + i % items[pt]
+    pg, query = item_group[item], item_query[item]
+    g_start = np.cumsum(g_count) - g_count
+    tp, i = _expand(g_count[pg])  # triples: pair, wall
+    tri_edge = g_edge[g_start[pg[tp]] + i]
+    (blocked,) = _run_flat(_flat_blocks, (node[tp], query[tp], tri_edge), points, queries, t.edges,
+                           t.edge_wedge, tol)
+    vis = np.zeros((K, Q), bool)
+    vis[node, query] = np.bincount(tp[blocked], minlength=len(node)) == 0
+    return vis

@@ -1,0 +1,88 @@
+"""The tile-culled visibility of the fields (pe_jax/visibility.py) against the plain test of every wall.
+
+Its certificates and culls are proofs about whole tiles, so the answers must be the plain ones, node
+for node: checked directly on grids laid so that nodes fall on walls and on reflex vertices, and
+through the fields it builds (values and rounding bits, both fields).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import geometry
+from kernel_helpers import RATIO, random_points
+
+import jax
+import jax.numpy as jnp
+
+import pe_jax.fields as F
+import pe_jax.geometry as G
+import pe_jax.tensors as PT
+import pe_jax.visibility as VIS
+from precompute import omega as O
+from precompute import tensors as T
+from precompute.tolerances import kernel_tolerance
+
+GENERATED = str(Path(__file__).parent / "data" / "gen_office16.geojson")
+
+
+def _tensors(name: str, field_nodes: int = 65536):
+    g = geometry(name)
+    return g, T.build_tensors(g, O.compute_omega(g, RATIO.get(name, 1.0)), field_nodes=field_nodes)
+
+
+@jax.jit
+def _plain(points, queries, t, tol):
+    return jax.vmap(lambda p, q: G.segments_clear_from(p, q, t, tol))(points, queries)
+
+
+# (map, grid spacing h): the field grid starts at xmin − h, so with these spacings its nodes fall on
+# the maps' integer (l_shape, pillar5, zigzag4) or decimetre (the generated floor) walls and corners
+ALIGNED = [("l_shape", 0.125), ("pillar5", 0.25), ("zigzag4", 0.25), pytest.param(GENERATED, 0.1, id="gen_office16")]
+
+
+@pytest.mark.parametrize("x64", [False, pytest.param(True, marks=pytest.mark.x64)], ids=["float32", "float64"])
+@pytest.mark.parametrize("name,h", ALIGNED)
+def test_culled_visibility_is_the_plain_test_node_for_node(name, h, x64):
+    g, t = _tensors(name)
+    xmin, ymin, xmax, ymax = g.spec.polygon.bounds
+    g, t = _tensors(name, field_nodes=int(round((xmax - xmin) * (ymax - ymin) / h**2)))
+    assert np.isclose(float(t.field_frame[2]), h)
+    dev = PT.to_device(t)
+    tol = jnp.asarray(kernel_tolerance(g.spec.tol.scale, x64=x64), dev.edges.dtype)
+    pts, rows = F.field_nodes(t)
+    ij = np.stack(np.divmod(rows, t.field_node_inside.shape[1]), axis=1)
+    rng = np.random.default_rng(3)
+    # target sets: every reflex vertex, every wall, and random chords of W between random points
+    a, b = random_points(g, 40, rng), random_points(g, 40, rng)
+    reflex = np.asarray(t.reflex_xy)
+    sets = np.concatenate([np.repeat(reflex[:, None], 2, axis=1), np.asarray(t.edges), np.stack([a, b], axis=1)])
+    onwall = len(reflex) + np.arange(len(t.edges))
+    # queries: each set's ends and, per node, its foot on the set (the point nearest the node)
+    xs = jnp.asarray(pts, dev.edges.dtype)
+    cands = jax.vmap(lambda x: G.segment_candidates(x, jnp.asarray(sets, dev.edges.dtype)))(xs)  # (K, S, 3, 2)
+    queries = cands.reshape(len(pts), -1, 2)
+    query_set = np.repeat(np.arange(len(sets)), 3)
+    valid = np.ones(len(sets), bool)
+    valid[onwall[::7]] = False  # sets not wanted: unseen, untested
+    vis = VIS.visible(ij, xs, queries, query_set, sets, valid, dev, tol)
+    plain = np.asarray(_plain(xs, queries, dev, tol)) & valid[query_set][None, :]
+    assert vis.shape == plain.shape
+    diff = np.argwhere(vis != plain)
+    assert len(diff) == 0, f"{len(diff)} of {vis.size} differ, first (node, query): {diff[:5].tolist()}"
+    # the test is not vacuous: both answers occur, on walls too
+    assert plain.any() and (~plain[:, valid[query_set]]).any()
+    assert plain[:, np.isin(query_set, onwall)].any()
+
+
+@pytest.mark.parametrize("name", ["l_shape", "spike", "zigzag4", "pillar5", pytest.param(GENERATED, id="gen_office16")])
+def test_culled_fields_are_the_plain_ones(name):
+    """Both fields, float32 (what users run): every value and rounding bit equal."""
+    g, t = _tensors(name)
+    tol = kernel_tolerance(g.spec.tol.scale, x64=False)
+    culled, plain = F.with_field(t, tol), F.with_field(t, tol, culled=False)
+    np.testing.assert_array_equal(culled.field_values, plain.field_values)
+    np.testing.assert_array_equal(culled.field_admissible, plain.field_admissible)
+    np.testing.assert_array_equal(F.guard_field(culled, tol), F.guard_field(culled, tol, culled=False))
