@@ -176,7 +176,7 @@ def _field_dtype():
     return np.float64 if jnp.zeros(()).dtype == jnp.float64 else np.float32
 
 
-def with_field(t: MapTensors, tol: float, chunk: int = 2048, on_progress=None, culled: bool = True) -> MapTensors:
+def with_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool = True) -> MapTensors:
     """``t`` (NumPy arrays, as precompute/ made it) with ``field_values`` and ``field_admissible``
     filled in by the exact kernel functions, in float64 if JAX has x64 enabled, else float32.
     ``on_progress(done, total)`` is called after each chunk of nodes. ``culled`` tests visibility
@@ -217,15 +217,17 @@ def _guard_target_sets(t: MapTensors):
     return np.concatenate([regions, reflex]), np.ones(N + R, bool), np.arange(N + R)
 
 
-def _guard_node_values(x, t: MapTensors, tol, vis=None):
+def _guard_node_values(x, t: MapTensors, tol, vis=None, blocks=None):
     """Exact d(x, R) and d(x, Prev(R)) for every region R at one node; ``vis`` (N + R,) the
-    visibility of :func:`_guard_queries` where the caller has it. → (2N,)"""
+    visibility of :func:`_guard_queries` and ``blocks`` geometry.mvg_blocks, where the caller has
+    them. → (2N,)"""
     N = t.num_regions
     ids, ok = G.regions_of(x, t, tol)
     seen = G.seen_rows(G.mvg_words_of(ids, ok, t), N)
     clear, vis_r = (None, None) if vis is None else (vis[:N], vis[N:])
     d, _, _ = G.distances_to_regions(x, G.reflex_direct(x, t, tol, vis_r), seen, t, tol, clear)
-    return jnp.concatenate([d, G.prevention_distances(d, t)])
+    prev = G.prevention_distances(d, t) if blocks is None else G.prevention_distances_blocked(d, blocks)
+    return jnp.concatenate([d, prev])
 
 
 @jax.jit
@@ -234,20 +236,25 @@ def _guard_chunk(xs, t: MapTensors, tol):
 
 
 @jax.jit
-def _guard_chunk_from(xs, vis, t: MapTensors, tol):
-    return jax.vmap(lambda x, s: _guard_node_values(x, t, tol, s))(xs, vis)
+def _guard_chunk_from(xs, vis, t: MapTensors, tol, blocks):
+    return jax.vmap(lambda x, s: _guard_node_values(x, t, tol, s, blocks))(xs, vis)
 
 
-def guard_field(t: MapTensors, tol: float, chunk: int = 1024, on_progress=None, culled: bool = True) -> np.ndarray:
+def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool = True) -> np.ndarray:
     """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes: exact d(·, R) at [0, N)
     and d(·, Prev(R)) at N + R (docs/step.md "The eq. 3.1 guard"), inf at nodes outside W; float64
     with x64, else float32. They do not depend on the speeds: one per map and float width.
-    ``culled`` as in :func:`with_field`."""
+    ``culled`` as in :func:`with_field`, and d(·, Prev(R)) over the MVG's non-empty blocks
+    (geometry.prevention_distances_blocked, the same values)."""
     gx, gy = t.field_node_inside.shape
     N = t.num_regions
     values = np.full((gx * gy, 2 * N), np.inf, dtype=_field_dtype())
-    chunks = (_by_chunks(_guard_chunk_from, t, tol, chunk, on_progress, (_guard_queries_chunk, _guard_target_sets(t)))
-              if culled else _by_chunks(_guard_chunk, t, tol, chunk, on_progress))
+    if culled:
+        blocks = jax.tree_util.tree_map(jnp.asarray, G.mvg_blocks(t))
+        chunks = _by_chunks(lambda xs, vis, dev, tol_: _guard_chunk_from(xs, vis, dev, tol_, blocks), t, tol, chunk,
+                            on_progress, (_guard_queries_chunk, _guard_target_sets(t)))
+    else:
+        chunks = _by_chunks(_guard_chunk, t, tol, chunk, on_progress)
     for rows, v in chunks:
         values[rows] = v
     return values.reshape(gx, gy, 2 * N)

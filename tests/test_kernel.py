@@ -192,6 +192,27 @@ def test_min_plus_is_the_plain_reduction(K_rows, N_cols):
     np.testing.assert_array_equal(np.asarray(jax.jit(jax.vmap(lambda x: G.min_plus(x, jnp.asarray(M))))(v)), np.asarray(low))
 
 
+@pytest.mark.parametrize("N,density", [(5, 0.5), (301, 0.1), (700, 0.02)])  # one block; ragged last blocks
+def test_blocked_prevention_distances_are_the_plain_ones(N, density):
+    """geometry.prevention_distances_blocked (the guard field's) against the min over the MVG row."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(N)
+    lo = rng.uniform(0, 50, (N, 2))
+    # regions see the nearby ones (what makes blocks empty) and a few far ones
+    near = np.linalg.norm(lo[:, None] - lo[None], axis=-1) < 50 * np.sqrt(density / np.pi)
+    mvg = near | (rng.random((N, N)) < density / 20)
+    mvg = mvg | mvg.T | np.eye(N, dtype=bool)
+    t = SimpleNamespace(mvg=mvg, region_bbox=np.concatenate([lo, lo + rng.uniform(0, 3, (N, 2))], axis=1))
+    d = np.round(rng.uniform(0, 20, (32, N)))  # ties
+    d[:, ::5] = np.inf  # regions out of reach
+    blocks = jax.tree_util.tree_map(jnp.asarray, G.mvg_blocks(t))
+    got = jax.jit(jax.vmap(lambda x: G.prevention_distances_blocked(x, blocks)))(jnp.asarray(d, jnp.float32))
+    want = np.where(mvg[None], d[:, :, None], np.inf).min(axis=1)
+    np.testing.assert_array_equal(np.asarray(got), want.astype(np.float32))
+    assert len(blocks["rows"]) < (-(-N // G.MVG_BLOCK)) ** 2 or N <= G.MVG_BLOCK  # some blocks are empty and skipped
+
+
 def test_min_plus_does_not_materialise_the_plane_per_point():
     # the reason it loops (geometry.min_plus): reduced at once, XLA's CPU backend kept the vmapped
     # (B, K, N) plane, 12 GB for a chunk of office128's guard field; measured here: 277 MB at once
