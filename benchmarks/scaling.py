@@ -57,8 +57,8 @@ class _Budget(Exception):
     """Raised from a field's progress callback when its time budget is spent."""
 
 
-def _field_rate(fn, t, tol, budget: float, chunk: int):
-    """Run ``fn(t, tol, chunk=…)`` (a field build) for at most ``budget`` s after its first chunk.
+def _field_rate(fn, t, tol, budget: float):
+    """Run ``fn(t, tol)`` (a field build, its own chunks) for at most ``budget`` s after its first chunk.
     → (result or None if stopped, first chunk s, nodes/s over the later chunks, seconds spent, nodes done)"""
     marks = []
     t0 = time.perf_counter()
@@ -69,7 +69,7 @@ def _field_rate(fn, t, tol, budget: float, chunk: int):
             raise _Budget
 
     try:
-        out = fn(t, tol, chunk=chunk, on_progress=progress)
+        out = fn(t, tol, on_progress=progress)
     except _Budget:
         out = None
     first = marks[0][0] - t0
@@ -124,7 +124,7 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
     }
     tol = kernel_tolerance(spec.tol.scale, x64=False)
     inside = np.asarray(t.field_node_inside).ravel()
-    field_t, first, rate, spent, done = _field_rate(fields.with_field, t, tol, args.field_budget, 2048)
+    field_t, first, rate, spent, done = _field_rate(fields.with_field, t, tol, args.field_budget)
     nodes = int(inside.sum())
     row["field"] = {"first_chunk_s": first, "nodes_per_s": rate, "measured_s": spent, "done_nodes": done,
                     "complete": field_t is not None,
@@ -132,7 +132,7 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
     if field_t is None:  # timing only: copies of computed nodes (the kernel's work does not depend on values)
         field_t = _placeholder_field(t, fields, tol)
     peaks["field"] = _peak_rss_mb()
-    guard, first, rate, spent, done = _field_rate(fields.guard_field, field_t, tol, args.field_budget, 1024)
+    guard, first, rate, spent, done = _field_rate(fields.guard_field, field_t, tol, args.field_budget)
     row["guard_field"] = {"first_chunk_s": first, "nodes_per_s": rate, "measured_s": spent, "done_nodes": done,
                           "complete": guard is not None,
                           "build_s" if guard is not None else "build_s_estimated": spent if guard is not None else first + nodes / rate}
