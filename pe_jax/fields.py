@@ -241,14 +241,14 @@ def _guard_chunk_from(xs, vis, t: MapTensors, tol, blocks):
 
 
 def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool = True) -> np.ndarray:
-    """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes: exact d(·, R) at [0, N)
-    and d(·, Prev(R)) at N + R (docs/step.md "The eq. 3.1 guard"), inf at nodes outside W; float64
-    with x64, else float32. They do not depend on the speeds: one per map and float width.
+    """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes, a device array: exact
+    d(·, R) at [0, N) and d(·, Prev(R)) at N + R (docs/step.md "The eq. 3.1 guard"), inf at nodes
+    outside W; float64 with x64, else float32. They do not depend on the speeds: one per map and float width.
     ``culled`` as in :func:`with_field`, and d(·, Prev(R)) over the MVG's non-empty blocks
     (geometry.prevention_distances_blocked, the same values)."""
     gx, gy = t.field_node_inside.shape
     N = t.num_regions
-    values = np.full((gx * gy, 2 * N), np.inf, dtype=_field_dtype())
+    values = jnp.full((gx, gy, 2 * N), jnp.inf, _field_dtype())
     if culled:
         blocks = jax.tree_util.tree_map(jnp.asarray, G.mvg_blocks(t))
         chunks = _by_chunks(lambda xs, vis, dev, tol_: _guard_chunk_from(xs, vis, dev, tol_, blocks), t, tol, chunk,
@@ -256,8 +256,24 @@ def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, 
     else:
         chunks = _by_chunks(_guard_chunk, t, tol, chunk, on_progress)
     for rows, v in chunks:
-        values[rows] = v
-    return values.reshape(gx, gy, 2 * N)
+        values = set_nodes(values, rows, v)
+    return values
+
+
+@partial(jax.jit, donate_argnums=0)
+def _set_nodes(buf, i, j, v):
+    return buf.at[i, j].set(v)
+
+
+def set_nodes(buf, rows, v, pad_to: int = 4096):
+    """``buf`` (GX, GY, C), a device array, with the nodes at flattened ``rows`` (k,) set to ``v``
+    (k, C), in place (the buffer is donated: a guard field is never held twice, 1.8 GB on
+    office256). Rows are padded to a multiple of ``pad_to`` (repeating the last: few compiled
+    shapes). → the updated buffer"""
+    n = -(-len(rows) // pad_to) * pad_to
+    i, j = np.divmod(np.asarray(rows), buf.shape[1])
+    fill = lambda a: np.concatenate([a, np.repeat(a[-1:], n - len(a), axis=0)])  # noqa: E731
+    return _set_nodes(buf, jnp.asarray(fill(i)), jnp.asarray(fill(j)), jnp.asarray(fill(np.asarray(v)), buf.dtype))
 
 
 # ----------------------------------------------------------------------------------------------

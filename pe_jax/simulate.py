@@ -138,9 +138,7 @@ def with_guard_field(geom: MapGeometry, tensors: MapTensors,
         values = None
         if path.exists():
             try:
-                values = np.load(path, allow_pickle=False)
-                if values.shape != (*tensors.field_node_inside.shape, 2 * tensors.num_regions):
-                    values = None
+                values = _load_guard_values(path, (*tensors.field_node_inside.shape, 2 * tensors.num_regions))
             except (OSError, ValueError, EOFError):
                 values = None  # corrupt: the cache's own file, rebuilt
         if values is None:
@@ -148,10 +146,36 @@ def with_guard_field(geom: MapGeometry, tensors: MapTensors,
             values = fields.guard_field(tensors, tol, on_progress=on_progress)
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".{socket.gethostname()}.{os.getpid()}.tmp.npy")
-            np.save(tmp, values)
+            np.save(tmp, np.asarray(values))  # a view of the device array on the CPU, not a copy
             os.replace(tmp, path)
         _GUARD_CACHE[digest] = values
     return tensors._replace(guard_values=_GUARD_CACHE[digest])
+
+
+#: The saved guard field is read into the device this many bytes at a time.
+GUARD_READ_BYTES = 64 << 20
+
+
+def _load_guard_values(path, shape):
+    """The guard field saved at ``path`` (``.npy``) read into a device array GUARD_READ_BYTES at a
+    time, so that it is never held whole on the host too; None if its shape is not ``shape``. A corrupt file raises
+    OSError, ValueError or EOFError."""
+    with open(path, "rb") as f:
+        version = np.lib.format.read_magic(f)
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        file_shape, fortran_order, dtype = read_header(f)
+        if tuple(file_shape) != tuple(shape) or fortran_order:
+            return None
+        gx, gy, columns = shape
+        values = jnp.full(shape, jnp.inf, dtype)
+        per = max(1, GUARD_READ_BYTES // (gy * columns * dtype.itemsize))  # grid columns per read
+        for i0 in range(0, gx, per):
+            n = min(per, gx - i0)
+            slab = np.fromfile(f, dtype=dtype, count=n * gy * columns)
+            if slab.size != n * gy * columns:
+                raise EOFError(f"{path}: truncated")
+            values = fields.set_nodes(values, np.arange(i0 * gy, (i0 + n) * gy), slab.reshape(n * gy, columns))
+    return values
 
 
 _GUARD_CACHE: dict = {}

@@ -15,16 +15,16 @@ from precompute.maptensors import MapTensors
 
 def to_device(t: MapTensors, dtype=None) -> MapTensors:
     """Validate and move every array to the default device; floats become ``dtype`` (default: JAX's
-    default float, float32 unless x64 is enabled), booleans and integers keep their kind."""
+    default float, float32 unless x64 is enabled), booleans and integers keep their kind (int32).
+    Arrays already on the device in their final dtype are kept, not copied."""
     t.validate()
     fdt = jnp.zeros(()).dtype if dtype is None else dtype
 
     def conv(x):
-        x = np.asarray(x)
-        if x.dtype.kind == "f":
-            return jnp.asarray(x, dtype=fdt)
-        if x.dtype.kind in "iu":
-            return jnp.asarray(x, dtype=jnp.int32)
-        return jnp.asarray(x)
+        kind = np.dtype(x.dtype).kind
+        target = fdt if kind == "f" else jnp.int32 if kind in "iu" else x.dtype
+        if isinstance(x, jax.Array) and x.dtype == target:
+            return x  # already there (the guard field is built on the device): no second copy
+        return jnp.asarray(np.asarray(x), dtype=target)
 
     return jax.tree_util.tree_map(conv, t)

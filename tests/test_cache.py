@@ -479,3 +479,35 @@ def test_cache_command_lists_and_clears(cache, capsys):
     assert len(list(cache.glob("geometry-*.pkl"))) == 1
     assert main(["cache", "clear"]) == 0
     assert "removed 1 file (" in capsys.readouterr().err and not list(cache.iterdir())
+
+
+def test_the_guard_field_is_saved_read_back_in_slabs_and_rebuilt_when_corrupt(cache, monkeypatch):
+    """simulate.with_guard_field: built once on the device (never held twice), saved, read back
+    64 MB at a time into the device (here in slabs of 2 grid columns), rebuilt from a truncated file."""
+    import jax
+
+    import pe_jax.fields as F
+    import pe_jax.tensors as PT
+
+    geom = geometry("spike")
+    t, _ = S.map_tensors(geom, VP, VE)
+    built = []
+    real = F.guard_field
+    monkeypatch.setattr(F, "guard_field", lambda *a, **k: built.append(1) or real(*a, **k))
+    S._GUARD_CACHE.clear()
+    first = S.with_guard_field(geom, t).guard_values
+    assert isinstance(first, jax.Array) and built == [1]
+    (path,) = cache.glob("guard-spike-*.npy")
+    gy, columns = first.shape[1], first.shape[2]
+    monkeypatch.setattr(S, "GUARD_READ_BYTES", 2 * gy * columns * first.dtype.itemsize)
+    S._GUARD_CACHE.clear()
+    again = S.with_guard_field(geom, t)
+    assert built == [1]  # read back, not rebuilt
+    np.testing.assert_array_equal(np.asarray(again.guard_values), np.asarray(first))
+    assert PT.to_device(again).guard_values is again.guard_values  # on the device already: not copied
+    with open(path, "r+b") as f:
+        f.truncate(path.stat().st_size - 4 * gy * columns)
+    S._GUARD_CACHE.clear()
+    rebuilt = S.with_guard_field(geom, t).guard_values
+    assert built == [1, 1]
+    np.testing.assert_array_equal(np.asarray(rebuilt), np.asarray(first))
