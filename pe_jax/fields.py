@@ -176,19 +176,33 @@ def _field_dtype():
     return np.float64 if jnp.zeros(()).dtype == jnp.float64 else np.float32
 
 
-def with_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool = True) -> MapTensors:
+#: The fields cull their segment tests by tiles (pe_jax.visibility) from this many plain tests a node
+#: (queries × walls) on; below it the plain test is cheaper, compiling included (first builds,
+#: culled against plain: zigzag4's field, 624 tests, 3.8 s against 1.7; the generated 16-vertex
+#: floor's field, 7.5k, 8.0 against 3.8, its guard field, 4.6k, 7.9 against 3.2; office58's guard
+#: field, 43k, 16.2 against 15.0, its field, 90k, 16.1 against 29.0).
+CULL_FROM_TESTS = 50_000
+
+
+def _culled(culled, queries: int, t: MapTensors) -> bool:
+    return queries * t.edges.shape[0] >= CULL_FROM_TESTS if culled is None else culled
+
+
+def with_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool | None = None) -> MapTensors:
     """``t`` (NumPy arrays, as precompute/ made it) with ``field_values`` and ``field_admissible``
     filled in by the exact kernel functions, in float64 if JAX has x64 enabled, else float32.
     ``on_progress(done, total)`` is called after each chunk of nodes. ``culled`` tests visibility
-    with pe_jax.visibility's tiles (the same answers); ``False`` tests every wall at every node."""
+    with pe_jax.visibility's tiles (the same answers); ``False`` tests every wall at every node;
+    ``None`` (default) the cheaper for the map (:data:`CULL_FROM_TESTS`)."""
     if t.has_field:
         return t
     gx, gy = t.field_node_inside.shape
     R = t.num_reflex
     values = np.full((gx * gy, 5 * R), np.inf, dtype=_field_dtype())
     bits = np.zeros((gx * gy, R), dtype=np.uint8)
-    chunks = (_by_chunks(_values_chunk_from, t, tol, chunk, on_progress, (_queries_chunk, _distance_target_sets(t)))
-              if culled else _by_chunks(_values_chunk, t, tol, chunk, on_progress))
+    sets = _distance_target_sets(t)
+    chunks = (_by_chunks(_values_chunk_from, t, tol, chunk, on_progress, (_queries_chunk, sets))
+              if _culled(culled, len(sets[2]), t) else _by_chunks(_values_chunk, t, tol, chunk, on_progress))
     for rows, (v, b) in chunks:
         values[rows], bits[rows] = v, b
     return t._replace(field_values=values.reshape(gx, gy, 5 * R), field_admissible=bits.reshape(gx, gy, R))
@@ -240,7 +254,7 @@ def _guard_chunk_from(xs, vis, t: MapTensors, tol, blocks):
     return jax.vmap(lambda x, s: _guard_node_values(x, t, tol, s, blocks))(xs, vis)
 
 
-def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool = True) -> np.ndarray:
+def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool | None = None):
     """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes, a device array: exact
     d(·, R) at [0, N) and d(·, Prev(R)) at N + R (docs/step.md "The eq. 3.1 guard"), inf at nodes
     outside W; float64 with x64, else float32. They do not depend on the speeds: one per map and float width.
@@ -249,7 +263,7 @@ def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, 
     gx, gy = t.field_node_inside.shape
     N = t.num_regions
     values = jnp.full((gx, gy, 2 * N), jnp.inf, _field_dtype())
-    if culled:
+    if _culled(culled, N + t.num_reflex, t):
         blocks = jax.tree_util.tree_map(jnp.asarray, G.mvg_blocks(t))
         chunks = _by_chunks(lambda xs, vis, dev, tol_: _guard_chunk_from(xs, vis, dev, tol_, blocks), t, tol, chunk,
                             on_progress, (_guard_queries_chunk, _guard_target_sets(t)))

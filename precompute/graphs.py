@@ -51,7 +51,8 @@ def mutual_visibility_graph(regions: list[Polygon], spec: MapSpec, edges: np.nda
     The hull of two convex regions is the intersection of the half-planes of their edges that keep
     the other region inside, and of the two bridges (:func:`_pair_hulls`), all in NumPy: building
     the hulls as shapely geometries cost 20 µs a pair, most of the MVG's time. A pair whose centroid
-    segment properly crosses an edge of ∂W is blocked without a clip (:func:`_centroids_blocked`).
+    segment properly crosses an edge of ∂W is blocked without a clip (:func:`_centroids_blocked`),
+    and whole groups of such pairs before any test per pair (:func:`_groups_blocked`).
     Pairs go in blocks of :data:`MVG_BLOCK`, so memory stays flat as the region count grows.
     """
     n = len(regions)
@@ -85,6 +86,10 @@ def mutual_visibility_graph(regions: list[Polygon], spec: MapSpec, edges: np.nda
     walls = edges[length >= np.quantile(length, 1 - PRUNE_EDGE_SHARE)]
     wall_tree = shapely.STRtree(shapely.linestrings(walls))
     ii, jj = np.triu_indices(n, k=1)
+    group, groups_blocked = _groups_blocked(bounds, centroids, walls, wall_tree, tol)
+    deep = inradius > 2 * tol
+    keep = ~(groups_blocked[group[ii], group[jj]] & deep[ii] & deep[jj])
+    ii, jj = ii[keep], jj[keep]
     for s in range(0, len(ii), MVG_BLOCK):
         i, j = ii[s : s + MVG_BLOCK], jj[s : s + MVG_BLOCK]
         for e, tree in ((walls, wall_tree), (edges, edge_tree)):  # the long walls first, then every edge
@@ -103,6 +108,62 @@ def mutual_visibility_graph(regions: list[Polygon], spec: MapSpec, edges: np.nda
             blocked[bad] = hulls_entered_by_edges(hulls, edges, tol, tree=edge_tree)
         g.add_edges_from(zip(i[~blocked].tolist(), j[~blocked].tolist()))
     return g
+
+
+#: Regions per cell (about) of the grid that groups them for :func:`_groups_blocked`.
+MVG_GROUP_SIZE = 8
+
+
+def _groups_blocked(bounds: np.ndarray, centroids: np.ndarray, walls: np.ndarray, tree: shapely.STRtree,
+                    tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """The centroid prune for whole groups of regions at once. The regions are grouped by the cell of
+    a square grid that holds their centroid (about MVG_GROUP_SIZE a cell); two groups are blocked when
+    one wall crosses every segment between their bounding boxes properly, both ways by more than
+    3·``tol``: its line separates the boxes, one end of it lies left of every line from a corner of
+    one box to a corner of the other and its other end right. Each of these distances is concave in
+    either end of the segment, so the corners decide. Then the centroid segment of every pair of their
+    regions crosses the wall so, and :func:`_centroids_blocked` would block each pair whose regions
+    are deep enough: the MVG is the same, without a test per pair (office256: N regions → N²/2 pairs).
+    ``tree`` holds ``walls`` (candidates are those crossing the segment between the boxes' centres).
+    office128: 45 % of the pairs, MVG 14.3 → 11.6 s. (Its converse, groups whose boxes' hull no edge
+    enters, so that all their pairs are MVG edges, held for 1.6 % of office128's pairs: not kept.)
+    → (each region's group (N,), whether two groups are blocked (G, G) bool, symmetric)"""
+    n = len(centroids)
+    lo, span = centroids.min(0), np.maximum(np.ptp(centroids, axis=0), tol)
+    cell = np.sqrt(span[0] * span[1] * MVG_GROUP_SIZE / n)
+    _, group = np.unique(np.floor((centroids - lo) / cell).astype(np.int64), axis=0, return_inverse=True)
+    group = group.ravel()
+    G = int(group.max()) + 1
+    box_lo, box_hi = np.full((G, 2), np.inf), np.full((G, 2), -np.inf)
+    np.minimum.at(box_lo, group, bounds[:, :2])
+    np.maximum.at(box_hi, group, bounds[:, 2:])
+    blocked = np.zeros((G, G), dtype=bool)
+    g1, g2 = np.triu_indices(G, k=1)
+    centre = (box_lo + box_hi) / 2
+    rows, w = tree.query(shapely.linestrings(np.stack([centre[g1], centre[g2]], axis=1)), predicate="intersects")
+    cm = 3 * tol
+
+    def corners(g):  # (C, 4, 2)
+        x0, y0, x1, y1 = box_lo[g, 0], box_lo[g, 1], box_hi[g, 0], box_hi[g, 1]
+        return np.stack([np.stack([x0, y0], -1), np.stack([x1, y0], -1), np.stack([x0, y1], -1), np.stack([x1, y1], -1)], 1)
+
+    for s in range(0, len(rows), 200_000):
+        r, k = rows[s : s + 200_000], w[s : s + 200_000]
+        P, Q = corners(g1[r]), corners(g2[r])  # (C, 4, 2)
+        a, b = walls[k, 0], walls[k, 1]
+        e = b - a
+        le = np.linalg.norm(e, axis=1)[:, None]
+        sp = cross(e[:, None, :], P - a[:, None, :]) / le  # (C, 4)
+        sq = cross(e[:, None, :], Q - a[:, None, :]) / le
+        apart = (((sp < -cm).all(1) & (sq > cm).all(1)) | ((sp > cm).all(1) & (sq < -cm).all(1)))
+        d = Q[:, None, :, :] - P[:, :, None, :]  # (C, 4, 4, 2): corner of one box → corner of the other
+        nd = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-300)
+        sa = cross(nd, a[:, None, None, :] - P[:, :, None, :]).reshape(len(r), 16)
+        sb = cross(nd, b[:, None, None, :] - P[:, :, None, :]).reshape(len(r), 16)
+        straddle = ((sa > cm).all(1) & (sb < -cm).all(1)) | ((sa < -cm).all(1) & (sb > cm).all(1))
+        hit = r[apart & straddle]
+        blocked[g1[hit], g2[hit]] = True
+    return group, blocked | blocked.T
 
 
 def _centroids_blocked(u: np.ndarray, v: np.ndarray, inradius: np.ndarray, edges: np.ndarray,

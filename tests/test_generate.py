@@ -72,13 +72,19 @@ def test_generate_command_writes_a_map_and_refuses_to_overwrite(tmp_path, capsys
     assert len(reflex_vertices(load_map(out))) == 10
 
 
-@pytest.mark.parametrize("kind,reflex,seed", [("office", 23, 3), ("gallery", 9, 0)])
-def test_the_pruned_numpy_mvg_equals_shapely_hulls_on_every_pair(kind, reflex, seed):
-    """The MVG's NumPy hulls (edges + bridges) and centroid pruning decide every pair as the clip on
-    shapely's convex hulls does (the MVG before issue 14)."""
+# the group prune decides pairs on the third map only (6 pairs of its 14 groups)
+@pytest.mark.parametrize("kind,reflex,seed,grouped", [("office", 23, 3, False), ("gallery", 9, 0, False),
+                                                      ("office", 16, 0, True)])
+def test_the_pruned_numpy_mvg_equals_shapely_hulls_on_every_pair(kind, reflex, seed, grouped, monkeypatch):
+    """The MVG's NumPy hulls (edges + bridges), centroid pruning and group pruning decide every pair
+    as the clip on shapely's convex hulls does (the MVG before issue 14)."""
+    from precompute import graphs
     from precompute.geometry import boundary_edges
     from precompute.graphs import hulls_entered_by_edges
 
+    groups = []
+    real = graphs._groups_blocked
+    monkeypatch.setattr(graphs, "_groups_blocked", lambda *a: groups.append(real(*a)) or groups[-1])
     geom = build_geometry(parse_map(generate(kind, reflex, seed).geojson()))
     n = geom.num_regions
     ii, jj = np.triu_indices(n, k=1)
@@ -86,3 +92,5 @@ def test_the_pruned_numpy_mvg_equals_shapely_hulls_on_every_pair(kind, reflex, s
     blocked = hulls_entered_by_edges(hulls, boundary_edges(geom.spec), geom.spec.tol.length)
     assert (geom.mvg_mat[ii, jj] == ~blocked).all()
     assert 0 < (~blocked).sum() < len(ii)  # both kinds of pair occur
+    group, groups_blocked = groups[0]
+    assert groups_blocked[group[ii], group[jj]].any() == grouped

@@ -82,7 +82,7 @@ def test_culled_fields_are_the_plain_ones(name):
     """Both fields, float32 (what users run): every value and rounding bit equal."""
     g, t = _tensors(name)
     tol = kernel_tolerance(g.spec.tol.scale, x64=False)
-    culled, plain = F.with_field(t, tol), F.with_field(t, tol, culled=False)
+    culled, plain = F.with_field(t, tol, culled=True), F.with_field(t, tol, culled=False)
     np.testing.assert_array_equal(culled.field_values, plain.field_values)
     np.testing.assert_array_equal(culled.field_admissible, plain.field_admissible)
-    np.testing.assert_array_equal(F.guard_field(culled, tol), F.guard_field(culled, tol, culled=False))
+    np.testing.assert_array_equal(np.asarray(F.guard_field(t, tol, culled=True)), np.asarray(F.guard_field(t, tol, culled=False)))
