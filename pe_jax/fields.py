@@ -102,7 +102,7 @@ def _values_chunk(xs, t: MapTensors, tol):
 
 
 @jax.jit
-def _values_chunk_from(xs, vis, t: MapTensors, tol):
+def _values_chunk_from(xs, queries, vis, t: MapTensors, tol):
     return jax.vmap(lambda x, s: _node_values(x, t, tol, s))(xs, vis)
 
 
@@ -147,8 +147,8 @@ def _node_chunks(t: MapTensors, chunk: int, by_tiles: bool):
 def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, queries=None):
     """``chunk_fn(xs, device tensors, tol)`` over the field's nodes in chunks of ``chunk`` (the last one
     padded: one compiled shape), calling ``on_progress(done, total)`` after each; with ``queries`` =
-    (query_fn, target sets), ``chunk_fn(xs, vis, device tensors, tol)`` with each node's visibility
-    of ``query_fn(xs, tensors, tol)`` from pe_jax.visibility. → yields (rows of the chunk's nodes, its
+    (query_fn, target sets), ``chunk_fn(xs, queries, vis, device tensors, tol)`` with the nodes'
+    ``queries = query_fn(xs, tensors, tol)`` and their visibility from pe_jax.visibility. → yields (rows of the chunk's nodes, its
     outputs as NumPy, cut to those nodes)"""
     dev = PT.to_device(t)
     tol_ = jnp.asarray(tol, dev.edges.dtype)
@@ -162,8 +162,9 @@ def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, que
         else:
             query_fn, (verts, valid, query_set) = queries
             ij = np.stack(np.divmod(rows, gy), axis=1)
-            vis = VIS.visible(ij, xs, query_fn(xs, dev, tol_), query_set, verts, valid, dev, tol_)
-            out = chunk_fn(xs, jnp.asarray(vis), dev, tol_)
+            points = query_fn(xs, dev, tol_)
+            vis = VIS.visible(ij, xs, points, query_set, verts, valid, dev, tol_)
+            out = chunk_fn(xs, points, jnp.asarray(vis), dev, tol_)
         out = jax.tree_util.tree_map(lambda a: np.asarray(a)[: len(block)], out)
         yield rows, out
         done += len(rows)
@@ -231,15 +232,16 @@ def _guard_target_sets(t: MapTensors):
     return np.concatenate([regions, reflex]), np.ones(N + R, bool), np.arange(N + R)
 
 
-def _guard_node_values(x, t: MapTensors, tol, vis=None, blocks=None):
-    """Exact d(x, R) and d(x, Prev(R)) for every region R at one node; ``vis`` (N + R,) the
-    visibility of :func:`_guard_queries` and ``blocks`` geometry.mvg_blocks, where the caller has
-    them. → (2N,)"""
+def _guard_node_values(x, t: MapTensors, tol, vis=None, blocks=None, queries=None):
+    """Exact d(x, R) and d(x, Prev(R)) for every region R at one node; ``queries`` (N + R, 2) and
+    ``vis`` (N + R,) :func:`_guard_queries` and their visibility, and ``blocks``
+    geometry.mvg_blocks, where the caller has them. → (2N,)"""
     N = t.num_regions
     ids, ok = G.regions_of(x, t, tol)
     seen = G.seen_rows(G.mvg_words_of(ids, ok, t), N)
     clear, vis_r = (None, None) if vis is None else (vis[:N], vis[N:])
-    d, _, _ = G.distances_to_regions(x, G.reflex_direct(x, t, tol, vis_r), seen, t, tol, clear)
+    x0 = None if queries is None else queries[:N]
+    d, _, _ = G.distances_to_regions(x, G.reflex_direct(x, t, tol, vis_r), seen, t, tol, clear, x0)
     prev = G.prevention_distances(d, t) if blocks is None else G.prevention_distances_blocked(d, blocks)
     return jnp.concatenate([d, prev])
 
@@ -250,8 +252,8 @@ def _guard_chunk(xs, t: MapTensors, tol):
 
 
 @jax.jit
-def _guard_chunk_from(xs, vis, t: MapTensors, tol, blocks):
-    return jax.vmap(lambda x, s: _guard_node_values(x, t, tol, s, blocks))(xs, vis)
+def _guard_chunk_from(xs, queries, vis, t: MapTensors, tol, blocks):
+    return jax.vmap(lambda x, q, s: _guard_node_values(x, t, tol, s, blocks, q))(xs, queries, vis)
 
 
 def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool | None = None):
@@ -265,7 +267,7 @@ def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, 
     values = jnp.full((gx, gy, 2 * N), jnp.inf, _field_dtype())
     if _culled(culled, N + t.num_reflex, t):
         blocks = jax.tree_util.tree_map(jnp.asarray, G.mvg_blocks(t))
-        chunks = _by_chunks(lambda xs, vis, dev, tol_: _guard_chunk_from(xs, vis, dev, tol_, blocks), t, tol, chunk,
+        chunks = _by_chunks(lambda xs, q, vis, dev, tol_: _guard_chunk_from(xs, q, vis, dev, tol_, blocks), t, tol, chunk,
                             on_progress, (_guard_queries_chunk, _guard_target_sets(t)))
     else:
         chunks = _by_chunks(_guard_chunk, t, tol, chunk, on_progress)

@@ -294,14 +294,19 @@ def closest_points_of_regions(p, t: MapTensors, tol):
     return jnp.where(inside[:, None], p[None, :], x0), inside
 
 
-def distances_to_regions(p, direct, seen, t: MapTensors, tol, clear=None):
+def distances_to_regions(p, direct, seen, t: MapTensors, tol, clear=None, x0=None):
     """Geodesic d(p, R) to every closed region R (docs/step.md "The eq. 3.1 guard"): 0 inside R, else
     min(|p x0| if p sees x0, min over visible reflex w of |p w| + d(w, R)); ``seen`` (N,) marks the
     regions some region of p is MVG-adjacent to (p sees all of them), ``direct`` = reflex_direct(p)
     (visible vertices within tol of p excluded where the caller needs a first bend), ``clear`` (N,)
-    where the caller has it: segments_clear_from(p, x0).
+    where the caller has it: segments_clear_from(p, x0), and ``x0`` (N, 2) the closest points, where
+    the caller has them (closest_points_of_regions'; ``inside`` is tested here).
     → distances (N,), x0 (N, 2), straight (N,) bool (the straight leg to x0 is the geodesic)"""
-    x0, inside = closest_points_of_regions(p, t, tol)
+    if x0 is None:
+        x0, inside = closest_points_of_regions(p, t, tol)
+    else:
+        hp = t.region_halfplanes
+        inside = (hp[..., 0] * p[0] + hp[..., 1] * p[1] <= hp[..., 2] + tol).all(-1)
     sees = seen | inside | (segments_clear_from(p, x0, t, tol) if clear is None else clear)
     straight_len = jnp.where(sees, jnp.sqrt(((x0 - p) ** 2).sum(-1)), jnp.inf)
     via = min_plus(direct, t.reflex_region_dist) if t.reflex_xy.shape[0] else jnp.full(
