@@ -96,6 +96,12 @@ def _node_values(x, t: MapTensors, tol, vis=None):
     return jnp.concatenate([dist, omega, ray]), bits
 
 
+#: The culled guard field takes chunks of whole coarsest tiles (up to 4096 nodes); its queries and
+#: values are computed this many nodes at a time: vmapped over 4096, every region's closest points
+#: for every node alone were 0.9 GB on office256 (its build's peak RSS 4.4 → 4.0 GB).
+VALUES_BATCH = 512
+
+
 @jax.jit
 def _values_chunk(xs, t: MapTensors, tol):
     return jax.vmap(lambda x: _node_values(x, t, tol))(xs)
@@ -218,7 +224,7 @@ def _guard_queries(x, t: MapTensors, tol):
 
 @jax.jit
 def _guard_queries_chunk(xs, t: MapTensors, tol):
-    return jax.vmap(lambda x: _guard_queries(x, t, tol))(xs)
+    return jax.lax.map(lambda x: _guard_queries(x, t, tol), xs, batch_size=VALUES_BATCH)
 
 
 def _guard_target_sets(t: MapTensors):
@@ -253,7 +259,8 @@ def _guard_chunk(xs, t: MapTensors, tol):
 
 @jax.jit
 def _guard_chunk_from(xs, queries, vis, t: MapTensors, tol, blocks):
-    return jax.vmap(lambda x, q, s: _guard_node_values(x, t, tol, s, blocks, q))(xs, queries, vis)
+    return jax.lax.map(lambda a: _guard_node_values(a[0], t, tol, a[2], blocks, a[1]), (xs, queries, vis),
+                       batch_size=VALUES_BATCH)
 
 
 def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool | None = None):
@@ -265,7 +272,10 @@ def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, 
     gx, gy = t.field_node_inside.shape
     N = t.num_regions
     values = jnp.full((gx, gy, 2 * N), jnp.inf, _field_dtype())
-    if _culled(culled, N + t.num_reflex, t):
+    R = t.num_reflex
+    # the guard needs no distance field: not moved to the device (345 MB on office256)
+    t = t._replace(field_values=np.zeros((0, 0, 5 * R)), field_admissible=np.zeros((0, 0, R), np.uint8))
+    if _culled(culled, N + R, t):
         blocks = jax.tree_util.tree_map(jnp.asarray, G.mvg_blocks(t))
         chunks = _by_chunks(lambda xs, q, vis, dev, tol_: _guard_chunk_from(xs, q, vis, dev, tol_, blocks), t, tol, chunk,
                             on_progress, (_guard_queries_chunk, _guard_target_sets(t)))

@@ -36,8 +36,8 @@ import numpy as np
 from pe_jax import geometry as G
 
 #: Tile sides in nodes, coarse to fine; each divides the one before. On office256's fields (ms a
-#: node, distance / guard): (16, 4) 0.44 / 2.84, (32, 8) 0.55 / 2.84, (32, 8, 2) 0.37 / 2.90,
-#: (64, 16, 4) 0.37 / 2.25, with chunks of 4096 nodes.
+#: node, distance / guard, chunks of 4096 nodes, before the guard's blocked Prev): (16, 4) 0.44 /
+#: 2.84, (32, 8) 0.55 / 2.84, (32, 8, 2) 0.37 / 2.90, (64, 16, 4) 0.37 / 2.25.
 TILE_LEVELS = (64, 16, 4)
 #: A certificate needs its separations to exceed this many tolerances (the kernel's own test needs
 #: one; the rest absorbs the rounding of the two computations).
