@@ -96,19 +96,13 @@ def _node_values(x, t: MapTensors, tol, vis=None):
     return jnp.concatenate([dist, omega, ray]), bits
 
 
-#: The culled guard field takes chunks of whole coarsest tiles (up to 4096 nodes); its queries and
-#: values are computed this many nodes at a time: vmapped over 4096, every region's closest points
-#: for every node alone were 0.9 GB on office256 (its build's peak RSS 4.4 → 4.0 GB).
-VALUES_BATCH = 512
-
-
 @jax.jit
 def _values_chunk(xs, t: MapTensors, tol):
     return jax.vmap(lambda x: _node_values(x, t, tol))(xs)
 
 
 @jax.jit
-def _values_chunk_from(xs, queries, vis, t: MapTensors, tol):
+def _values_chunk_from(xs, queries, vis, t: MapTensors, tol):  # the candidates are recomputed (cheap)
     return jax.vmap(lambda x, s: _node_values(x, t, tol, s))(xs, vis)
 
 
@@ -152,10 +146,10 @@ def _node_chunks(t: MapTensors, chunk: int, by_tiles: bool):
 
 def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, queries=None):
     """``chunk_fn(xs, device tensors, tol)`` over the field's nodes in chunks of ``chunk`` (the last one
-    padded: one compiled shape), calling ``on_progress(done, total)`` after each; with ``queries`` =
-    (query_fn, target sets), ``chunk_fn(xs, queries, vis, device tensors, tol)`` with the nodes'
-    ``queries = query_fn(xs, tensors, tol)`` and their visibility from pe_jax.visibility. → yields (rows of the chunk's nodes, its
-    outputs as NumPy, cut to those nodes)"""
+    padded: one compiled shape), calling ``on_progress(done, total)`` after each. With ``queries`` =
+    (query_fn, target sets): chunks of whole tiles, and ``chunk_fn(xs, points, vis, device tensors,
+    tol)`` with the nodes' query points ``query_fn(xs, tensors, tol)`` and their visibility from
+    pe_jax.visibility. → yields (rows of the chunk's nodes, its outputs as NumPy, cut to those nodes)"""
     dev = PT.to_device(t)
     tol_ = jnp.asarray(tol, dev.edges.dtype)
     chunks = _node_chunks(t, chunk, by_tiles=queries is not None)
@@ -220,6 +214,12 @@ def _guard_queries(x, t: MapTensors, tol):
     (geometry.closest_points_of_regions), then the reflex vertices. → (N + R, 2)"""
     x0, _ = G.closest_points_of_regions(x, t, tol)
     return jnp.concatenate([x0, t.reflex_xy])
+
+
+#: The culled guard field takes chunks of whole coarsest tiles (up to 4096 nodes); its queries and
+#: values are computed this many nodes at a time: vmapped over 4096, every region's closest points
+#: for every node alone were 0.9 GB on office256 (its build's peak RSS 4.4 → 4.0 GB).
+VALUES_BATCH = 512
 
 
 @jax.jit
