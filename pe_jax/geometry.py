@@ -353,7 +353,8 @@ def prevention_distances(d_regions, t: MapTensors):
     return min_plus(d_regions, jnp.where(t.mvg, 0.0, jnp.inf).astype(d_regions.dtype))
 
 
-#: Side of the MVG blocks of :func:`mvg_blocks` (16 and 32 measured alike on office256's guard field).
+#: Side of the MVG blocks of :func:`mvg_blocks` (office256's guard field: 1.75 ms a node with 16,
+#: 1.90 with 32).
 MVG_BLOCK = 16
 
 

@@ -158,8 +158,8 @@ GUARD_READ_BYTES = 64 << 20
 
 def _load_guard_values(path, shape):
     """The guard field saved at ``path`` (``.npy``) read into a device array GUARD_READ_BYTES at a
-    time, so that it is never held whole on the host too; None if its shape is not ``shape``. A corrupt file raises
-    OSError, ValueError or EOFError."""
+    time, so that it is never held whole on the host too; None if its shape is not ``shape``. A
+    corrupt file raises OSError, ValueError or EOFError."""
     with open(path, "rb") as f:
         version = np.lib.format.read_magic(f)
         read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
