@@ -50,8 +50,7 @@ ALIGNED = [pytest.param(name, h, x64, id=f"{label}-{'float64' if x64 else 'float
 
 @pytest.mark.parametrize("name,h,x64", ALIGNED)
 def test_culled_visibility_is_the_plain_test_node_for_node(name, h, x64):
-    g, t = _tensors(name)
-    xmin, ymin, xmax, ymax = g.spec.polygon.bounds
+    xmin, ymin, xmax, ymax = geometry(name).spec.polygon.bounds
     g, t = _tensors(name, field_nodes=int(round((xmax - xmin) * (ymax - ymin) / h**2)))
     assert np.isclose(float(t.field_frame[2]), h)
     dev = PT.to_device(t)
