@@ -36,20 +36,17 @@ def best_of(f, *args, repeats: int = 2) -> float:
 
 def tile_sample(t, nodes: int, rng) -> np.ndarray:
     """A field_node_inside mask (GX, GY) of the nodes of randomly chosen whole coarsest tiles
-    (pe_jax.visibility.TILE_LEVELS[0]), about ``nodes`` of them."""
-    from pe_jax.visibility import TILE_LEVELS
+    (pe_jax.fields.coarse_tiles), about ``nodes`` of them."""
+    from pe_jax.fields import coarse_tiles, field_nodes
 
-    inside = np.asarray(t.field_node_inside)
-    i, j = np.nonzero(inside)
-    k = TILE_LEVELS[0]
-    tile = (i // k) * (inside.shape[1] // k + 1) + j // k
+    _, rows = field_nodes(t)
+    tile = coarse_tiles(rows, t)
     ids, counts = np.unique(tile, return_counts=True)
     pick = rng.permutation(len(ids))
     chosen = ids[pick[: np.searchsorted(np.cumsum(counts[pick]), nodes) + 1]]
-    mask = np.zeros_like(inside)
-    keep = np.isin(tile, chosen)
-    mask[i[keep], j[keep]] = True
-    return mask
+    mask = np.zeros(np.asarray(t.field_node_inside).size, dtype=bool)
+    mask[rows[np.isin(tile, chosen)]] = True
+    return mask.reshape(np.asarray(t.field_node_inside).shape)
 
 
 def main() -> None:

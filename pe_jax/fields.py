@@ -120,6 +120,15 @@ def field_nodes(t: MapTensors):
     return np.stack([X.ravel(), Y.ravel()], axis=1)[rows], rows
 
 
+def coarse_tiles(rows, t: MapTensors):
+    """The coarsest visibility tile (visibility.TILE_LEVELS[0] nodes a side) of each node at
+    flattened grid ``rows`` (k,), as one integer id. → (k,) int"""
+    gy = t.field_node_inside.shape[1]
+    k0 = VIS.TILE_LEVELS[0]
+    i, j = np.divmod(np.asarray(rows), gy)
+    return (i // k0) * (gy // k0 + 1) + j // k0
+
+
 def _node_chunks(t: MapTensors, chunk: int, by_tiles: bool):
     """The field's nodes in chunks of at most ``chunk``: (rows, points). With ``by_tiles`` each chunk
     holds whole tiles of visibility.TILE_LEVELS[0] nodes a side (so that a chunk's tiles are
@@ -127,10 +136,7 @@ def _node_chunks(t: MapTensors, chunk: int, by_tiles: bool):
     pts, rows = field_nodes(t)
     if not by_tiles:
         return [(rows[s : s + chunk], pts[s : s + chunk]) for s in range(0, len(pts), chunk)]
-    gy = t.field_node_inside.shape[1]
-    k0 = VIS.TILE_LEVELS[0]
-    i, j = np.divmod(rows, gy)
-    tile = (i // k0) * (gy // k0 + 1) + j // k0
+    tile = coarse_tiles(rows, t)
     order = np.argsort(tile, kind="stable")
     rows, pts, tile = rows[order], pts[order], tile[order]
     starts = np.flatnonzero(np.r_[True, np.diff(tile) != 0])

@@ -52,16 +52,17 @@ FLAT_CHUNK = 1 << 20
 
 
 def _blocks(n: int, block: int):
-    """(start, length, padded length) of the blocks that cover n items."""
-    for start in range(0, n, block):
+    """(start, length, padded length) of the blocks that cover n items (one empty block if n is 0,
+    so that callers get outputs of length 0 without a case of their own)."""
+    for start in range(0, max(n, 1), block):
         m = min(block, n - start)
-        yield start, m, block if m == block else max(block // 16, 1 << (m - 1).bit_length())
+        yield start, m, block if m == block else max(block // 16, 1 << max(m - 1, 0).bit_length())
 
 
 def _frames(lo, hi, verts, tol):
     """What the edge tests need of one tile (lo, hi corners (2,)) and one target set (V, 2): the hull's
-    points (4 + V, 2) and bounding box, and for every (corner i, vertex j) the unit direction of the
-    line i → j (4, V, 2), its corner, whether it is degenerate (corner on the vertex), and which side
+    points (4 + V, 2: the tile's corners first) and bounding box, and for every (corner i, vertex j)
+    the unit direction of the line i → j (4, V, 2), whether it is degenerate (corner on the vertex), and which side
     of it the whole hull lies on (+1 left, −1 right, 0 neither: not a supporting line)."""
     corners = jnp.stack([lo, jnp.stack([hi[0], lo[1]]), jnp.stack([lo[0], hi[1]]), hi])  # (4, 2)
     pts = jnp.concatenate([corners, verts])  # (4 + V, 2)
@@ -73,7 +74,7 @@ def _frames(lo, hi, verts, tol):
     slack = CULL_MARGIN * tol / 2
     support = jnp.where((side >= -slack).all(-1), 1, jnp.where((side <= slack).all(-1), -1, 0))
     support = jnp.where(degenerate, 0, support).astype(jnp.int8)
-    return dict(pts=pts, lo=pts.min(0), hi=pts.max(0), corners=corners, n=n, degenerate=degenerate, support=support)
+    return dict(pts=pts, lo=pts.min(0), hi=pts.max(0), n=n, degenerate=degenerate, support=support)
 
 
 def _edge_tests(f, a, b, tol):
@@ -84,8 +85,9 @@ def _edge_tests(f, a, b, tol):
     side_e = G.cross(e, f["pts"] - a) / le  # (4 + V,): of the hull's points from the edge's line
     nq = 4
     sep = ((side_e[:nq] < -cm).all() & (side_e[nq:] > cm).all()) | ((side_e[:nq] > cm).all() & (side_e[nq:] < -cm).all())
-    sa = G.cross(f["n"], a - f["corners"][:, None, :])  # (4, V): of a from each line corner → vertex
-    sb = G.cross(f["n"], b - f["corners"][:, None, :])
+    corners = f["pts"][:nq, None, :]  # the tile's, first in pts
+    sa = G.cross(f["n"], a - corners)  # (4, V): of a from each line corner → vertex
+    sb = G.cross(f["n"], b - corners)
     ok = ~f["degenerate"]
     straddle = (ok & (sa > cm) & (sb < -cm)).all() | (ok & (sa < -cm) & (sb > cm)).all()
     box = (jnp.maximum(a, b) >= f["lo"] - m).all() & (jnp.minimum(a, b) <= f["hi"] + m).all()
@@ -163,8 +165,6 @@ def _run_flat(fn, idx, *rest):
     for s, m, size in _blocks(len(idx[0]), FLAT_CHUNK):
         res = fn(*(jnp.asarray(_pad(a[s : s + m].astype(np.int32), size)) for a in idx), *rest)
         outs.append([np.asarray(r)[:m] for r in (res if isinstance(res, tuple) else (res,))])
-    if not outs:
-        return tuple(np.zeros(0, bool) for _ in range(2 if fn is _flat_tests else 1))
     return tuple(np.concatenate(parts) for parts in zip(*outs))
 
 
