@@ -184,10 +184,10 @@ def _field_dtype():
 
 
 #: The fields cull their segment tests by tiles (pe_jax.visibility) from this many plain tests a node
-#: (queries × walls) on; below it the plain test is cheaper, compiling included (first builds,
-#: culled against plain: zigzag4's field, 624 tests, 3.8 s against 1.7; the generated 16-vertex
-#: floor's field, 7.5k, 8.0 against 3.8, its guard field, 4.6k, 7.9 against 3.2; office58's guard
-#: field, 43k, 16.2 against 15.0, its field, 90k, 16.1 against 29.0).
+#: (queries × walls) on; below it the plain test is cheaper, compiling included: first builds,
+#: culled against plain (benchmarks/precompute_shortcuts.py first-builds): the generated 16-vertex
+#: floor's field, 7.5k tests, 8.5 s against 4.1; office58's guard field, 43k, 15.4 against 16.0;
+#: its field, 90k, 16.0 against 34.5.
 CULL_FROM_TESTS = 50_000
 
 
@@ -224,7 +224,7 @@ def _guard_queries(x, t: MapTensors, tol):
 
 #: The culled guard field takes chunks of whole coarsest tiles (up to 4096 nodes); its queries and
 #: values are computed this many nodes at a time: vmapped over 4096, every region's closest points
-#: for every node alone were 0.9 GB on office256 (its build's peak RSS 4.4 → 4.0 GB).
+#: for every node alone are 0.9 GB on office256 (4096 nodes × 3362 regions × 8 feet × 2 × 4 B).
 VALUES_BATCH = 512
 
 

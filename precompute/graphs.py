@@ -125,8 +125,9 @@ def _groups_blocked(bounds: np.ndarray, centroids: np.ndarray, walls: np.ndarray
     regions crosses the wall so, and :func:`_centroids_blocked` would block each pair whose regions
     are deep enough: the MVG is the same, without a test per pair (office256: N regions → N²/2 pairs).
     ``tree`` holds ``walls`` (candidates are those crossing the segment between the boxes' centres).
-    office128: 45 % of the pairs, MVG 14.3 → 11.6 s. (Its converse, groups whose boxes' hull no edge
-    enters, so that all their pairs are MVG edges, held for 1.6 % of office128's pairs: not kept.)
+    office128: 45 % of the pairs, MVG 14.3 → 12.7 s (benchmarks/precompute_shortcuts.py groups).
+    (Its converse, groups whose boxes' hull no edge enters, so that all their pairs are MVG edges,
+    held for 1.6 % of office128's pairs in a check not kept: not built.)
     → (each region's group (N,), whether two groups are blocked (G, G) bool, symmetric)"""
     n = len(centroids)
     lo, span = centroids.min(0), np.maximum(np.ptp(centroids, axis=0), tol)

@@ -1,0 +1,110 @@
+"""How much the precompute's shortcuts save, and where the Ω stage's memory goes (the README's "Scale").
+
+    .venv/bin/python benchmarks/precompute_shortcuts.py blocks office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py groups office128
+    .venv/bin/python benchmarks/precompute_shortcuts.py first-builds zigzag4 tests/data/gen_office16.geojson office58
+    .venv/bin/python benchmarks/precompute_shortcuts.py omega-peak office256
+
+- ``blocks``: the share of non-empty MVG_BLOCK × MVG_BLOCK blocks of the MVG in the Morton order of
+  geometry.mvg_blocks and in the regions' own order (the blocked Prev(R) of the guard field).
+- ``groups``: the share of region pairs the MVG's group prune (precompute.graphs._groups_blocked)
+  decides, and the MVG's time.
+- ``first-builds``: each field built once, culled and plain (fields.with_field / guard_field with
+  ``culled=True`` / ``False``), each in a fresh process with no compile cache: what a user's first
+  run pays, and why fields.CULL_FROM_TESTS is where it is.
+- ``omega-peak``: the peak RSS after the geometry (from the cache) and after leg_distances, the
+  largest part of Ω.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def blocks(name: str) -> None:
+    from types import SimpleNamespace
+
+    import pe_jax.geometry as G
+    from precompute.build import cached_geometry
+    from sims.maps import resolve_map
+
+    geom = cached_geometry(resolve_map(name))
+    box = np.array([r.bounds for r in geom.regions])
+    t = SimpleNamespace(mvg=geom.mvg_mat, region_bbox=box)
+    b, N = G.MVG_BLOCK, geom.num_regions
+    nb = -(-N // b)
+    own = np.zeros((nb * b, nb * b), bool)
+    own[:N, :N] = geom.mvg_mat
+    own_share = own.reshape(nb, b, nb, b).any(axis=(1, 3)).mean()
+    print(f"{name}: {N} regions, {nb}² blocks of {b}: non-empty {len(G.mvg_blocks(t)['rows']) / nb**2:.1%} "
+          f"in the Morton order, {own_share:.1%} in the regions' own order")
+
+
+def groups(name: str) -> None:
+    from precompute import graphs
+    from precompute.build import build_geometry
+    from sims.maps import resolve_map
+
+    seen = []
+    real = graphs._groups_blocked
+    graphs._groups_blocked = lambda *a: seen.append(real(*a)) or seen[-1]
+    geom = build_geometry(resolve_map(name))
+    group, blocked = seen[0]
+    ii, jj = np.triu_indices(geom.num_regions, k=1)
+    print(f"{name}: {geom.num_regions} regions in {group.max() + 1} groups; the group prune decides "
+          f"{blocked[group[ii], group[jj]].mean():.1%} of {len(ii):,} pairs; MVG {geom.timings['MVG']:.1f} s")
+
+
+def first_builds(names: list[str]) -> None:
+    code = ("import sys, time; import pe_jax; from pe_jax import fields as F; from precompute.build import cached_geometry; "
+            "from precompute.omega import compute_omega; from precompute.tensors import build_tensors; "
+            "from precompute.tolerances import kernel_tolerance; from sims.maps import resolve_map; "
+            "n, which, culled = sys.argv[1], sys.argv[2], sys.argv[3] == '1'; s = resolve_map(n); g = cached_geometry(s); "
+            "t = build_tensors(g, compute_omega(g, 1.5)); tol = kernel_tolerance(s.tol.scale, x64=False); "
+            "fn = F.with_field if which == 'field' else F.guard_field; t0 = time.perf_counter(); fn(t, tol, culled=culled); "
+            "q = 13 * t.num_reflex if which == 'field' else t.num_regions + t.num_reflex; "
+            "print(f'{time.perf_counter() - t0:.1f} {q * len(t.edges)}')")
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": ""}
+    print("| field | plain tests a node | culled s | plain s |\n|---|---|---|---|")
+    for name in names:
+        for which in ("field", "guard"):
+            out = {c: subprocess.run([sys.executable, "-c", code, name, which, c], capture_output=True, text=True,
+                                     env=env, check=True).stdout.split() for c in ("1", "0")}
+            print(f"| {name} {which} | {int(out['0'][1]):,} | {out['1'][0]} | {out['0'][0]} |", flush=True)
+
+
+def omega_peak(name: str) -> None:
+    from precompute.build import cached_geometry
+    from precompute.omega import leg_distances
+    from sims.maps import resolve_map
+
+    geom = cached_geometry(resolve_map(name))
+    print(f"{name}: peak RSS after the geometry {_peak_mb():,.0f} MB")
+    t0 = time.perf_counter()
+    leg_distances(geom)
+    print(f"  after leg_distances ({time.perf_counter() - t0:.1f} s): {_peak_mb():,.0f} MB")
+
+
+def main() -> None:
+    if len(sys.argv) < 3 or sys.argv[1] not in ("blocks", "groups", "first-builds", "omega-peak"):
+        sys.exit(__doc__)
+    what, names = sys.argv[1], sys.argv[2:]
+    if what == "first-builds":
+        first_builds(names)
+    else:
+        for name in names:
+            {"blocks": blocks, "groups": groups, "omega-peak": omega_peak}[what](name)
+
+
+if __name__ == "__main__":
+    main()
