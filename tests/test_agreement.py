@@ -15,8 +15,8 @@ adjacency whenever it can), so there the test asserts S-empty steps and pursuer 
 Per trajectory the escape accounting agrees too: the escape kind, the region escaped into, the cause of
 the first S-empty step, whether P_0 ∈ S(E_0, P_0) and whether the step before the escape was S-empty.
 
-The CI run compares 7 pairs (:data:`CI_PAIRS`: every evader and every pursuer) on 8 trajectories × 80
-steps; ``-m slow`` adds the other 15 pairs and runs all 24 on 32 × 200. With the eq. 3.1 guard
+The CI run compares 6 pairs (:data:`CI_PAIRS`: every evader and every pursuer) on 8 trajectories × 80
+steps; ``-m slow`` adds the other 18 pairs and runs all 24 on 32 × 200. With the eq. 3.1 guard
 (docs/step.md "The eq. 3.1 guard") the same comparison runs for :data:`GUARD_CI_PAIRS` in CI and for
 every pair with ``-m slow``; there the start's guard (``start_guarded``) and the slack before the
 escape are compared too, and the guarded cases need not escape (the guard is meant to prevent it).
@@ -62,10 +62,10 @@ NO_ESCAPE = {("static", "static"): "nothing moves", ("static", "follow"): "the p
              ("static", "s_set"): "the S-set pursuer keeps adjacency (measured: 0 escapes)"}
 
 PAIRS = [(e, p) for e in K.EVADER_POLICIES for p in K.PURSUER_POLICIES]
-#: the CI subset: every evader (the S-set pursuer against all but the static one) and every pursuer
-#: at least once; compiling a pair costs 5–10 s, so the other 17 pairs run with ``-m slow``
-CI_PAIRS = [("random_walk", "s_set"), ("adversary", "s_set"), ("adversary", "follow"),
-            ("shortest_escape", "static"), ("waypoints", "s_set"), ("rvg_tour", "s_set"), ("static", "classic")]
+#: the CI subset: every evader and every pursuer at least once, the S-set pursuer against three
+#: evaders; compiling a pair costs 10–20 s, so the other 18 pairs run with ``-m slow``
+CI_PAIRS = [("random_walk", "s_set"), ("adversary", "s_set"), ("rvg_tour", "follow"),
+            ("shortest_escape", "static"), ("waypoints", "s_set"), ("static", "classic")]
 
 
 @lru_cache(maxsize=None)

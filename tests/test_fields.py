@@ -106,7 +106,12 @@ def _in_s(name: str, mode: str, E, P):
     return jax.device_get(run(E, P))
 
 
-@pytest.mark.parametrize("name", FIXTURES)
+#: S-set membership in CI on the maps with a hole, a zigzag and a generated floor; the hand-case maps
+#: (l_shape, spike: 7 s each, mostly compilation) with ``-m slow``
+MEMBERSHIP = [pytest.param(f, marks=pytest.mark.slow) for f in ("l_shape", "spike")] + FIXTURES[2:]
+
+
+@pytest.mark.parametrize("name", MEMBERSHIP)
 def test_s_membership_field_agrees_with_exact(name):
     g, _, _ = field_tensors(name)
     E, P = surveilled_starts(g, 600, seed=13)

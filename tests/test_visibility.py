@@ -40,8 +40,9 @@ def _plain(points, queries, t, tol):
 
 # (map, grid spacing h): the field grid starts at xmin − h, so with these spacings its nodes fall on
 # the maps' integer (l_shape, pillar5, zigzag4) or decimetre (the generated floor) walls and corners;
-# float32 (what users run) on each, float64 on the small ones (suite time)
-GRIDS = [("l_shape", 0.125, "l_shape", (False, True)), ("pillar5", 0.25, "pillar5", (False, True)),
+# float32 (what users run) on each, float64 on two with walls on the grid (suite time: each case
+# compiles its own programs, 5–10 s)
+GRIDS = [("l_shape", 0.125, "l_shape", (False,)), ("pillar5", 0.25, "pillar5", (False, True)),
          ("zigzag4", 0.25, "zigzag4", (False, True)), (GENERATED, 0.1, "gen_office16", (False,))]
 ALIGNED = [pytest.param(name, h, x64, id=f"{label}-{'float64' if x64 else 'float32'}",
                         marks=[pytest.mark.x64] if x64 else [])
@@ -80,10 +81,11 @@ def test_culled_visibility_is_the_plain_test_node_for_node(name, h, x64):
     assert plain[:, np.isin(query_set, onwall)].any()
 
 
-@pytest.mark.parametrize("name", ["pillar5", pytest.param(GENERATED, id="gen_office16")])
+@pytest.mark.parametrize("name", ["pillar5", pytest.param(GENERATED, id="gen_office16", marks=pytest.mark.slow)])
 def test_culled_fields_are_the_plain_ones(name):
-    """Both fields, float32 (what users run): every value and rounding bit equal (a map with a hole,
-    and a generated floor; the node-for-node test above covers the others)."""
+    """Both fields, float32 (what users run): every value and rounding bit equal (a map with a hole;
+    with ``-m slow`` a generated floor too: 37 s, four builds, where the node-for-node test above
+    already checks its visibility). The node-for-node test covers the other maps."""
     g, t = _tensors(name)
     tol = kernel_tolerance(g.spec.tol.scale, x64=False)
     culled, plain = F.with_field(t, tol, culled=True), F.with_field(t, tol, culled=False)
