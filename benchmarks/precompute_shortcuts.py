@@ -6,7 +6,7 @@
     .venv/bin/python benchmarks/precompute_shortcuts.py omega-peak office256
 
 - ``blocks``: the share of non-empty MVG_BLOCK × MVG_BLOCK blocks of the MVG in the Morton order of
-  geometry.mvg_blocks and in the regions' own order (the blocked Prev(R) of the guard field).
+  tensors.mvg_blocks and in the regions' own order (the blocked Prev(R) of the kernel and the guard field).
 - ``groups``: the share of region pairs the MVG's group prune (precompute.graphs._groups_blocked)
   decides, and the MVG's time.
 - ``first-builds``: each field built once, culled and plain (fields.with_field / guard_field with
@@ -32,21 +32,18 @@ def _peak_mb() -> float:
 
 
 def blocks(name: str) -> None:
-    from types import SimpleNamespace
-
-    import pe_jax.geometry as G
     from precompute.build import cached_geometry
+    from precompute.tensors import MVG_BLOCK, mvg_blocks
     from sims.maps import resolve_map
 
     geom = cached_geometry(resolve_map(name))
     box = np.array([r.bounds for r in geom.regions])
-    t = SimpleNamespace(mvg=geom.mvg_mat, region_bbox=box)
-    b, N = G.MVG_BLOCK, geom.num_regions
+    b, N = MVG_BLOCK, geom.num_regions
     nb = -(-N // b)
     own = np.zeros((nb * b, nb * b), bool)
     own[:N, :N] = geom.mvg_mat
     own_share = own.reshape(nb, b, nb, b).any(axis=(1, 3)).mean()
-    print(f"{name}: {N} regions, {nb}² blocks of {b}: non-empty {len(G.mvg_blocks(t)['rows']) / nb**2:.1%} "
+    print(f"{name}: {N} regions, {nb}² blocks of {b}: non-empty {len(mvg_blocks(geom.mvg_mat, box)['mvg_block_rows']) / nb**2:.1%} "
           f"in the Morton order, {own_share:.1%} in the regions' own order")
 
 

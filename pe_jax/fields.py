@@ -244,18 +244,16 @@ def _guard_target_sets(t: MapTensors):
     return np.concatenate([regions, reflex]), np.ones(N + R, bool), np.arange(N + R)
 
 
-def _guard_node_values(x, t: MapTensors, tol, vis=None, blocks=None, queries=None):
+def _guard_node_values(x, t: MapTensors, tol, vis=None, queries=None):
     """Exact d(x, R) and d(x, Prev(R)) for every region R at one node; ``queries`` (N + R, 2) and
-    ``vis`` (N + R,) :func:`_guard_queries` and their visibility, and ``blocks``
-    geometry.mvg_blocks, where the caller has them. → (2N,)"""
+    ``vis`` (N + R,) :func:`_guard_queries` and their visibility, where the caller has them. → (2N,)"""
     N = t.num_regions
     ids, ok = G.regions_of(x, t, tol)
     seen = G.seen_rows(G.mvg_words_of(ids, ok, t), N)
     clear, vis_r = (None, None) if vis is None else (vis[:N], vis[N:])
     x0 = None if queries is None else queries[:N]
     d, _, _ = G.distances_to_regions(x, G.reflex_direct(x, t, tol, vis_r), seen, t, tol, clear, x0)
-    prev = G.prevention_distances(d, t) if blocks is None else G.prevention_distances_blocked(d, blocks)
-    return jnp.concatenate([d, prev])
+    return jnp.concatenate([d, G.prevention_distances(d, t)])
 
 
 @jax.jit
@@ -264,8 +262,8 @@ def _guard_chunk(xs, t: MapTensors, tol):
 
 
 @jax.jit
-def _guard_chunk_from(xs, queries, vis, t: MapTensors, tol, blocks):
-    return jax.lax.map(lambda a: _guard_node_values(a[0], t, tol, a[2], blocks, a[1]), (xs, queries, vis),
+def _guard_chunk_from(xs, queries, vis, t: MapTensors, tol):
+    return jax.lax.map(lambda a: _guard_node_values(a[0], t, tol, a[2], a[1]), (xs, queries, vis),
                        batch_size=VALUES_BATCH)
 
 
@@ -273,8 +271,7 @@ def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, 
     """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes, a device array: exact
     d(·, R) at [0, N) and d(·, Prev(R)) at N + R (docs/step.md "The eq. 3.1 guard"), inf at nodes
     outside W; float64 with x64, else float32. They do not depend on the speeds: one per map and float width.
-    ``culled`` as in :func:`with_field`, and d(·, Prev(R)) over the MVG's non-empty blocks
-    (geometry.prevention_distances_blocked, the same values)."""
+    ``culled`` as in :func:`with_field`."""
     gx, gy = t.field_node_inside.shape
     N = t.num_regions
     values = jnp.full((gx, gy, 2 * N), jnp.inf, _field_dtype())
@@ -282,9 +279,7 @@ def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, 
     # the guard needs no distance field: not moved to the device (345 MB on office256)
     t = t._replace(field_values=np.zeros((0, 0, 5 * R)), field_admissible=np.zeros((0, 0, R), np.uint8))
     if _culled(culled, N + R, t):
-        blocks = jax.tree_util.tree_map(jnp.asarray, G.mvg_blocks(t))
-        chunks = _by_chunks(lambda xs, q, vis, dev, tol_: _guard_chunk_from(xs, q, vis, dev, tol_, blocks), t, tol, chunk,
-                            on_progress, (_guard_queries_chunk, _guard_target_sets(t)))
+        chunks = _by_chunks(_guard_chunk_from, t, tol, chunk, on_progress, (_guard_queries_chunk, _guard_target_sets(t)))
     else:
         chunks = _by_chunks(_guard_chunk, t, tol, chunk, on_progress)
     for rows, v in chunks:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from precompute.maptensors import MapTensors
 
@@ -349,58 +348,22 @@ def min_plus(v, M, with_argmin: bool = False):
 
 
 def prevention_distances(d_regions, t: MapTensors):
-    """d(p, Prev(R)) = min over the regions R' MVG-adjacent to R of d(p, R'), from d_regions (N,). → (N,)"""
-    return min_plus(d_regions, jnp.where(t.mvg, 0.0, jnp.inf).astype(d_regions.dtype))
+    """d(p, Prev(R)) = min over the regions R' MVG-adjacent to R of d(p, R'), from d_regions (N,). → (N,)
 
-
-#: Side of the MVG blocks of :func:`mvg_blocks` (office256's guard field: 1.75 ms a node with 16,
-#: 1.90 with 32).
-MVG_BLOCK = 16
-
-
-def _morton(xy, bits: int = 16):
-    """Morton (Z-order) codes of points (N, 2) in their bounding box. → (N,) int64"""
-    lo, span = xy.min(0), np.maximum(np.ptp(xy, axis=0), 1e-300)
-    q = ((xy - lo) / span * (2**bits - 1)).astype(np.int64)
-    code = np.zeros(len(xy), np.int64)
-    for i in range(bits):
-        code |= (((q[:, 0] >> i) & 1) << (2 * i)) | (((q[:, 1] >> i) & 1) << (2 * i + 1))
-    return code
-
-
-def mvg_blocks(t: MapTensors):
-    """The MVG as its non-empty MVG_BLOCK × MVG_BLOCK blocks, the regions taken in the Morton order of
-    their bounding boxes' centres, so that nearby regions, which see each other, share blocks
-    (office256: 26 % of the blocks hold an edge, against 98 % in the regions' own order). NumPy, for
-    :func:`prevention_distances_blocked`. → dict(order (N,), rows (K,), cols (K,), penalty (K, b, b)
-    0 on an edge, inf elsewhere)"""
-    b = MVG_BLOCK
-    mvg, box = np.asarray(t.mvg), np.asarray(t.region_bbox)
-    N = len(mvg)
-    order = np.argsort(_morton((box[:, :2] + box[:, 2:]) / 2), kind="stable")
-    nb = -(-N // b)
-    P = np.zeros((nb * b, nb * b), bool)
-    P[:N, :N] = mvg[np.ix_(order, order)]
-    blocks = P.reshape(nb, b, nb, b).transpose(0, 2, 1, 3)  # (row block, col block, b, b)
-    rows, cols = np.nonzero(blocks.any(axis=(2, 3)))
-    penalty = np.where(blocks[rows, cols], 0.0, np.inf)
-    return dict(order=order.astype(np.int32), rows=rows.astype(np.int32), cols=cols.astype(np.int32), penalty=penalty)
-
-
-def prevention_distances_blocked(d_regions, blocks):
-    """:func:`prevention_distances` over the non-empty MVG blocks only (:func:`mvg_blocks`, as device
-    arrays): a loop over the blocks, each taking the least d(p, R') + penalty of its b rows into its b
-    columns. The same values (the same minima), in a quarter of the work on office256. → (N,)"""
-    b = MVG_BLOCK
+    A loop over the MVG's non-empty blocks only (MapTensors.mvg_block_*, the regions in Morton order),
+    each taking the least d(p, R') of its b rows into its b columns: the dense min-plus' values in a
+    quarter of its work on office256 (26 % of the blocks hold an edge)."""
+    b = t.mvg_block_edges.shape[1]
     N = d_regions.shape[0]
     nb = -(-N // b)
-    d = jnp.full((nb * b,), jnp.inf, d_regions.dtype).at[:N].set(d_regions[blocks["order"]])
+    order = t.mvg_block_order
+    d = jnp.full((nb * b,), jnp.inf, d_regions.dtype).at[:N].set(d_regions[order])
 
     def block(low, blk):
-        r, c, pen = blk
-        best = (jax.lax.dynamic_slice(d, (r * b,), (b,))[:, None] + pen).min(0)
+        r, c, edges = blk
+        best = jnp.where(edges, jax.lax.dynamic_slice(d, (r * b,), (b,))[:, None], jnp.inf).min(0)
         return jax.lax.dynamic_update_slice(low, jnp.minimum(jax.lax.dynamic_slice(low, (c * b,), (b,)), best), (c * b,)), None
 
     low = jax.lax.scan(block, jnp.full((nb * b,), jnp.inf, d_regions.dtype),
-                       (blocks["rows"], blocks["cols"], blocks["penalty"].astype(d_regions.dtype)))[0]
-    return jnp.zeros((N,), d_regions.dtype).at[blocks["order"]].set(low[:N])
+                       (t.mvg_block_rows, t.mvg_block_cols, t.mvg_block_edges))[0]
+    return jnp.zeros((N,), d_regions.dtype).at[order].set(low[:N])

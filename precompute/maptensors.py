@@ -25,7 +25,8 @@ import numpy as np
 
 from precompute.errors import PeJaxError
 
-FORMAT_VERSION = 9  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values; 9: mvg_words
+FORMAT_VERSION = 10  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values; 9: mvg_words;
+#                       10: mvg_block_* (the MVG's non-empty blocks)
 
 
 class ArtifactError(PeJaxError):
@@ -46,6 +47,12 @@ class MapTensors(NamedTuple):
     region_bbox: np.ndarray  # (N, 4) xmin, ymin, xmax, ymax
     mvg: np.ndarray  # (N, N) bool, true diagonal
     mvg_words: np.ndarray  # (N, ⌈N/32⌉) int32: mvg packed, bit b of word w ↔ region 32·w + b (see tensors.mvg_words)
+    # the MVG as its non-empty b × b blocks, the regions in the Morton order of their boxes' centres
+    # (tensors.mvg_blocks): padded position k ↔ region mvg_block_order[k]
+    mvg_block_order: np.ndarray  # (N,) int32
+    mvg_block_rows: np.ndarray  # (K,) int32 the row block (b positions from b·row) of each block
+    mvg_block_cols: np.ndarray  # (K,) int32 its column block
+    mvg_block_edges: np.ndarray  # (K, b, b) bool, the MVG within the block
     threats: np.ndarray  # (N, R, 2) bool, threats[j, v, δ] for a pursuer in region j
     reflex_xy: np.ndarray  # (R, 2)
     reflex_e_a: np.ndarray  # (R, 2)
@@ -91,7 +98,9 @@ class MapTensors(NamedTuple):
         R, N = self.num_reflex, self.num_regions
         expect = {
             "region_halfplanes": (N, None, 3), "region_valid": (N, None), "region_bbox": (N, 4),
-            "mvg": (N, N), "mvg_words": (N, max(1, -(-N // 32))), "threats": (N, R, 2), "reflex_xy": (R, 2), "reflex_e_a": (R, 2),
+            "mvg": (N, N), "mvg_words": (N, max(1, -(-N // 32))), "mvg_block_order": (N,),
+            "mvg_block_rows": (len(self.mvg_block_edges),), "mvg_block_cols": (len(self.mvg_block_edges),),
+            "mvg_block_edges": (None, None, None), "threats": (N, R, 2), "reflex_xy": (R, 2), "reflex_e_a": (R, 2),
             "reflex_e_b": (R, 2), "reflex_sweep": (R,), "reflex_dist": (R, R),
             "prevention_ray": (R, 2, 2, 2), "omega_samples": (R, 2, None, 2), "omega_mask": (R, 2, None),
             "omega_segments": (R, 2, None, 2, 2), "omega_segment_valid": (R, 2, None),
@@ -108,12 +117,28 @@ class MapTensors(NamedTuple):
                 raise ArtifactError(f"MapTensors.{name} has shape {arr.shape}, expected {shape}")
         if not np.array_equal(self.mvg, self.mvg.T):
             raise ArtifactError("MapTensors.mvg is not symmetric")
+        if not np.array_equal(np.sort(self.mvg_block_order), np.arange(N)):
+            raise ArtifactError("MapTensors.mvg_block_order is not an order of the regions")
+        if not np.array_equal(self.mvg_from_blocks(), self.mvg):
+            raise ArtifactError("MapTensors.mvg_block_* do not hold the MVG")
         gx, gy = self.field_node_inside.shape
         if self.field_cell_edges.shape[:2] != (gx - 1, gy - 1):
             raise ArtifactError(f"MapTensors.field_cell_edges has shape {self.field_cell_edges.shape} for a {gx}×{gy} grid")
         for name in ("field_values", "field_admissible", "guard_values"):
             if getattr(self, name).shape[:2] not in ((gx, gy), (0, 0)):
                 raise ArtifactError(f"MapTensors.{name} has shape {getattr(self, name).shape} for a {gx}×{gy} grid")
+
+    def mvg_from_blocks(self) -> np.ndarray:
+        """The (N, N) MVG that the mvg_block_* arrays hold."""
+        K, b, _ = self.mvg_block_edges.shape
+        N = self.num_regions
+        nb = -(-N // b)
+        padded = np.zeros((nb, nb, b, b), bool)
+        padded[self.mvg_block_rows, self.mvg_block_cols] = self.mvg_block_edges
+        padded = padded.transpose(0, 2, 1, 3).reshape(nb * b, nb * b)[:N, :N]
+        out = np.zeros((N, N), bool)
+        out[np.ix_(self.mvg_block_order, self.mvg_block_order)] = padded
+        return out
 
     @property
     def has_field(self) -> bool:

@@ -85,6 +85,7 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
         region_bbox=bbox,
         mvg=geom.mvg_mat.copy(),
         mvg_words=mvg_words(geom.mvg_mat),
+        **mvg_blocks(geom.mvg_mat, bbox),
         threats=geom.threats.copy(),
         reflex_xy=np.array([v.xy for v in geom.reflex]).reshape(R, 2),
         reflex_e_a=np.array([v.e_a for v in geom.reflex]).reshape(R, 2),
@@ -129,6 +130,37 @@ def mvg_words(mvg: np.ndarray) -> np.ndarray:
     bits[:, :N] = mvg
     packed = np.packbits(bits.reshape(N, W, 32), axis=-1, bitorder="little")  # (N, W, 4) bytes, low first
     return np.ascontiguousarray(packed).view("<u4").reshape(N, W).view(np.int32)
+
+
+#: Side of the MVG's blocks (office256's guard field: 1.75 ms a node with 16, 1.90 with 32).
+MVG_BLOCK = 16
+
+
+def _morton(xy: np.ndarray, bits: int = 16) -> np.ndarray:
+    """Morton (Z-order) codes of points (N, 2) in their bounding box. → (N,) int64"""
+    lo, span = xy.min(0), np.maximum(np.ptp(xy, axis=0), 1e-300)
+    q = ((xy - lo) / span * (2**bits - 1)).astype(np.int64)
+    code = np.zeros(len(xy), np.int64)
+    for i in range(bits):
+        code |= (((q[:, 0] >> i) & 1) << (2 * i)) | (((q[:, 1] >> i) & 1) << (2 * i + 1))
+    return code
+
+
+def mvg_blocks(mvg: np.ndarray, region_bbox: np.ndarray, b: int = MVG_BLOCK) -> dict:
+    """The MVG (N, N) as its non-empty b × b blocks, the regions taken in the Morton order of their
+    bounding boxes' centres (N, 4), so that nearby regions, which see each other, share blocks
+    (office256: 26 % of the blocks hold an edge, against 98 % in the regions' own order). The kernel's
+    d(·, Prev(R)) loops over these blocks only (pe_jax.geometry.prevention_distances). → the
+    MapTensors fields mvg_block_order (N,), mvg_block_rows (K,), mvg_block_cols (K,), mvg_block_edges (K, b, b)"""
+    N = len(mvg)
+    order = np.argsort(_morton((region_bbox[:, :2] + region_bbox[:, 2:]) / 2), kind="stable")
+    nb = -(-N // b)
+    padded = np.zeros((nb * b, nb * b), bool)
+    padded[:N, :N] = mvg[np.ix_(order, order)]
+    blocks = padded.reshape(nb, b, nb, b).transpose(0, 2, 1, 3)  # (row block, col block, b, b)
+    rows, cols = np.nonzero(blocks.any(axis=(2, 3)))
+    return dict(mvg_block_order=order.astype(np.int32), mvg_block_rows=rows.astype(np.int32),
+                mvg_block_cols=cols.astype(np.int32), mvg_block_edges=blocks[rows, cols])
 
 
 def region_reflex(geom: MapGeometry) -> np.ndarray:

@@ -194,8 +194,12 @@ def test_min_plus_is_the_plain_reduction(K_rows, N_cols):
 
 @pytest.mark.parametrize("N,density", [(5, 0.5), (301, 0.1), (700, 0.02)])  # one block; ragged last blocks
 def test_blocked_prevention_distances_are_the_plain_ones(N, density):
-    """geometry.prevention_distances_blocked (the guard field's) against the min over the MVG row."""
+    """geometry.prevention_distances (a loop over the MVG's non-empty blocks) against the min over
+    the MVG row; the blocks hold the MVG (MapTensors.mvg_from_blocks)."""
     from types import SimpleNamespace
+
+    from precompute.maptensors import MapTensors
+    from precompute.tensors import MVG_BLOCK, mvg_blocks
 
     rng = np.random.default_rng(N)
     lo = rng.uniform(0, 50, (N, 2))
@@ -203,14 +207,16 @@ def test_blocked_prevention_distances_are_the_plain_ones(N, density):
     near = np.linalg.norm(lo[:, None] - lo[None], axis=-1) < 50 * np.sqrt(density / np.pi)
     mvg = near | (rng.random((N, N)) < density / 20)
     mvg = mvg | mvg.T | np.eye(N, dtype=bool)
-    t = SimpleNamespace(mvg=mvg, region_bbox=np.concatenate([lo, lo + rng.uniform(0, 3, (N, 2))], axis=1))
+    blocks = mvg_blocks(mvg, np.concatenate([lo, lo + rng.uniform(0, 3, (N, 2))], axis=1))
+    t = SimpleNamespace(mvg=mvg, num_regions=N, **blocks)
+    np.testing.assert_array_equal(MapTensors.mvg_from_blocks(t), mvg)
     d = np.round(rng.uniform(0, 20, (32, N)))  # ties
     d[:, ::5] = np.inf  # regions out of reach
-    blocks = jax.tree_util.tree_map(jnp.asarray, G.mvg_blocks(t))
-    got = jax.jit(jax.vmap(lambda x: G.prevention_distances_blocked(x, blocks)))(jnp.asarray(d, jnp.float32))
+    dev = SimpleNamespace(**{k: jnp.asarray(v) for k, v in blocks.items()})
+    got = jax.jit(jax.vmap(lambda x: G.prevention_distances(x, dev)))(jnp.asarray(d, jnp.float32))
     want = np.where(mvg[None], d[:, :, None], np.inf).min(axis=1)
     np.testing.assert_array_equal(np.asarray(got), want.astype(np.float32))
-    assert len(blocks["rows"]) < (-(-N // G.MVG_BLOCK)) ** 2 or N <= G.MVG_BLOCK  # some blocks are empty and skipped
+    assert len(blocks["mvg_block_rows"]) < (-(-N // MVG_BLOCK)) ** 2 or N <= MVG_BLOCK  # some blocks are empty and skipped
 
 
 def test_min_plus_does_not_materialise_the_plane_per_point():
