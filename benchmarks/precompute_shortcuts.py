@@ -5,7 +5,7 @@
     .venv/bin/python benchmarks/precompute_shortcuts.py first-builds zigzag4 tests/data/gen_office16.geojson office58
     .venv/bin/python benchmarks/precompute_shortcuts.py omega-peak office256
 
-- ``blocks``: the share of non-empty MVG_BLOCK × MVG_BLOCK blocks of the MVG in the Morton order of
+- ``blocks``: the share of non-empty MVG_BLOCK_SIDE × MVG_BLOCK_SIDE blocks of the MVG in the Morton order of
   tensors.mvg_blocks and in the regions' own order (the blocked Prev(R) of the kernel and the guard field).
 - ``groups``: the share of region pairs the MVG's group prune (precompute.graphs._groups_blocked)
   decides, and the MVG's time.
@@ -33,12 +33,12 @@ def _peak_mb() -> float:
 
 def blocks(name: str) -> None:
     from precompute.build import cached_geometry
-    from precompute.tensors import MVG_BLOCK, mvg_blocks
+    from precompute.tensors import MVG_BLOCK_SIDE, mvg_blocks
     from sims.maps import resolve_map
 
     geom = cached_geometry(resolve_map(name))
     box = np.array([r.bounds for r in geom.regions])
-    b, N = MVG_BLOCK, geom.num_regions
+    b, N = MVG_BLOCK_SIDE, geom.num_regions
     nb = -(-N // b)
     own = np.zeros((nb * b, nb * b), bool)
     own[:N, :N] = geom.mvg_mat

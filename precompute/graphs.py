@@ -68,7 +68,8 @@ def mutual_visibility_graph(regions: list[Polygon], spec: MapSpec, edges: np.nda
     # length (never a half-plane) and a repeated point changes no hull; with each vertex's ring
     # neighbours (previous, next), a padding copy having its original's
     coords = [np.asarray(r.exterior.coords)[:-1] for r in regions]
-    kmax = max(len(c) for c in coords)
+    nverts = np.array([len(c) for c in coords])
+    kmax = int(nverts.max())
 
     def padded(rows):
         return np.concatenate([rows, np.repeat(rows[-1:], kmax - len(rows), axis=0)])
@@ -90,6 +91,10 @@ def mutual_visibility_graph(regions: list[Polygon], spec: MapSpec, edges: np.nda
     deep = inradius > 2 * tol
     keep = ~(groups_blocked[group[ii], group[jj]] & deep[ii] & deep[jj])
     ii, jj = ii[keep], jj[keep]
+    # pairs by their larger vertex count, so that a block pads to its own count, not the map's: the
+    # bridge search costs K² a pair (office128: K = 8 for the map, 3.8 on average)
+    by_size = np.argsort(np.maximum(nverts[ii], nverts[jj]), kind="stable")
+    ii, jj = ii[by_size], jj[by_size]
     for s in range(0, len(ii), MVG_BLOCK):
         i, j = ii[s : s + MVG_BLOCK], jj[s : s + MVG_BLOCK]
         for e, tree in ((walls, wall_tree), (edges, edge_tree)):  # the long walls first, then every edge
@@ -97,14 +102,15 @@ def mutual_visibility_graph(regions: list[Polygon], spec: MapSpec, edges: np.nda
             i, j = i[keep], j[keep]
         if len(i) == 0:
             continue
-        a, b, valid, ok = _pair_hulls(pts[i], pts[j], nbr[i], nbr[j], tol)
+        k = int(np.maximum(nverts[i], nverts[j]).max())  # the padding copies beyond k change no hull
+        a, b, valid, ok = _pair_hulls(pts[i, :k], pts[j, :k], nbr[i, :k], nbr[j, :k], tol)
         lo = np.minimum(bounds[i, :2], bounds[j, :2])
         hi = np.maximum(bounds[i, 2:], bounds[j, 2:])
         c, e = edge_tree.query(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
         blocked = _clip_enters(a, b, valid, c, edges[e], tol, len(i))
         if not ok.all():  # no bridge found (degenerate): the hull from shapely, as before
             bad = np.flatnonzero(~ok)
-            hulls = shapely.convex_hull(shapely.multipoints(np.concatenate([pts[i[bad]], pts[j[bad]]], axis=1)))
+            hulls = shapely.convex_hull(shapely.multipoints(np.concatenate([pts[i[bad], :k], pts[j[bad], :k]], axis=1)))
             blocked[bad] = hulls_entered_by_edges(hulls, edges, tol, tree=edge_tree)
         g.add_edges_from(zip(i[~blocked].tolist(), j[~blocked].tolist()))
     return g

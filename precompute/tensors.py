@@ -133,7 +133,7 @@ def mvg_words(mvg: np.ndarray) -> np.ndarray:
 
 
 #: Side of the MVG's blocks (office256's guard field: 1.75 ms a node with 16, 1.90 with 32).
-MVG_BLOCK = 16
+MVG_BLOCK_SIDE = 16
 
 
 def _morton(xy: np.ndarray, bits: int = 16) -> np.ndarray:
@@ -146,7 +146,7 @@ def _morton(xy: np.ndarray, bits: int = 16) -> np.ndarray:
     return code
 
 
-def mvg_blocks(mvg: np.ndarray, region_bbox: np.ndarray, b: int = MVG_BLOCK) -> dict:
+def mvg_blocks(mvg: np.ndarray, region_bbox: np.ndarray, b: int = MVG_BLOCK_SIDE) -> dict:
     """The MVG (N, N) as its non-empty b × b blocks, the regions taken in the Morton order of their
     bounding boxes' centres (N, 4), so that nearby regions, which see each other, share blocks
     (office256: 26 % of the blocks hold an edge, against 98 % in the regions' own order). The kernel's

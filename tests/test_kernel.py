@@ -199,7 +199,7 @@ def test_blocked_prevention_distances_are_the_plain_ones(N, density):
     from types import SimpleNamespace
 
     from precompute.maptensors import MapTensors
-    from precompute.tensors import MVG_BLOCK, mvg_blocks
+    from precompute.tensors import MVG_BLOCK_SIDE, mvg_blocks
 
     rng = np.random.default_rng(N)
     lo = rng.uniform(0, 50, (N, 2))
@@ -216,7 +216,7 @@ def test_blocked_prevention_distances_are_the_plain_ones(N, density):
     got = jax.jit(jax.vmap(lambda x: G.prevention_distances(x, dev)))(jnp.asarray(d, jnp.float32))
     want = np.where(mvg[None], d[:, :, None], np.inf).min(axis=1)
     np.testing.assert_array_equal(np.asarray(got), want.astype(np.float32))
-    assert len(blocks["mvg_block_rows"]) < (-(-N // MVG_BLOCK)) ** 2 or N <= MVG_BLOCK  # some blocks are empty and skipped
+    assert len(blocks["mvg_block_rows"]) < (-(-N // MVG_BLOCK_SIDE)) ** 2 or N <= MVG_BLOCK_SIDE  # some blocks are empty and skipped
 
 
 def test_min_plus_does_not_materialise_the_plane_per_point():
