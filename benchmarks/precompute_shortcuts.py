@@ -4,6 +4,7 @@
     .venv/bin/python benchmarks/precompute_shortcuts.py groups office128
     .venv/bin/python benchmarks/precompute_shortcuts.py first-builds zigzag4 tests/data/gen_office16.geojson office58
     .venv/bin/python benchmarks/precompute_shortcuts.py omega-peak office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py cached-omega office128
 
 - ``blocks``: the share of non-empty MVG_BLOCK_SIDE × MVG_BLOCK_SIDE blocks of the MVG in the Morton order of
   tensors.mvg_blocks and in the regions' own order (the blocked Prev(R) of the kernel and the guard field).
@@ -14,6 +15,9 @@
   run pays, and why fields.CULL_FROM_TESTS is where it is.
 - ``omega-peak``: the peak RSS after the geometry (from the cache) and after leg_distances, the
   largest part of Ω.
+- ``cached-omega``: Ω at Vp/Ve = 1.5 from the cached geometry and from a freshly built one, and the
+  segment tests (shapely ``covers``) against each one's grown W, one thread: an unpickled geometry
+  was 3× slower until precompute.geodesic.Geodesic prepared it again.
 """
 
 from __future__ import annotations
@@ -92,15 +96,37 @@ def omega_peak(name: str) -> None:
     print(f"  after leg_distances ({time.perf_counter() - t0:.1f} s): {_peak_mb():,.0f} MB")
 
 
+def cached_omega(name: str) -> None:
+    import shapely
+
+    from precompute import geometry as PG
+    from precompute.build import build_geometry, cached_geometry
+    from precompute.omega import compute_omega
+    from sims.maps import resolve_map
+
+    PG.THREADED_FROM = 10**12  # one thread: the preparation alone
+    spec = resolve_map(name)
+    for how, load in (("cached", cached_geometry), ("built", build_geometry)):
+        geom = load(spec)
+        t0 = time.perf_counter()
+        compute_omega(geom, 1.5)
+        t1 = time.perf_counter()
+        rng = np.random.default_rng(0)
+        lo, hi = np.array(spec.polygon.bounds[:2]), np.array(spec.polygon.bounds[2:])
+        shapely.covers(geom.geodesic.grown, shapely.linestrings(np.stack([rng.uniform(lo, hi, (100_000, 2)),
+                                                                          rng.uniform(lo, hi, (100_000, 2))], axis=1)))
+        print(f"{name}, {how} geometry: Ω {t1 - t0:.2f} s, covers of 100,000 segments {time.perf_counter() - t1:.2f} s")
+
+
 def main() -> None:
-    if len(sys.argv) < 3 or sys.argv[1] not in ("blocks", "groups", "first-builds", "omega-peak"):
+    if len(sys.argv) < 3 or sys.argv[1] not in ("blocks", "groups", "first-builds", "omega-peak", "cached-omega"):
         sys.exit(__doc__)
     what, names = sys.argv[1], sys.argv[2:]
     if what == "first-builds":
         first_builds(names)
     else:
         for name in names:
-            {"blocks": blocks, "groups": groups, "omega-peak": omega_peak}[what](name)
+            {"blocks": blocks, "groups": groups, "omega-peak": omega_peak, "cached-omega": cached_omega}[what](name)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ The batched functions take point arrays and return distance arrays, so callers n
 from __future__ import annotations
 
 import numpy as np
+import shapely
 
 from precompute.geometry import ReflexVertex, grown_polygon, segments_inside
 from precompute.mapio import MapSpec
@@ -40,6 +41,14 @@ class Geodesic:
             nxt = np.where(better, nxt[:, k : k + 1], nxt)
         self.D = D  # (R, R) shortest distances between reflex vertices
         self.next_hop = nxt  # (R, R) the vertex after i on the shortest path i → j
+
+    def __setstate__(self, state: dict) -> None:
+        # An unpickled shapely geometry (the geometry cache) says it is prepared, yet tests 3× slower
+        # until it is prepared again (covers of 100,000 segments on office128: 1.26 s against 0.41 s;
+        # Ω from a cached geometry 5.5 s against 2.0 s from a built one).
+        self.__dict__.update(state)
+        shapely.destroy_prepared(self.grown)
+        shapely.prepare(self.grown)
 
     # ------------------------------------------------------------------------------------------
     # building blocks

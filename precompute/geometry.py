@@ -7,6 +7,8 @@ space lies on the left of every ring) and work in float64 with the tolerances of
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -183,12 +185,31 @@ def inflection_rays(spec: MapSpec, reflex: list[ReflexVertex], edges: np.ndarray
     return rays
 
 
+#: From this many segments on, :func:`segments_inside` splits them over threads, one per core.
+THREADED_FROM = 50_000
+
+
 def segments_inside(spec: MapSpec, starts: np.ndarray, ends: np.ndarray, grown=None) -> np.ndarray:
-    """Whether each segment starts[k]→ends[k] lies in the closed map W. (K, 2), (K, 2) → (K,) bool."""
+    """Whether each segment starts[k]→ends[k] lies in the closed map W. (K, 2), (K, 2) → (K,) bool.
+
+    shapely releases the GIL, so long lists are split over the cores. Each thread tests against its
+    own prepared copy of W (an exact WKB copy): GEOS builds a prepared geometry's indexes lazily, on
+    first use, so one prepared W is not safe to share between threads."""
     if grown is None:
         grown = grown_polygon(spec)
-    lines = shapely.linestrings(np.stack([starts, ends], axis=1))
-    return shapely.covers(grown, lines)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    segs = np.stack([starts, ends], axis=1)
+    if len(segs) < THREADED_FROM or cores < 2:
+        return shapely.covers(grown, shapely.linestrings(segs))
+    parts = np.array_split(segs, cores)
+
+    def test(k: int) -> np.ndarray:
+        own = grown if k == 0 else shapely.from_wkb(shapely.to_wkb(grown))
+        shapely.prepare(own)
+        return shapely.covers(own, shapely.linestrings(parts[k]))
+
+    with ThreadPoolExecutor(cores) as pool:
+        return np.concatenate(list(pool.map(test, range(cores))))
 
 
 def grown_polygon(spec: MapSpec) -> Polygon:

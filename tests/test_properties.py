@@ -521,3 +521,25 @@ def test_generator_statistics():
         assert d["reflex"] >= MIN_SHARE_REFLEX, f"{what}: only {d['reflex']:.0%} of the maps are non-convex"
         assert d["holes"] >= MIN_SHARE_HOLES, f"{what}: only {d['holes']:.0%} of the maps have holes"
         assert d["vertices"][2] <= MAX_VERTICES, f"{what}: a map has {d['vertices'][2]} vertices"
+
+
+def test_threaded_segment_tests_are_the_single_threaded_ones(geometry, monkeypatch):
+    """precompute.geometry.segments_inside splits long lists over threads, each with its own prepared
+    copy of W: the answers are the one-thread answers, segment for segment (office58, random chords
+    from every reflex vertex, so both answers occur)."""
+    from precompute import geometry as PG
+
+    g = geometry("office58")
+    spec = g.spec
+    rng = np.random.default_rng(5)
+    lo, hi = np.array(spec.polygon.bounds[:2]), np.array(spec.polygon.bounds[2:])
+    a = np.repeat(np.array([v.xy for v in g.reflex]), 200, axis=0)
+    b = rng.uniform(lo, hi, (len(a), 2))
+    grown = PG.grown_polygon(spec)
+    monkeypatch.setattr(PG, "THREADED_FROM", 10**12)
+    one = PG.segments_inside(spec, a, b, grown)
+    monkeypatch.setattr(PG, "THREADED_FROM", 100)
+    monkeypatch.setattr(PG.os, "sched_getaffinity", lambda _pid: {0, 1, 2}, raising=False)  # three threads, whatever the machine
+    threaded = PG.segments_inside(spec, a, b, grown)
+    np.testing.assert_array_equal(threaded, one)
+    assert 0 < one.sum() < len(one)
