@@ -193,8 +193,8 @@ def segments_inside(spec: MapSpec, starts: np.ndarray, ends: np.ndarray, grown=N
     """Whether each segment starts[k]→ends[k] lies in the closed map W. (K, 2), (K, 2) → (K,) bool.
 
     shapely releases the GIL, so long lists are split over the cores. Each thread tests against its
-    own prepared copy of W (an exact WKB copy): GEOS builds a prepared geometry's indexes lazily, on
-    first use, so one prepared W is not safe to share between threads."""
+    own prepared copy of W (an exact WKB copy): GEOS may build a prepared geometry's indexes on first
+    use, and shapely does not promise that one prepared geometry may be used by threads at once."""
     if grown is None:
         grown = grown_polygon(spec)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
