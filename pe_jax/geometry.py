@@ -128,6 +128,11 @@ def field_cell(p, t: MapTensors):
     return i, j
 
 
+def inside_halfplanes(p, hp, tol):
+    """Whether p satisfies every row (nx, ny, c) of half-planes hp (…, M, 3) within tol. → (…) bool"""
+    return (hp[..., 0] * p[0] + hp[..., 1] * p[1] <= hp[..., 2] + tol).all(-1)
+
+
 def regions_of(p, t: MapTensors, tol):
     """Regions containing p (closed): (C,) int32 region ids and (C,) bool validity."""
     x0, y0, cw, ch = t.region_grid_frame
@@ -135,8 +140,7 @@ def regions_of(p, t: MapTensors, tol):
     ix = jnp.clip(jnp.floor((p[0] - x0) / cw).astype(jnp.int32), 0, gx - 1)
     iy = jnp.clip(jnp.floor((p[1] - y0) / ch).astype(jnp.int32), 0, gy - 1)
     ids = t.region_grid[ix, iy]  # (C,)
-    hp = t.region_halfplanes[jnp.maximum(ids, 0)]  # (C, M, 3)
-    inside = (hp[..., 0] * p[0] + hp[..., 1] * p[1] <= hp[..., 2] + tol).all(-1)
+    inside = inside_halfplanes(p, t.region_halfplanes[jnp.maximum(ids, 0)], tol)  # (C,)
     return ids, inside & (ids >= 0)
 
 
@@ -281,8 +285,7 @@ def distance_to_prevention_ray(p, direct, v_idx, d_idx, t: MapTensors, tol, vis=
 def closest_points_of_regions(p, t: MapTensors, tol):
     """The Euclidean closest point x0 of each closed region to p (p itself inside it, within tol)
     and whether p is inside. → (N, 2), (N,) bool"""
-    hp = t.region_halfplanes
-    inside = (hp[..., 0] * p[0] + hp[..., 1] * p[1] <= hp[..., 2] + tol).all(-1)
+    inside = inside_halfplanes(p, t.region_halfplanes, tol)
     a, b = t.region_edges[..., 0, :], t.region_edges[..., 1, :]  # (N, M, 2)
     ab = b - a
     s = jnp.clip(((p - a) * ab).sum(-1) / jnp.maximum((ab * ab).sum(-1), _tiny(ab)), 0.0, 1.0)
@@ -304,8 +307,7 @@ def distances_to_regions(p, direct, seen, t: MapTensors, tol, clear=None, x0=Non
     if x0 is None:
         x0, inside = closest_points_of_regions(p, t, tol)
     else:
-        hp = t.region_halfplanes
-        inside = (hp[..., 0] * p[0] + hp[..., 1] * p[1] <= hp[..., 2] + tol).all(-1)
+        inside = inside_halfplanes(p, t.region_halfplanes, tol)
     sees = seen | inside | (segments_clear_from(p, x0, t, tol) if clear is None else clear)
     straight_len = jnp.where(sees, jnp.sqrt(((x0 - p) ** 2).sum(-1)), jnp.inf)
     via = min_plus(direct, t.reflex_region_dist) if t.reflex_xy.shape[0] else jnp.full(
