@@ -5,6 +5,12 @@
     .venv/bin/python benchmarks/precompute_shortcuts.py first-builds zigzag4 tests/data/gen_office16.geojson office58
     .venv/bin/python benchmarks/precompute_shortcuts.py omega-peak office256
     .venv/bin/python benchmarks/precompute_shortcuts.py cached-omega office128
+    .venv/bin/python benchmarks/precompute_shortcuts.py mvg office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py threads office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py guard-prev office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py visible office58 office128 office256
+
+Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that commit's code.
 
 - ``blocks``: the share of non-empty MVG_BLOCK_SIDE × MVG_BLOCK_SIDE blocks of the MVG in the Morton order of
   tensors.mvg_blocks and in the regions' own order (the blocked Prev(R) of the kernel and the guard field).
@@ -15,9 +21,18 @@
   run pays, and why fields.CULL_FROM_TESTS is where it is.
 - ``omega-peak``: the peak RSS after the geometry (from the cache) and after leg_distances, the
   largest part of Ω.
-- ``cached-omega``: Ω at Vp/Ve = 1.5 from the cached geometry and from a freshly built one, and the
-  segment tests (shapely ``covers``) against each one's grown W, one thread: an unpickled geometry
-  was 3× slower until precompute.geodesic.Geodesic prepared it again.
+- ``cached-omega``: Ω at Vp/Ve = 1.5 and the tensor build from the cached geometry and from a freshly
+  built one, and the segment tests (shapely ``covers``) against each one's grown W, with one thread
+  and with the default threading: an unpickled geometry was 3× slower until
+  precompute.geodesic.Geodesic prepared it again.
+- ``mvg``: the MVG built twice from the cached geometry (equal to the cached matrix?), then once
+  under cProfile: the largest costs.
+- ``threads``: 2,000 random chords from every reflex vertex through precompute.geometry.segments_inside,
+  one thread against the default.
+- ``guard-prev``: the culled guard field's time a node on a seeded sample of whole tiles (the second
+  of two builds), as built and with d(·, Prev(R)) skipped: Prev's share.
+- ``visible``: on 2,000 random field nodes (500 for the regions), how many reflex vertices each sees
+  and how many regions it has a straight leg to (and in how many of the MVG's row blocks).
 """
 
 from __future__ import annotations
@@ -102,31 +117,154 @@ def cached_omega(name: str) -> None:
     from precompute import geometry as PG
     from precompute.build import build_geometry, cached_geometry
     from precompute.omega import compute_omega
+    from precompute.tensors import build_tensors
     from sims.maps import resolve_map
 
-    PG.THREADED_FROM = 10**12  # one thread: the preparation alone
     spec = resolve_map(name)
-    for how, load in (("cached", cached_geometry), ("built", build_geometry)):
-        geom = load(spec)
+    default = getattr(PG, "THREADED_FROM", None)  # None: a commit without threaded segment tests
+    # one thread first: a threaded call prepares the geometry it is given again, as a side effect
+    for how, load, threaded_from in (("cached", cached_geometry, 10**12), ("cached", cached_geometry, default),
+                                     ("built", build_geometry, 10**12)):
+        if threaded_from is None:
+            continue
+        PG.THREADED_FROM = threaded_from
+        geom = load(spec)  # loaded afresh for each row
         t0 = time.perf_counter()
-        compute_omega(geom, 1.5)
+        omega = compute_omega(geom, 1.5)
         t1 = time.perf_counter()
+        build_tensors(geom, omega)
+        t2 = time.perf_counter()
         rng = np.random.default_rng(0)
         lo, hi = np.array(spec.polygon.bounds[:2]), np.array(spec.polygon.bounds[2:])
         shapely.covers(geom.geodesic.grown, shapely.linestrings(np.stack([rng.uniform(lo, hi, (100_000, 2)),
                                                                           rng.uniform(lo, hi, (100_000, 2))], axis=1)))
-        print(f"{name}, {how} geometry: Ω {t1 - t0:.2f} s, covers of 100,000 segments {time.perf_counter() - t1:.2f} s")
+        threads = "one thread" if threaded_from == 10**12 else "threaded"
+        print(f"{name}, {how} geometry, {threads}: Ω {t1 - t0:.2f} s, tensors {t2 - t1:.2f} s, covers of 100,000 "
+              f"segments {time.perf_counter() - t2:.2f} s")
+
+
+def mvg(name: str) -> None:
+    import cProfile
+    import pstats
+
+    from precompute import graphs, threats
+    from precompute.build import cached_geometry
+    from sims.maps import resolve_map
+
+    spec = resolve_map(name)
+    g = cached_geometry(spec)
+    for _ in range(2):
+        t0 = time.perf_counter()
+        m = graphs.mutual_visibility_graph(g.regions, spec, g.edges)
+        same = np.array_equal(threats.mvg_matrix(m, g.num_regions), g.mvg_mat)
+        print(f"{name}: MVG {time.perf_counter() - t0:.1f} s, equal to the cached one: {same}")
+    prof = cProfile.Profile()
+    prof.runcall(graphs.mutual_visibility_graph, g.regions, spec, g.edges)
+    pstats.Stats(prof).sort_stats("tottime").print_stats(8)
+
+
+def threads(name: str) -> None:
+    from precompute import geometry as PG
+    from precompute.build import cached_geometry
+    from sims.maps import resolve_map
+
+    spec = resolve_map(name)
+    g = cached_geometry(spec)
+    rng = np.random.default_rng(0)
+    lo, hi = np.array(spec.polygon.bounds[:2]), np.array(spec.polygon.bounds[2:])
+    a = np.repeat(np.array([v.xy for v in g.reflex]), 2000, axis=0)
+    b = rng.uniform(lo, hi, (len(a), 2))
+    default, answers = PG.THREADED_FROM, []
+    for label, threaded_from in (("one thread", 10**12), ("threaded", default)) * 2:
+        PG.THREADED_FROM = threaded_from
+        t0 = time.perf_counter()
+        answers.append(PG.segments_inside(spec, a, b, g.geodesic.grown))
+        print(f"{name}: {len(a):,} segments, {label}: {time.perf_counter() - t0:.2f} s")
+    print(f"  the same answers: {all(np.array_equal(x, answers[0]) for x in answers)}")
+
+
+def _tensors(name: str):
+    from precompute.build import cached_geometry
+    from precompute.omega import compute_omega
+    from precompute.tensors import build_tensors
+    from precompute.tolerances import kernel_tolerance
+    from sims.maps import resolve_map
+
+    spec = resolve_map(name)
+    g = cached_geometry(spec)
+    return g, build_tensors(g, compute_omega(g, 1.5)), kernel_tolerance(spec.tol.scale, x64=False)
+
+
+def guard_prev(name: str) -> None:
+    import jax
+
+    import pe_jax.geometry as G
+    from pe_jax import fields
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from precompute_costs import tile_sample
+
+    _, t, tol = _tensors(name)
+    part = t._replace(field_node_inside=tile_sample(t, 4096, np.random.default_rng(0)))
+    k = int(part.field_node_inside.sum())
+    real = G.prevention_distances
+    for label, prev in (("as built", real), ("Prev skipped", lambda d, _t: d), ("as built", real)):
+        G.prevention_distances = prev
+        fields._guard_chunk_from.clear_cache()  # else jit reuses the program traced with the other Prev
+        fields.guard_field(part, tol)  # compiles
+        t0 = time.perf_counter()
+        jax.block_until_ready(fields.guard_field(part, tol))
+        print(f"{name}, guard field on {k} nodes in whole tiles, {label}: {1e3 * (time.perf_counter() - t0) / k:.3f} ms a node")
+    G.prevention_distances = real
+
+
+def visible(name: str) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    import pe_jax.geometry as G
+    import pe_jax.tensors as PT
+    from pe_jax import fields
+
+    _, t, tol = _tensors(name)
+    dev = PT.to_device(t)
+    tol = jnp.asarray(tol, dev.edges.dtype)
+    pts, _ = fields.field_nodes(t)
+    sel = jnp.asarray(pts[np.random.default_rng(0).choice(len(pts), 2000, replace=False)], dev.edges.dtype)
+    N = t.num_regions
+
+    def straight(x):  # the regions with a straight leg: distances_to_regions' ``sees``
+        x0, inside = G.closest_points_of_regions(x, dev, tol)
+        ids, ok = G.regions_of(x, dev, tol)
+        return G.seen_rows(G.mvg_words_of(ids, ok, dev), N) | inside | G.segments_clear_from(x, x0, dev, tol)
+
+    count = jax.jit(jax.vmap(lambda x: jnp.isfinite(G.reflex_direct(x, dev, tol)).sum()))
+    c = np.concatenate([np.asarray(count(sel[i : i + 250])) for i in range(0, 2000, 250)])
+    print(f"{name}: R {t.num_reflex}; reflex vertices a node sees: median {np.median(c):.0f}, 99th percentile "
+          f"{np.percentile(c, 99):.0f}, max {c.max()}")
+    S = np.concatenate([np.asarray(jax.jit(jax.vmap(straight))(sel[i : i + 50])) for i in range(0, 500, 50)])
+    b = t.mvg_block_edges.shape[1]
+    pos = np.empty(N, int)
+    pos[t.mvg_block_order] = np.arange(N)
+    blocks = np.array([len(np.unique(pos[np.flatnonzero(s)] // b)) for s in S])
+    n = S.sum(1)
+    print(f"  regions with a straight leg (500 nodes): median {np.median(n):.0f}, 90th percentile {np.percentile(n, 90):.0f}, "
+          f"max {n.max()} of {N}; row blocks: median {np.median(blocks):.0f}, max {blocks.max()} of {-(-N // b)}")
+
+
+SUBCOMMANDS = {"blocks": blocks, "groups": groups, "omega-peak": omega_peak, "cached-omega": cached_omega, "mvg": mvg,
+               "threads": threads, "guard-prev": guard_prev, "visible": visible}
 
 
 def main() -> None:
-    if len(sys.argv) < 3 or sys.argv[1] not in ("blocks", "groups", "first-builds", "omega-peak", "cached-omega"):
+    if len(sys.argv) < 3 or (sys.argv[1] not in SUBCOMMANDS and sys.argv[1] != "first-builds"):
         sys.exit(__doc__)
     what, names = sys.argv[1], sys.argv[2:]
     if what == "first-builds":
         first_builds(names)
     else:
         for name in names:
-            {"blocks": blocks, "groups": groups, "omega-peak": omega_peak, "cached-omega": cached_omega}[what](name)
+            SUBCOMMANDS[what](name)
 
 
 if __name__ == "__main__":

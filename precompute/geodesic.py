@@ -43,9 +43,9 @@ class Geodesic:
         self.next_hop = nxt  # (R, R) the vertex after i on the shortest path i → j
 
     def __setstate__(self, state: dict) -> None:
-        # An unpickled shapely geometry (the geometry cache) says it is prepared, yet tests 3× slower
-        # until it is prepared again (covers of 100,000 segments on office128: 1.26 s against 0.41 s;
-        # Ω from a cached geometry 5.5 s against 2.0 s from a built one).
+        # An unpickled shapely geometry (the geometry cache) says it is prepared, yet tests about 3×
+        # slower until it is prepared again (benchmarks/precompute_shortcuts.py cached-omega: office128,
+        # 100,000 covers 1.35 s against 0.50; Ω from the cache 5.6 s against 1.9 from a built geometry).
         self.__dict__.update(state)
         shapely.destroy_prepared(self.grown)
         shapely.prepare(self.grown)
