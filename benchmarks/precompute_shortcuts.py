@@ -7,7 +7,8 @@
     .venv/bin/python benchmarks/precompute_shortcuts.py cached-omega office128
     .venv/bin/python benchmarks/precompute_shortcuts.py mvg office256
     .venv/bin/python benchmarks/precompute_shortcuts.py threads office256
-    .venv/bin/python benchmarks/precompute_shortcuts.py guard-prev office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py guard-build office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py field-parts office256
     .venv/bin/python benchmarks/precompute_shortcuts.py visible office58 office128 office256
 
 Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that commit's code.
@@ -29,8 +30,10 @@ Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that 
   under cProfile: the largest costs.
 - ``threads``: 2,000 random chords from every reflex vertex through precompute.geometry.segments_inside,
   one thread against the default.
-- ``guard-prev``: the culled guard field's time a node on a seeded sample of whole tiles (the second
-  of two builds), as built and with d(·, Prev(R)) skipped: Prev's share.
+- ``guard-build``: the culled guard field's time a node on a seeded sample of whole tiles, built
+  twice (the first compiles).
+- ``field-parts``: both culled fields on that sample, chunk by chunk: the time a node of the query
+  points, of their visibility (pe_jax.visibility) and of the values, the second of two passes.
 - ``visible``: on 2,000 random field nodes (500 for the regions), how many reflex vertices each sees
   and how many regions it has a straight leg to (and in how many of the MVG's row blocks).
 """
@@ -195,10 +198,9 @@ def _tensors(name: str):
     return g, build_tensors(g, compute_omega(g, 1.5)), kernel_tolerance(spec.tol.scale, x64=False)
 
 
-def guard_prev(name: str) -> None:
+def guard_build(name: str) -> None:
     import jax
 
-    import pe_jax.geometry as G
     from pe_jax import fields
 
     sys.path.insert(0, os.path.dirname(__file__))
@@ -207,15 +209,53 @@ def guard_prev(name: str) -> None:
     _, t, tol = _tensors(name)
     part = t._replace(field_node_inside=tile_sample(t, 4096, np.random.default_rng(0)))
     k = int(part.field_node_inside.sum())
-    real = G.prevention_distances
-    for label, prev in (("as built", real), ("Prev skipped", lambda d, _t: d), ("as built", real)):
-        G.prevention_distances = prev
-        fields._guard_chunk_from.clear_cache()  # else jit reuses the program traced with the other Prev
-        fields.guard_field(part, tol)  # compiles
+    for label in ("compiling", "built again"):
         t0 = time.perf_counter()
         jax.block_until_ready(fields.guard_field(part, tol))
         print(f"{name}, guard field on {k} nodes in whole tiles, {label}: {1e3 * (time.perf_counter() - t0) / k:.3f} ms a node")
-    G.prevention_distances = real
+
+
+def field_parts(name: str) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    import pe_jax.tensors as PT
+    from pe_jax import fields as F
+    from pe_jax import visibility as VIS
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from precompute_costs import tile_sample
+
+    _, t, tol = _tensors(name)
+    part = t._replace(field_node_inside=tile_sample(t, 4096, np.random.default_rng(0)))
+    R = part.num_reflex
+    part = part._replace(field_values=np.zeros((0, 0, 5 * R)), field_admissible=np.zeros((0, 0, R), np.uint8))
+    dev = PT.to_device(part)
+    tol_ = jnp.asarray(tol, dev.edges.dtype)
+    gy = part.field_node_inside.shape[1]
+    reflex_prev = F._reflex_prevention_distances(dev)
+    guard_values = lambda xs, pts, vis: F._guard_chunk_from(xs, pts, vis, dev, tol_, reflex_prev)  # noqa: E731
+    distance_values = lambda xs, pts, vis: F._values_chunk_from(xs, pts, vis, dev, tol_)  # noqa: E731
+    for field, chunk, query_fn, sets, values_fn in (
+            ("distance field", 2048, F._queries_chunk, F._distance_target_sets(part), distance_values),
+            ("guard field", 4096, F._guard_queries_chunk, F._guard_target_sets(part), guard_values)):
+        chunks = F._node_chunks(part, chunk, by_tiles=True)
+        for label in ("compiling", "again"):
+            spent, k = np.zeros(3), 0
+            for rows, block in chunks:
+                xs = jnp.asarray(np.concatenate([block, np.repeat(block[-1:], chunk - len(block), axis=0)]), dev.edges.dtype)
+                t0 = time.perf_counter()
+                pts, known = jax.block_until_ready(query_fn(xs, dev, tol_))
+                t1 = time.perf_counter()
+                vis = VIS.visible(np.stack(np.divmod(rows, gy), axis=1), xs, pts, sets[2], sets[0], sets[1], dev, tol_,
+                                  known=None if known is None else np.asarray(known))
+                t2 = time.perf_counter()
+                jax.block_until_ready(values_fn(xs, pts, jnp.asarray(vis)))
+                spent += np.diff([t0, t1, t2, time.perf_counter()])
+                k += len(rows)
+            q, v, c = 1e3 * spent / k
+            print(f"{name}, {field} on {k} nodes in {len(chunks)} chunks of {chunk}, {label}: ms a node: queries {q:.3f}, "
+                  f"visibility {v:.3f}, values {c:.3f}, in all {q + v + c:.3f}")
 
 
 def visible(name: str) -> None:
@@ -253,7 +293,7 @@ def visible(name: str) -> None:
 
 
 SUBCOMMANDS = {"blocks": blocks, "groups": groups, "omega-peak": omega_peak, "cached-omega": cached_omega, "mvg": mvg,
-               "threads": threads, "guard-prev": guard_prev, "visible": visible}
+               "threads": threads, "guard-build": guard_build, "field-parts": field_parts, "visible": visible}
 
 
 def main() -> None:

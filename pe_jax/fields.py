@@ -108,7 +108,7 @@ def _values_chunk_from(xs, queries, vis, t: MapTensors, tol):  # the candidates 
 
 @jax.jit
 def _queries_chunk(xs, t: MapTensors, tol):
-    return jax.vmap(lambda x: _node_queries(x, t))(xs)
+    return jax.vmap(lambda x: _node_queries(x, t))(xs), None
 
 
 def field_nodes(t: MapTensors):
@@ -137,7 +137,10 @@ def _node_chunks(t: MapTensors, chunk: int, by_tiles: bool):
     if not by_tiles:
         return [(rows[s : s + chunk], pts[s : s + chunk]) for s in range(0, len(pts), chunk)]
     tile = coarse_tiles(rows, t)
-    order = np.argsort(tile, kind="stable")
+    # by coarse tile, and within one by tiles of TILE_LEVELS[1] nodes a side: each run of nodes is compact
+    i, j = np.divmod(rows, t.field_node_inside.shape[1])
+    k1 = VIS.TILE_LEVELS[1]
+    order = np.lexsort((rows, j // k1, i // k1, tile))
     rows, pts, tile = rows[order], pts[order], tile[order]
     starts = np.flatnonzero(np.r_[True, np.diff(tile) != 0])
     cuts = [0]
@@ -154,8 +157,8 @@ def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, que
     """``chunk_fn(xs, device tensors, tol)`` over the field's nodes in chunks of ``chunk`` (the last one
     padded: one compiled shape), calling ``on_progress(done, total)`` after each. With ``queries`` =
     (query_fn, target sets): chunks of whole tiles, and ``chunk_fn(xs, points, vis, device tensors,
-    tol)`` with the nodes' query points ``query_fn(xs, tensors, tol)`` and their visibility from
-    pe_jax.visibility. → yields (rows of the chunk's nodes, its outputs as NumPy, cut to those nodes)"""
+    tol)`` with the nodes' query points and the pairs whose answer is not needed (or None),
+    ``query_fn(xs, tensors, tol)``, and their visibility from pe_jax.visibility. → yields (rows of the chunk's nodes, its outputs as NumPy, cut to those nodes)"""
     dev = PT.to_device(t)
     tol_ = jnp.asarray(tol, dev.edges.dtype)
     chunks = _node_chunks(t, chunk, by_tiles=queries is not None)
@@ -168,8 +171,9 @@ def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, que
         else:
             query_fn, (verts, valid, query_set) = queries
             ij = np.stack(np.divmod(rows, gy), axis=1)
-            points = query_fn(xs, dev, tol_)
-            vis = VIS.visible(ij, xs, points, query_set, verts, valid, dev, tol_)
+            points, known = query_fn(xs, dev, tol_)
+            known = None if known is None else np.asarray(known)
+            vis = VIS.visible(ij, xs, points, query_set, verts, valid, dev, tol_, known=known)
             out = chunk_fn(xs, points, jnp.asarray(vis), dev, tol_)
         out = jax.tree_util.tree_map(lambda a: np.asarray(a)[: len(block)], out)
         yield rows, out
@@ -217,9 +221,13 @@ def with_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, c
 
 def _guard_queries(x, t: MapTensors, tol):
     """The points whose visibility from node x the guard field needs: each region's closest point
-    (geometry.closest_points_of_regions), then the reflex vertices. → (N + R, 2)"""
-    x0, _ = G.closest_points_of_regions(x, t, tol)
-    return jnp.concatenate([x0, t.reflex_xy])
+    (geometry.closest_points_of_regions), then the reflex vertices (N + R, 2); and those whose answer
+    it does not need (N + R,) bool: the regions x is inside or its regions are MVG-adjacent to
+    (geometry.straight_legs takes the straight leg to them whatever the test says)."""
+    x0, inside = G.closest_points_of_regions(x, t, tol)
+    ids, ok = G.regions_of(x, t, tol)
+    known = G.seen_rows(G.mvg_words_of(ids, ok, t), t.num_regions) | inside
+    return jnp.concatenate([x0, t.reflex_xy]), jnp.concatenate([known, jnp.zeros(t.num_reflex, bool)])
 
 
 #: The culled guard field takes chunks of whole coarsest tiles (up to 4096 nodes); its queries and
@@ -244,15 +252,13 @@ def _guard_target_sets(t: MapTensors):
     return np.concatenate([regions, reflex]), np.ones(N + R, bool), np.arange(N + R)
 
 
-def _guard_node_values(x, t: MapTensors, tol, vis=None, queries=None):
-    """Exact d(x, R) and d(x, Prev(R)) for every region R at one node; ``queries`` (N + R, 2) and
-    ``vis`` (N + R,) :func:`_guard_queries` and their visibility, where the caller has them. → (2N,)"""
+def _guard_node_values(x, t: MapTensors, tol):
+    """Exact d(x, R) and d(x, Prev(R)) for every region R at one node, tested against every wall (the
+    culled build: :func:`_guard_sub_batch`). → (2N,)"""
     N = t.num_regions
     ids, ok = G.regions_of(x, t, tol)
     seen = G.seen_rows(G.mvg_words_of(ids, ok, t), N)
-    clear, vis_r = (None, None) if vis is None else (vis[:N], vis[N:])
-    x0 = None if queries is None else queries[:N]
-    d, _, _ = G.distances_to_regions(x, G.reflex_direct(x, t, tol, vis_r), seen, t, tol, clear, x0)
+    d, _, _ = G.distances_to_regions(x, G.reflex_direct(x, t, tol), seen, t, tol)
     return jnp.concatenate([d, G.prevention_distances(d, t)])
 
 
@@ -261,17 +267,73 @@ def _guard_chunk(xs, t: MapTensors, tol):
     return jax.vmap(lambda x: _guard_node_values(x, t, tol))(xs)
 
 
+#: Nodes per sub-batch of the culled guard field (a 16 × 16 tile where the tile is full, see
+#: :func:`_node_chunks`). A sub-batch's min-plus loops visit only the reflex vertices some node of it
+#: sees and the MVG blocks whose rows hold a region some node of it has a straight leg to.
+GUARD_SUB_BATCH = 256
+
+
+def _listed(mask, multiple: int = 1):
+    """The indices where ``mask`` (n,) holds, first, padded with 0 to a multiple of ``multiple``, and
+    how many there are. → (L,) int32, () int32"""
+    size = -(-mask.shape[0] // multiple) * multiple
+    return jnp.nonzero(mask, size=size, fill_value=0)[0].astype(jnp.int32), mask.sum(dtype=jnp.int32)
+
+
+def _guard_sub_batch(xs, queries, vis, t: MapTensors, tol, reflex_prev):
+    """:func:`_guard_node_values` of the nodes xs (S, 2) at once, the same values in less work: with
+    d(x, R') = min(straight leg, min over visible reflex v of |x v| + d(v, R')),
+
+        d(x, Prev(R)) = min(min over R' ∈ Prev(R) of the straight leg to R',
+                            min over visible v of |x v| + d(v, Prev(R)))
+
+    (min and a rounded + commute, so these are the same bits), where ``reflex_prev`` (R, N) holds
+    d(v, Prev(R)). Both loops run over what some node of xs sees only (:data:`GUARD_SUB_BATCH`).
+    ``queries`` (S, N + R, 2) are :func:`_guard_queries` and ``vis`` (S, N + R) their visibility. → (S, 2N)"""
+    N, R = t.num_regions, t.num_reflex
+
+    def legs(x, q, v):
+        ids, ok = G.regions_of(x, t, tol)
+        seen = G.seen_rows(G.mvg_words_of(ids, ok, t), N)
+        straight, _, inside = G.straight_legs(x, seen, t, tol, v[:N], q[:N])
+        return straight, inside, G.reflex_direct(x, t, tol, v[N:])
+
+    straight, inside, direct = jax.vmap(legs)(xs, queries, vis)  # (S, N), (S, N), (S, R)
+    if R:
+        rows, k = _listed(jnp.isfinite(direct).any(axis=0), G.MIN_PLUS_BLOCK)
+        via, via_prev = (jax.vmap(lambda dv, M=M: G.min_plus_rows(dv, M, rows, k))(direct)
+                         for M in (t.reflex_region_dist, reflex_prev))
+    else:
+        via = via_prev = jnp.full(straight.shape, jnp.inf, straight.dtype)
+    b = t.mvg_block_edges.shape[1]
+    nb = -(-N // b)
+    finite = jnp.zeros((nb * b,), bool).at[:N].set(jnp.isfinite(straight).any(axis=0)[t.mvg_block_order])
+    blocks, count = _listed(finite.reshape(nb, b).any(axis=1)[t.mvg_block_rows])
+    straight_prev = jax.vmap(lambda s: G.prevention_distances(s, t, blocks, count))(straight)
+    d = jnp.where(inside, 0.0, jnp.minimum(straight, via))
+    return jnp.concatenate([d, jnp.minimum(straight_prev, via_prev)], axis=1)
+
+
+@partial(jax.jit, static_argnames="sub_batch")
+def _guard_chunk_from(xs, queries, vis, t: MapTensors, tol, reflex_prev, sub_batch: int = GUARD_SUB_BATCH):
+    split = lambda a: a.reshape(-1, sub_batch, *a.shape[1:])  # noqa: E731
+    out = jax.lax.map(lambda a: _guard_sub_batch(*a, t, tol, reflex_prev), (split(xs), split(queries), split(vis)))
+    return out.reshape(xs.shape[0], -1)
+
+
 @jax.jit
-def _guard_chunk_from(xs, queries, vis, t: MapTensors, tol):
-    return jax.lax.map(lambda a: _guard_node_values(a[0], t, tol, a[2], a[1]), (xs, queries, vis),
-                       batch_size=VALUES_BATCH)
+def _reflex_prevention_distances(t: MapTensors):
+    """d(v, Prev(R)) for every reflex vertex v and region R. → (R, N)"""
+    return jax.vmap(lambda d: G.prevention_distances(d, t))(t.reflex_region_dist)
 
 
-def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool | None = None):
+def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool | None = None,
+                sub_batch: int = GUARD_SUB_BATCH):
     """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes, a device array: exact
     d(·, R) at [0, N) and d(·, Prev(R)) at N + R (docs/step.md "The eq. 3.1 guard"), inf at nodes
     outside W; float64 with x64, else float32. They do not depend on the speeds: one per map and float width.
-    ``culled`` as in :func:`with_field`."""
+    ``culled`` as in :func:`with_field`; the culled build takes its nodes ``sub_batch`` at a time
+    (:func:`_guard_sub_batch`; ``chunk`` a multiple of it)."""
     gx, gy = t.field_node_inside.shape
     N = t.num_regions
     values = jnp.full((gx, gy, 2 * N), jnp.inf, _field_dtype())
@@ -279,7 +341,11 @@ def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, 
     # the guard needs no distance field: not moved to the device (345 MB on office256)
     t = t._replace(field_values=np.zeros((0, 0, 5 * R)), field_admissible=np.zeros((0, 0, R), np.uint8))
     if _culled(culled, N + R, t):
-        chunks = _by_chunks(_guard_chunk_from, t, tol, chunk, on_progress, (_guard_queries_chunk, _guard_target_sets(t)))
+        if chunk % sub_batch:
+            raise ValueError(f"the guard field's chunk ({chunk}) must be a multiple of its sub-batch ({sub_batch})")
+        reflex_prev = _reflex_prevention_distances(PT.to_device(t))
+        chunk_fn = partial(_guard_chunk_from, reflex_prev=reflex_prev, sub_batch=sub_batch)
+        chunks = _by_chunks(chunk_fn, t, tol, chunk, on_progress, (_guard_queries_chunk, _guard_target_sets(t)))
     else:
         chunks = _by_chunks(_guard_chunk, t, tol, chunk, on_progress)
     for rows, v in chunks:

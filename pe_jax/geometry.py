@@ -304,16 +304,23 @@ def distances_to_regions(p, direct, seen, t: MapTensors, tol, clear=None, x0=Non
     where the caller has it: segments_clear_from(p, x0), and ``x0`` (N, 2) the closest points, where
     the caller has them (closest_points_of_regions'; ``inside`` is tested here).
     → distances (N,), x0 (N, 2), straight (N,) bool (the straight leg to x0 is the geodesic)"""
+    straight_len, x0, inside = straight_legs(p, seen, t, tol, clear, x0)
+    via = min_plus(direct, t.reflex_region_dist) if t.reflex_xy.shape[0] else jnp.full(
+        straight_len.shape, jnp.inf, straight_len.dtype)
+    dist = jnp.where(inside, 0.0, jnp.minimum(straight_len, via))
+    return dist, x0, inside | (straight_len <= via + tol)
+
+
+def straight_legs(p, seen, t: MapTensors, tol, clear=None, x0=None):
+    """The straight part of :func:`distances_to_regions` (same arguments): |p x0| to each region's
+    closest point x0 where p sees it (or R is in ``seen``, or p is inside R: then x0 = p and the
+    length is 0), inf elsewhere. → lengths (N,), x0 (N, 2), inside (N,) bool"""
     if x0 is None:
         x0, inside = closest_points_of_regions(p, t, tol)
     else:
         inside = inside_halfplanes(p, t.region_halfplanes, tol)
     sees = seen | inside | (segments_clear_from(p, x0, t, tol) if clear is None else clear)
-    straight_len = jnp.where(sees, jnp.sqrt(((x0 - p) ** 2).sum(-1)), jnp.inf)
-    via = min_plus(direct, t.reflex_region_dist) if t.reflex_xy.shape[0] else jnp.full(
-        straight_len.shape, jnp.inf, straight_len.dtype)
-    dist = jnp.where(inside, 0.0, jnp.minimum(straight_len, via))
-    return dist, x0, inside | (straight_len <= via + tol)
+    return jnp.where(sees, jnp.sqrt(((x0 - p) ** 2).sum(-1)), jnp.inf), x0, inside
 
 
 # Rows per block of min_plus' loop (measured on office128's fields: 8, 16 and 32 gave the same time).
@@ -349,23 +356,43 @@ def min_plus(v, M, with_argmin: bool = False):
     return (low, arg) if with_argmin else low
 
 
-def prevention_distances(d_regions, t: MapTensors):
+def min_plus_rows(v, M, rows, count):
+    """:func:`min_plus` over the rows ``rows[:count]`` of M only: min over them of v[k] + M[k, :], for
+    v (K,), M (K, N), rows (L,) int with L a multiple of MIN_PLUS_BLOCK (pad it with any row: a term
+    taken twice changes no minimum), count () int, which may be traced (a loop of ⌈count / block⌉
+    steps). Equal to min_plus(v, M) wherever the rows listed hold every finite v[k]. → (N,)"""
+    b = MIN_PLUS_BLOCK
+
+    def block(g, low):
+        r = jax.lax.dynamic_slice(rows, (g * b,), (b,))
+        return jnp.minimum(low, (v[r][:, None] + M[r]).min(axis=0))
+
+    return jax.lax.fori_loop(0, (count + b - 1) // b, block, jnp.full(M.shape[1:], jnp.inf, M.dtype))
+
+
+def prevention_distances(d_regions, t: MapTensors, blocks=None, count=None):
     """d(p, Prev(R)) = min over the regions R' MVG-adjacent to R of d(p, R'), from d_regions (N,). → (N,)
 
     A loop over the MVG's non-empty blocks only (MapTensors.mvg_block_*, the regions in Morton order),
     each taking the least d(p, R') of its b rows into its b columns: the dense min-plus' values in a
-    quarter of its work on office256 (26 % of the blocks hold an edge)."""
+    quarter of its work on office256 (26 % of the blocks hold an edge). With ``blocks`` (L,) int and
+    ``count`` () int (may be traced): over the blocks ``blocks[:count]`` only, which gives the same
+    values wherever the blocks left out have no finite d_regions in their rows."""
     b = t.mvg_block_edges.shape[1]
     N = d_regions.shape[0]
     nb = -(-N // b)
     order = t.mvg_block_order
     d = jnp.full((nb * b,), jnp.inf, d_regions.dtype).at[:N].set(d_regions[order])
 
-    def block(low, blk):
-        r, c, edges = blk
+    def block(low, r, c, edges):
         best = jnp.where(edges, jax.lax.dynamic_slice(d, (r * b,), (b,))[:, None], jnp.inf).min(0)
-        return jax.lax.dynamic_update_slice(low, jnp.minimum(jax.lax.dynamic_slice(low, (c * b,), (b,)), best), (c * b,)), None
+        return jax.lax.dynamic_update_slice(low, jnp.minimum(jax.lax.dynamic_slice(low, (c * b,), (b,)), best), (c * b,))
 
-    low = jax.lax.scan(block, jnp.full((nb * b,), jnp.inf, d_regions.dtype),
-                       (t.mvg_block_rows, t.mvg_block_cols, t.mvg_block_edges))[0]
+    start = jnp.full((nb * b,), jnp.inf, d_regions.dtype)
+    if blocks is None:
+        low = jax.lax.scan(lambda low, blk: (block(low, *blk), None), start,
+                           (t.mvg_block_rows, t.mvg_block_cols, t.mvg_block_edges))[0]
+    else:
+        low = jax.lax.fori_loop(0, count, lambda i, low: block(
+            low, t.mvg_block_rows[blocks[i]], t.mvg_block_cols[blocks[i]], t.mvg_block_edges[blocks[i]]), start)
     return jnp.zeros((N,), d_regions.dtype).at[order].set(low[:N])

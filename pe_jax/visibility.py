@@ -168,7 +168,7 @@ def _run_flat(fn, idx, *rest):
     return tuple(np.concatenate(parts) for parts in zip(*outs))
 
 
-def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, levels=None):
+def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, levels=None, known=None):
     """Whether each node sees each of its query points: ``segments_clear_from(points[n], queries[n])``
     for every node n, computed with the tiles of the module docstring.
 
@@ -176,7 +176,8 @@ def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, l
     dtype (jax arrays); query_set (Q,) int: each query's target set, whose vertices set_verts (T, V, 2)
     (NumPy; pad by repeating a vertex) hold every query of the set in their hull, for every node;
     set_valid (T,) bool: the sets wanted (the queries of the others are reported unseen, untested);
-    ``t`` the device tensors; ``levels`` the tile sides (default :data:`TILE_LEVELS`). → (K, Q) bool (NumPy)"""
+    ``t`` the device tensors; ``levels`` the tile sides (default :data:`TILE_LEVELS`); ``known`` (K, Q)
+    bool (NumPy): pairs the caller needs no answer for, reported seen, untested. → (K, Q) bool (NumPy)"""
     levels = TILE_LEVELS if levels is None else levels
     dtype = t.edges.dtype
     x0, y0, h = (float(v) for v in np.asarray(t.field_frame)[:3])
@@ -244,11 +245,14 @@ def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, l
     node = n_order[n_start[pt] + i // items[pt]]
     item = item_start[pt] + i % items[pt]
     pg, query = item_group[item], item_query[item]
+    if known is not None:
+        ask = ~known[node, query]
+        node, pg, query = node[ask], pg[ask], query[ask]
     g_start = np.cumsum(g_count) - g_count
     tp, i = _expand(g_count[pg])  # triples: pair, wall
     tri_edge = g_edge[g_start[pg[tp]] + i]
     (blocked,) = _run_flat(_flat_blocks, (node[tp], query[tp], tri_edge), points, queries, t.edges,
                            t.edge_wedge, tol)
-    vis = np.zeros((K, Q), bool)
+    vis = np.zeros((K, Q), bool) if known is None else known & set_valid[query_set][None, :]
     vis[node, query] = np.bincount(tp[blocked], minlength=len(node)) == 0
     return vis

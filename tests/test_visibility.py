@@ -81,6 +81,17 @@ def test_culled_visibility_is_the_plain_test_node_for_node(name, h, x64):
     assert plain[:, np.isin(query_set, onwall)].any()
 
 
+@pytest.mark.parametrize("name", ["zigzag4", GENERATED])
+def test_guard_sub_batches_of_few_nodes_give_the_plain_guard_field(name):
+    """The culled guard field's sub-batches of 8 nodes visit only the reflex vertices and MVG blocks
+    those nodes see (fields._guard_sub_batch), and d(·, Prev(R)) splits into a straight part and one
+    through the reflex vertices: still every value equal to the plain build's, float32."""
+    g, t = _tensors(name)
+    tol = kernel_tolerance(g.spec.tol.scale, x64=False)
+    np.testing.assert_array_equal(np.asarray(F.guard_field(t, tol, culled=True, sub_batch=8)),
+                                  np.asarray(F.guard_field(t, tol, culled=False)))
+
+
 @pytest.mark.parametrize("name", ["pillar5", pytest.param(GENERATED, id="gen_office16", marks=pytest.mark.slow)])
 def test_culled_fields_are_the_plain_ones(name):
     """Both fields, float32 (what users run): every value and rounding bit equal (a map with a hole;
