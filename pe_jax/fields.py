@@ -21,6 +21,8 @@ measures that this does not happen at random points of the bundled maps.
 from __future__ import annotations
 
 import dataclasses
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 
 import jax
@@ -137,10 +139,12 @@ def _node_chunks(t: MapTensors, chunk: int, by_tiles: bool):
     if not by_tiles:
         return [(rows[s : s + chunk], pts[s : s + chunk]) for s in range(0, len(pts), chunk)]
     tile = coarse_tiles(rows, t)
-    # by coarse tile, and within one by tiles of TILE_LEVELS[1] nodes a side: each run of nodes is compact
+    # by coarse tile, and within one in Z order: an aligned run of 4^k nodes is a square where the
+    # nodes are all in W (the guard's sub-batches)
     i, j = np.divmod(rows, t.field_node_inside.shape[1])
-    k1 = VIS.TILE_LEVELS[1]
-    order = np.lexsort((rows, j // k1, i // k1, tile))
+    k0 = VIS.TILE_LEVELS[0]
+    z = sum((((i % k0) >> b & 1) << 2 * b) | (((j % k0) >> b & 1) << 2 * b + 1) for b in range(k0.bit_length()))
+    order = np.lexsort((z, tile))
     rows, pts, tile = rows[order], pts[order], tile[order]
     starts = np.flatnonzero(np.r_[True, np.diff(tile) != 0])
     cuts = [0]
@@ -151,6 +155,10 @@ def _node_chunks(t: MapTensors, chunk: int, by_tiles: bool):
             cuts.append(cuts[-1] + chunk)
     cuts.append(len(rows))
     return [(rows[a:b], pts[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
+
+
+#: Field chunks computed at once (:func:`_by_chunks`).
+CHUNKS_IN_FLIGHT = 2
 
 
 def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, queries=None):
@@ -164,7 +172,14 @@ def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, que
     chunks = _node_chunks(t, chunk, by_tiles=queries is not None)
     total, done = sum(len(r) for r, _ in chunks), 0
     gy = t.field_node_inside.shape[1]
-    for rows, block in chunks:
+
+    x64 = bool(jax.config.jax_enable_x64)  # a thread-local setting: the caller's goes with each chunk
+
+    def one(rows, block):
+        with jax.enable_x64(x64):
+            return chunk_outputs(rows, block)
+
+    def chunk_outputs(rows, block):
         xs = jnp.asarray(np.concatenate([block, np.repeat(block[-1:], chunk - len(block), axis=0)]), dev.edges.dtype)
         if queries is None:
             out = chunk_fn(xs, dev, tol_)
@@ -175,11 +190,20 @@ def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, que
             known = None if known is None else np.asarray(known)
             vis = VIS.visible(ij, xs, points, query_set, verts, valid, dev, tol_, known=known)
             out = chunk_fn(xs, points, jnp.asarray(vis), dev, tol_)
-        out = jax.tree_util.tree_map(lambda a: np.asarray(a)[: len(block)], out)
-        yield rows, out
-        done += len(rows)
-        if on_progress is not None:
-            on_progress(done, total)
+        return jax.tree_util.tree_map(lambda a: np.asarray(a)[: len(block)], out)
+
+    # CHUNKS_IN_FLIGHT chunks at once, in threads: the visibility's host part (NumPy, one core) of
+    # one overlaps the other's XLA work (both cores); results in order
+    with ThreadPoolExecutor(CHUNKS_IN_FLIGHT) as pool:
+        pending = deque()
+        for k, (rows, block) in enumerate(chunks):
+            pending.append((rows, pool.submit(one, rows, block)))
+            while pending and (len(pending) == CHUNKS_IN_FLIGHT or k + 1 == len(chunks)):
+                rows, future = pending.popleft()
+                yield rows, future.result()
+                done += len(rows)
+                if on_progress is not None:
+                    on_progress(done, total)
 
 
 def _field_dtype():
@@ -267,10 +291,13 @@ def _guard_chunk(xs, t: MapTensors, tol):
     return jax.vmap(lambda x: _guard_node_values(x, t, tol))(xs)
 
 
-#: Nodes per sub-batch of the culled guard field (a 16 × 16 tile where the tile is full, see
+#: Nodes per sub-batch of the culled guard field (an 8 × 8 square where the nodes are all in W, see
 #: :func:`_node_chunks`). A sub-batch's min-plus loops visit only the reflex vertices some node of it
-#: sees and the MVG blocks whose rows hold a region some node of it has a straight leg to.
-GUARD_SUB_BATCH = 256
+#: sees and the MVG blocks whose rows hold a region some node of it has a straight leg to (office256:
+#: of 256 reflex vertices and 11,659 blocks, a median of 34 and 3,024 for 256 nodes). On office256's
+#: guard field 64 was fastest: 0.37 ms a node for the values against 0.41 at 128, 0.52 at 256 and
+#: 0.56 at 32 (smaller unions, more loops).
+GUARD_SUB_BATCH = 64
 
 
 def _listed(mask, multiple: int = 1):

@@ -143,6 +143,37 @@ def _frames_padded(lo, hi, verts, tol, dtype, n=None):
     return _frames_of(jnp.asarray(_pad(lo, n), dtype), jnp.asarray(_pad(hi, n), dtype), jnp.asarray(_pad(verts, n), dtype), tol)
 
 
+def _compact_sets(set_verts):
+    """Each set's distinct vertices first, padded by repeating its first (the same hull), and its
+    width: the least power of two that holds them (at most V). A frame's tests cost about its width
+    (office256, a (frame, wall) pair: 229 ns at 8 vertices, 136 at 4, 59 at 1), and most sets are
+    padded: regions of 3 or 4 vertices to the map's most, points to a segment's 2 or more.
+    → (T, V, 2), (T,) int"""
+    V = set_verts.shape[1]
+    same = (set_verts[:, :, None, :] == set_verts[:, None, :, :]).all(-1)  # (T, V, V)
+    new = ~np.tril(same, k=-1).any(-1)  # not equal to an earlier vertex
+    packed = np.take_along_axis(set_verts, np.argsort(~new, axis=1, kind="stable")[..., None], axis=1)
+    count = new.sum(1)
+    packed = np.where((np.arange(V) < count[:, None])[..., None], packed, packed[:, :1])
+    return packed, np.minimum(1 << np.ceil(np.log2(count)).astype(np.int64), V)
+
+
+def _flat_by_width(tri_group, tri_edge, g_lo, g_hi, g_set, verts, width, edges, tol, dtype):
+    """:func:`_flat_tests` of each triple (group ``tri_group[k]``, wall ``tri_edge[k]``), the frames of
+    the groups (tile corners g_lo, g_hi (G, 2), set g_set (G,)) built at their sets' width
+    (:func:`_compact_sets`: ``verts``, ``width``). → certificate, candidate (F,) bool"""
+    cert, cand = np.empty(len(tri_group), bool), np.empty(len(tri_group), bool)
+    g_width = width[g_set]
+    pos = np.empty(len(g_set), np.int64)
+    for w in np.unique(g_width):
+        groups = np.flatnonzero(g_width == w)
+        pos[groups] = np.arange(len(groups))
+        tri = np.flatnonzero(g_width[tri_group] == w)
+        frames = _frames_padded(g_lo[groups], g_hi[groups], verts[g_set[groups], :w], tol, dtype)
+        cert[tri], cand[tri] = _run_flat(_flat_tests, (pos[tri_group[tri]], tri_edge[tri]), frames, edges, tol)
+    return cert, cand
+
+
 def _expand(counts):
     """For groups of counts[g] members: each member's group and its index within it. → (g, i)"""
     counts = np.asarray(counts, np.int64)
@@ -198,12 +229,15 @@ def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, l
     sets = np.flatnonzero(set_valid)
     g_tile, g_set = np.repeat(np.arange(len(tiles)), len(sets)), np.tile(sets, len(tiles))
     lo, hi = squares(tiles, k0)
+    set_verts, width = _compact_sets(np.asarray(set_verts))
     cert, cand = np.empty(len(g_tile), bool), np.empty((len(g_tile), t.edges.shape[0]), bool)
-    for s, m, size in _blocks(len(g_tile), DENSE_BLOCK):
-        rows = slice(s, s + m)
-        frames = _frames_padded(lo[g_tile[rows]], hi[g_tile[rows]], set_verts[g_set[rows]], tol, dtype, size)
-        c, k = _dense_tests(frames, t.edges, tol)
-        cert[rows], cand[rows] = np.asarray(c)[:m], np.asarray(k)[:m]
+    for w in np.unique(width[g_set]):
+        of_width = np.flatnonzero(width[g_set] == w)
+        for s, m, size in _blocks(len(of_width), DENSE_BLOCK):
+            rows = of_width[s : s + m]
+            frames = _frames_padded(lo[g_tile[rows]], hi[g_tile[rows]], set_verts[g_set[rows], :w], tol, dtype, size)
+            c, k = _dense_tests(frames, t.edges, tol)
+            cert[rows], cand[rows] = np.asarray(c)[:m], np.asarray(k)[:m]
     g_tile, g_set, cand = g_tile[~cert], g_set[~cert], cand[~cert]
     owner, g_edge = np.nonzero(cand)
     g_count = np.bincount(owner, minlength=len(g_tile))
@@ -219,8 +253,7 @@ def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, l
         cg, i = _expand(g_count[grp])  # triples: child group, parent wall
         tri_edge = g_edge[g_start[grp[cg]] + i]
         lo, hi = squares(children, k)
-        frames = _frames_padded(lo[c_tile], hi[c_tile], set_verts[c_set], tol, dtype)
-        c_cert, c_cand = _run_flat(_flat_tests, (cg, tri_edge), frames, t.edges, tol)
+        c_cert, c_cand = _flat_by_width(cg, tri_edge, lo[c_tile], hi[c_tile], c_set, set_verts, width, t.edges, tol, dtype)
         keep = np.bincount(cg[c_cert], minlength=len(c_tile)) == 0
         sel = keep[cg] & c_cand
         g_tile, g_set = c_tile[keep], c_set[keep]
