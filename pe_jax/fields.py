@@ -157,16 +157,20 @@ def _node_chunks(t: MapTensors, chunk: int, by_tiles: bool):
     return [(rows[a:b], pts[a:b]) for a, b in zip(cuts[:-1], cuts[1:])]
 
 
-#: Field chunks computed at once (:func:`_by_chunks`).
+#: Chunks of the distance field computed at once, in threads (:func:`_by_chunks`): the visibility's
+#: NumPy part of one (one core) overlaps the other's XLA work (both cores). The guard field takes one at
+#: a time: two cost its build 0.44 GB more on an office256 sample of 18,836 nodes for 19 % less time
+#: (4,024 against 3,584 MB peak; 0.86 against 1.06 ms a node), and its build sets the precompute's peak.
 CHUNKS_IN_FLIGHT = 2
 
 
-def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, queries=None):
+def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, queries=None, in_flight: int = 1):
     """``chunk_fn(xs, device tensors, tol)`` over the field's nodes in chunks of ``chunk`` (the last one
     padded: one compiled shape), calling ``on_progress(done, total)`` after each. With ``queries`` =
     (query_fn, target sets): chunks of whole tiles, and ``chunk_fn(xs, points, vis, device tensors,
     tol)`` with the nodes' query points and the pairs whose answer is not needed (or None),
-    ``query_fn(xs, tensors, tol)``, and their visibility from pe_jax.visibility. → yields (rows of the chunk's nodes, its outputs as NumPy, cut to those nodes)"""
+    ``query_fn(xs, tensors, tol)``, and their visibility from pe_jax.visibility. ``in_flight``
+    chunks are computed at once, in threads. → yields (rows of the chunk's nodes, its outputs as NumPy, cut to those nodes)"""
     dev = PT.to_device(t)
     tol_ = jnp.asarray(tol, dev.edges.dtype)
     chunks = _node_chunks(t, chunk, by_tiles=queries is not None)
@@ -192,13 +196,11 @@ def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, que
             out = chunk_fn(xs, points, jnp.asarray(vis), dev, tol_)
         return jax.tree_util.tree_map(lambda a: np.asarray(a)[: len(block)], out)
 
-    # CHUNKS_IN_FLIGHT chunks at once, in threads: the visibility's host part (NumPy, one core) of
-    # one overlaps the other's XLA work (both cores); results in order
-    with ThreadPoolExecutor(CHUNKS_IN_FLIGHT) as pool:
+    with ThreadPoolExecutor(in_flight) as pool:  # the outputs in order
         pending = deque()
         for k, (rows, block) in enumerate(chunks):
             pending.append((rows, pool.submit(one, rows, block)))
-            while pending and (len(pending) == CHUNKS_IN_FLIGHT or k + 1 == len(chunks)):
+            while pending and (len(pending) == in_flight or k + 1 == len(chunks)):
                 rows, future = pending.popleft()
                 yield rows, future.result()
                 done += len(rows)
@@ -236,7 +238,7 @@ def with_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, c
     values = np.full((gx * gy, 5 * R), np.inf, dtype=_field_dtype())
     bits = np.zeros((gx * gy, R), dtype=np.uint8)
     sets = _distance_target_sets(t)
-    chunks = (_by_chunks(_values_chunk_from, t, tol, chunk, on_progress, (_queries_chunk, sets))
+    chunks = (_by_chunks(_values_chunk_from, t, tol, chunk, on_progress, (_queries_chunk, sets), CHUNKS_IN_FLIGHT)
               if _culled(culled, len(sets[2]), t) else _by_chunks(_values_chunk, t, tol, chunk, on_progress))
     for rows, (v, b) in chunks:
         values[rows], bits[rows] = v, b

@@ -143,9 +143,14 @@ def _frames_padded(lo, hi, verts, tol, dtype, n=None):
     return _frames_of(jnp.asarray(_pad(lo, n), dtype), jnp.asarray(_pad(hi, n), dtype), jnp.asarray(_pad(verts, n), dtype), tol)
 
 
+#: The narrowest frame: points go at a segment's width, so that the distance field's sets (reflex
+#: vertices and segments) compile one width, as before widths were used.
+MIN_WIDTH = 2
+
+
 def _compact_sets(set_verts):
     """Each set's distinct vertices first, padded by repeating its first (the same hull), and its
-    width: the least power of two that holds them (at most V). A frame's tests cost about its width
+    width: the least power of two that holds them (at least MIN_WIDTH, at most V). A frame's tests cost about its width
     (office256, a (frame, wall) pair: 229 ns at 8 vertices, 136 at 4, 59 at 1), and most sets are
     padded: regions of 3 or 4 vertices to the map's most, points to a segment's 2 or more.
     → (T, V, 2), (T,) int"""
@@ -155,7 +160,7 @@ def _compact_sets(set_verts):
     packed = np.take_along_axis(set_verts, np.argsort(~new, axis=1, kind="stable")[..., None], axis=1)
     count = new.sum(1)
     packed = np.where((np.arange(V) < count[:, None])[..., None], packed, packed[:, :1])
-    return packed, np.minimum(1 << np.ceil(np.log2(count)).astype(np.int64), V)
+    return packed, np.minimum(1 << np.ceil(np.log2(np.maximum(count, MIN_WIDTH))).astype(np.int64), V)
 
 
 def _flat_by_width(tri_group, tri_edge, g_lo, g_hi, g_set, verts, width, edges, tol, dtype):
