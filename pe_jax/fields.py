@@ -177,13 +177,7 @@ def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, que
     total, done = sum(len(r) for r, _ in chunks), 0
     gy = t.field_node_inside.shape[1]
 
-    x64 = bool(jax.config.jax_enable_x64)  # a thread-local setting: the caller's goes with each chunk
-
     def one(rows, block):
-        with jax.enable_x64(x64):
-            return chunk_outputs(rows, block)
-
-    def chunk_outputs(rows, block):
         xs = jnp.asarray(np.concatenate([block, np.repeat(block[-1:], chunk - len(block), axis=0)]), dev.edges.dtype)
         if queries is None:
             out = chunk_fn(xs, dev, tol_)
@@ -194,18 +188,35 @@ def _by_chunks(chunk_fn, t: MapTensors, tol: float, chunk: int, on_progress, que
             known = None if known is None else np.asarray(known)
             vis = VIS.visible(ij, xs, points, query_set, verts, valid, dev, tol_, known=known)
             out = chunk_fn(xs, points, jnp.asarray(vis), dev, tol_)
-        return jax.tree_util.tree_map(lambda a: np.asarray(a)[: len(block)], out)
+        return rows, jax.tree_util.tree_map(lambda a: np.asarray(a)[: len(block)], out)
 
-    with ThreadPoolExecutor(in_flight) as pool:  # the outputs in order
+    for rows, out in _in_order(one, chunks, in_flight):
+        yield rows, out
+        done += len(rows)
+        if on_progress is not None:
+            on_progress(done, total)
+
+
+def _in_order(fn, items, in_flight: int):
+    """``fn(*item)`` for each of ``items``, ``in_flight`` at once in threads (one: here, without a
+    thread), yielded in order. JAX's x64 setting is thread-local: the caller's goes with each call."""
+    if in_flight == 1:
+        yield from (fn(*item) for item in items)
+        return
+    x64 = bool(jax.config.jax_enable_x64)
+
+    def call(item):
+        with jax.enable_x64(x64):
+            return fn(*item)
+
+    with ThreadPoolExecutor(in_flight) as pool:
         pending = deque()
-        for k, (rows, block) in enumerate(chunks):
-            pending.append((rows, pool.submit(one, rows, block)))
-            while pending and (len(pending) == in_flight or k + 1 == len(chunks)):
-                rows, future = pending.popleft()
-                yield rows, future.result()
-                done += len(rows)
-                if on_progress is not None:
-                    on_progress(done, total)
+        for item in items:
+            pending.append(pool.submit(call, item))
+            if len(pending) == in_flight:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
 
 
 def _field_dtype():

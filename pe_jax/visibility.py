@@ -283,6 +283,7 @@ def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, l
     node = n_order[n_start[pt] + i // items[pt]]
     item = item_start[pt] + i % items[pt]
     pg, query = item_group[item], item_query[item]
+    del pt, i, item  # pair-sized: freed before the triples are made (office256's guard: 9 M pairs a chunk)
     if known is not None:
         ask = ~known[node, query]
         node, pg, query = node[ask], pg[ask], query[ask]
