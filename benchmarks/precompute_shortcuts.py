@@ -8,6 +8,8 @@
     .venv/bin/python benchmarks/precompute_shortcuts.py mvg office256
     .venv/bin/python benchmarks/precompute_shortcuts.py threads office256
     .venv/bin/python benchmarks/precompute_shortcuts.py guard-build office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py guard-sub-batches office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py frame-widths office256
     .venv/bin/python benchmarks/precompute_shortcuts.py field-parts office256
     .venv/bin/python benchmarks/precompute_shortcuts.py visible office58 office128 office256
 
@@ -32,6 +34,10 @@ Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that 
   one thread against the default.
 - ``guard-build``: the culled guard field's time a node on a seeded sample of whole tiles, built
   twice (the first compiles).
+- ``guard-sub-batches``: that build (the second of two) at sub-batches of 256, 128, 64 and 32 nodes
+  (fields.GUARD_SUB_BATCH).
+- ``frame-widths``: pe_jax.visibility's tile tests (``_flat_tests``) on 2²⁰ random (frame, wall)
+  pairs, frames 8, 4 and 2 vertices wide (visibility._compact_sets).
 - ``field-parts``: both culled fields on that sample, chunk by chunk: the time a node of the query
   points, of their visibility (pe_jax.visibility) and of the values, the second of two passes.
 - ``visible``: on 2,000 random field nodes (500 for the regions), how many reflex vertices each sees
@@ -215,6 +221,50 @@ def guard_build(name: str) -> None:
         print(f"{name}, guard field on {k} nodes in whole tiles, {label}: {1e3 * (time.perf_counter() - t0) / k:.3f} ms a node")
 
 
+def guard_sub_batches(name: str) -> None:
+    import jax
+
+    from pe_jax import fields
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from precompute_costs import tile_sample
+
+    _, t, tol = _tensors(name)
+    part = t._replace(field_node_inside=tile_sample(t, 4096, np.random.default_rng(0)))
+    k = int(part.field_node_inside.sum())
+    for sub_batch in (256, 128, 64, 32):
+        jax.block_until_ready(fields.guard_field(part, tol, sub_batch=sub_batch))  # compiles
+        t0 = time.perf_counter()
+        jax.block_until_ready(fields.guard_field(part, tol, sub_batch=sub_batch))
+        print(f"{name}, guard field on {k} nodes, sub-batches of {sub_batch}: {1e3 * (time.perf_counter() - t0) / k:.3f} ms a node")
+
+
+def frame_widths(name: str) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    import pe_jax.tensors as PT
+    from pe_jax import visibility as VIS
+
+    _, t, tol = _tensors(name)
+    dev = PT.to_device(t)
+    tol_ = jnp.asarray(tol, dev.edges.dtype)
+    rng = np.random.default_rng(0)
+    frames_n, n = 20_000, 1 << 20
+    frame_ids = jnp.asarray(np.sort(rng.integers(0, frames_n, n)).astype(np.int32))
+    edge_ids = jnp.asarray(rng.integers(0, t.edges.shape[0], n).astype(np.int32))
+    lo = np.asarray(t.reflex_xy)[rng.integers(0, t.num_reflex, frames_n)] + rng.uniform(-5, 5, (frames_n, 2))
+    for width in (8, 4, 2):
+        verts = lo[:, None, :] + rng.uniform(-20, 20, (frames_n, width, 2))
+        frames = VIS._frames_padded(lo, lo + 2.0, verts, tol, dev.edges.dtype)
+        run = lambda: jax.block_until_ready(VIS._flat_tests(frame_ids, edge_ids, frames, dev.edges, tol_))  # noqa: E731
+        run()
+        t0 = time.perf_counter()
+        for _ in range(3):
+            run()
+        print(f"{name}, tile tests of frames {width} vertices wide: {1e9 * (time.perf_counter() - t0) / 3 / n:.0f} ns a (frame, wall) pair")
+
+
 def field_parts(name: str) -> None:
     import jax
     import jax.numpy as jnp
@@ -293,7 +343,8 @@ def visible(name: str) -> None:
 
 
 SUBCOMMANDS = {"blocks": blocks, "groups": groups, "omega-peak": omega_peak, "cached-omega": cached_omega, "mvg": mvg,
-               "threads": threads, "guard-build": guard_build, "field-parts": field_parts, "visible": visible}
+               "threads": threads, "guard-build": guard_build, "guard-sub-batches": guard_sub_batches,
+               "frame-widths": frame_widths, "field-parts": field_parts, "visible": visible}
 
 
 def main() -> None:

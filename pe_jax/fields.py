@@ -267,8 +267,8 @@ def _guard_queries(x, t: MapTensors, tol):
     return jnp.concatenate([x0, t.reflex_xy]), jnp.concatenate([known, jnp.zeros(t.num_reflex, bool)])
 
 
-#: The culled guard field takes chunks of whole coarsest tiles (up to 4096 nodes); its queries and
-#: values are computed this many nodes at a time: vmapped over 4096, every region's closest points
+#: The culled guard field takes chunks of whole coarsest tiles (up to 4096 nodes); its queries are
+#: computed this many nodes at a time (its values GUARD_SUB_BATCH at a time): vmapped over 4096, every region's closest points
 #: for every node alone are 0.9 GB on office256 (4096 nodes × 3362 regions × 8 feet × 2 × 4 B).
 VALUES_BATCH = 512
 
@@ -308,8 +308,8 @@ def _guard_chunk(xs, t: MapTensors, tol):
 #: :func:`_node_chunks`). A sub-batch's min-plus loops visit only the reflex vertices some node of it
 #: sees and the MVG blocks whose rows hold a region some node of it has a straight leg to (office256:
 #: of 256 reflex vertices and 11,659 blocks, a median of 34 and 3,024 for 256 nodes). On office256's
-#: guard field 64 was fastest: 0.37 ms a node for the values against 0.41 at 128, 0.52 at 256 and
-#: 0.56 at 32 (smaller unions, more loops).
+#: guard field 64 was fastest (benchmarks/precompute_shortcuts.py guard-sub-batches: 1.31 ms a node
+#: against 1.44 at 128, 1.47 at 256 and 1.44 at 32; smaller unions, more loops).
 GUARD_SUB_BATCH = 64
 
 

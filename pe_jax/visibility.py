@@ -150,9 +150,10 @@ MIN_WIDTH = 2
 
 def _compact_sets(set_verts):
     """Each set's distinct vertices first, padded by repeating its first (the same hull), and its
-    width: the least power of two that holds them (at least MIN_WIDTH, at most V). A frame's tests cost about its width
-    (office256, a (frame, wall) pair: 229 ns at 8 vertices, 136 at 4, 59 at 1), and most sets are
-    padded: regions of 3 or 4 vertices to the map's most, points to a segment's 2 or more.
+    width: the least power of two that holds them (at least MIN_WIDTH, at most V). A frame's tests
+    cost about its width (office256, a (frame, wall) pair: 249 ns at 8 vertices, 141 at 4, 96 at 2;
+    benchmarks/precompute_shortcuts.py frame-widths),
+    and most sets are padded: regions of 3 or 4 vertices to the map's most, points to 2 or more.
     → (T, V, 2), (T,) int"""
     V = set_verts.shape[1]
     same = (set_verts[:, :, None, :] == set_verts[:, None, :, :]).all(-1)  # (T, V, V)
