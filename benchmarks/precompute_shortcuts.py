@@ -8,6 +8,7 @@
     .venv/bin/python benchmarks/precompute_shortcuts.py mvg office256
     .venv/bin/python benchmarks/precompute_shortcuts.py threads office256
     .venv/bin/python benchmarks/precompute_shortcuts.py guard-build office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py guard-peak office256
     .venv/bin/python benchmarks/precompute_shortcuts.py guard-sub-batches office256
     .venv/bin/python benchmarks/precompute_shortcuts.py frame-widths office256
     .venv/bin/python benchmarks/precompute_shortcuts.py field-parts office256
@@ -34,6 +35,9 @@ Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that 
   one thread against the default.
 - ``guard-build``: the culled guard field's time a node on a seeded sample of whole tiles, built
   twice (the first compiles).
+- ``guard-peak``: the peak RSS before and after the culled guard field of a seeded sample of whole
+  tiles (about 16,000 nodes) and its time a node built again, with one chunk in flight and with two
+  (fields.guard_field's ``in_flight``), each in a fresh process (ru_maxrss is a process' peak).
 - ``guard-sub-batches``: that build (the second of two) at sub-batches of 256, 128, 64 and 32 nodes
   (fields.GUARD_SUB_BATCH).
 - ``frame-widths``: pe_jax.visibility's tile tests (``_flat_tests``) on 2²⁰ random (frame, wall)
@@ -221,6 +225,23 @@ def guard_build(name: str) -> None:
         print(f"{name}, guard field on {k} nodes in whole tiles, {label}: {1e3 * (time.perf_counter() - t0) / k:.3f} ms a node")
 
 
+def guard_peak(name: str) -> None:
+    code = ("import os, sys, time, resource; import numpy as np, jax; sys.path.insert(0, sys.argv[3]); "
+            "from precompute_shortcuts import _tensors; from precompute_costs import tile_sample; from pe_jax import fields as F; "
+            "name, n = sys.argv[1], int(sys.argv[2]); _, t, tol = _tensors(name); "
+            "part = t._replace(field_node_inside=tile_sample(t, 16000, np.random.default_rng(0))); "
+            "peak = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024; before = peak(); "
+            "kw = {} if n == 1 else {'in_flight': n}; t0 = time.perf_counter(); "
+            "jax.block_until_ready(F.guard_field(part, tol, **kw)); t1 = time.perf_counter(); "
+            "jax.block_until_ready(F.guard_field(part, tol, **kw)); k = int(part.field_node_inside.sum()); "
+            "print(f'{k} nodes, {n} in flight: peak {before:,.0f} MB before the guard field, {peak():,.0f} MB after; '"
+            "f'{1e3 * (time.perf_counter() - t1) / k:.3f} ms a node built again')")
+    for in_flight in (1, 2):
+        out = subprocess.run([sys.executable, "-c", code, name, str(in_flight), os.path.dirname(os.path.abspath(__file__))],
+                             capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
+        print(f"{name}, guard field on a sample of {out}", flush=True)
+
+
 def guard_sub_batches(name: str) -> None:
     import jax
 
@@ -343,7 +364,7 @@ def visible(name: str) -> None:
 
 
 SUBCOMMANDS = {"blocks": blocks, "groups": groups, "omega-peak": omega_peak, "cached-omega": cached_omega, "mvg": mvg,
-               "threads": threads, "guard-build": guard_build, "guard-sub-batches": guard_sub_batches,
+               "threads": threads, "guard-build": guard_build, "guard-peak": guard_peak, "guard-sub-batches": guard_sub_batches,
                "frame-widths": frame_widths, "field-parts": field_parts, "visible": visible}
 
 

@@ -159,8 +159,8 @@ def _node_chunks(t: MapTensors, chunk: int, by_tiles: bool):
 
 #: Chunks of the distance field computed at once, in threads (:func:`_by_chunks`): the visibility's
 #: NumPy part of one (one core) overlaps the other's XLA work (both cores). The guard field takes one at
-#: a time: two cost its build 0.44 GB more on an office256 sample of 18,836 nodes for 19 % less time
-#: (4,024 against 3,584 MB peak; 0.86 against 1.06 ms a node), and its build sets the precompute's peak.
+#: a time, since its build sets the precompute's peak (benchmarks/precompute_shortcuts.py guard-peak:
+#: the README's "Scale").
 CHUNKS_IN_FLIGHT = 2
 
 
@@ -306,8 +306,7 @@ def _guard_chunk(xs, t: MapTensors, tol):
 
 #: Nodes per sub-batch of the culled guard field (an 8 × 8 square where the nodes are all in W, see
 #: :func:`_node_chunks`). A sub-batch's min-plus loops visit only the reflex vertices some node of it
-#: sees and the MVG blocks whose rows hold a region some node of it has a straight leg to (office256:
-#: of 256 reflex vertices and 11,659 blocks, a median of 34 and 3,024 for 256 nodes). On office256's
+#: sees and the MVG blocks whose rows hold a region some node of it has a straight leg to. On office256's
 #: guard field 64 was fastest (benchmarks/precompute_shortcuts.py guard-sub-batches: 1.31 ms a node
 #: against 1.44 at 128, 1.47 at 256 and 1.44 at 32; smaller unions, more loops).
 GUARD_SUB_BATCH = 64
@@ -333,9 +332,8 @@ def _guard_sub_batch(xs, queries, vis, t: MapTensors, tol, reflex_prev):
     N, R = t.num_regions, t.num_reflex
 
     def legs(x, q, v):
-        ids, ok = G.regions_of(x, t, tol)
-        seen = G.seen_rows(G.mvg_words_of(ids, ok, t), N)
-        straight, _, inside = G.straight_legs(x, seen, t, tol, v[:N], q[:N])
+        # no ``seen``: v already reports the regions MVG-adjacent to x's as seen (_guard_queries' known pairs)
+        straight, _, inside = G.straight_legs(x, False, t, tol, v[:N], q[:N])
         return straight, inside, G.reflex_direct(x, t, tol, v[N:])
 
     straight, inside, direct = jax.vmap(legs)(xs, queries, vis)  # (S, N), (S, N), (S, R)
@@ -368,12 +366,13 @@ def _reflex_prevention_distances(t: MapTensors):
 
 
 def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool | None = None,
-                sub_batch: int = GUARD_SUB_BATCH):
+                sub_batch: int = GUARD_SUB_BATCH, in_flight: int = 1):
     """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes, a device array: exact
     d(·, R) at [0, N) and d(·, Prev(R)) at N + R (docs/step.md "The eq. 3.1 guard"), inf at nodes
     outside W; float64 with x64, else float32. They do not depend on the speeds: one per map and float width.
     ``culled`` as in :func:`with_field`; the culled build takes its nodes ``sub_batch`` at a time
-    (:func:`_guard_sub_batch`; ``chunk`` a multiple of it)."""
+    (:func:`_guard_sub_batch`; ``chunk`` a multiple of it) and ``in_flight`` chunks at once (one by
+    default: the guard's build sets the precompute's peak, :data:`CHUNKS_IN_FLIGHT`)."""
     gx, gy = t.field_node_inside.shape
     N = t.num_regions
     values = jnp.full((gx, gy, 2 * N), jnp.inf, _field_dtype())
@@ -385,7 +384,7 @@ def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, 
             raise ValueError(f"the guard field's chunk ({chunk}) must be a multiple of its sub-batch ({sub_batch})")
         reflex_prev = _reflex_prevention_distances(PT.to_device(t))
         chunk_fn = partial(_guard_chunk_from, reflex_prev=reflex_prev, sub_batch=sub_batch)
-        chunks = _by_chunks(chunk_fn, t, tol, chunk, on_progress, (_guard_queries_chunk, _guard_target_sets(t)))
+        chunks = _by_chunks(chunk_fn, t, tol, chunk, on_progress, (_guard_queries_chunk, _guard_target_sets(t)), in_flight)
     else:
         chunks = _by_chunks(_guard_chunk, t, tol, chunk, on_progress)
     for rows, v in chunks:

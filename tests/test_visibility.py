@@ -88,8 +88,23 @@ def test_guard_sub_batches_of_few_nodes_give_the_plain_guard_field(name):
     through the reflex vertices: still every value equal to the plain build's, float32."""
     g, t = _tensors(name)
     tol = kernel_tolerance(g.spec.tol.scale, x64=False)
-    np.testing.assert_array_equal(np.asarray(F.guard_field(t, tol, culled=True, sub_batch=8)),
-                                  np.asarray(F.guard_field(t, tol, culled=False)))
+    listed, real = [], F._listed
+
+    def spy(mask, multiple=1):  # how many of each list's entries a sub-batch visits
+        out = real(mask, multiple)
+        jax.debug.callback(lambda n, size: listed.append((int(size), int(n))), out[1], mask.shape[0])
+        return out
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(F, "_listed", spy)
+        F._guard_chunk_from.clear_cache()  # else jit reuses a program traced without the spy
+        culled = np.asarray(F.guard_field(t, tol, culled=True, sub_batch=8))
+        jax.effects_barrier()
+    F._guard_chunk_from.clear_cache()
+    np.testing.assert_array_equal(culled, np.asarray(F.guard_field(t, tol, culled=False)))
+    # not vacuous: some sub-batch left reflex vertices and MVG blocks out
+    for size in {size for size, _ in listed}:
+        assert min(n for s, n in listed if s == size) < size, size
 
 
 @pytest.mark.parametrize("name", ["pillar5", pytest.param(GENERATED, id="gen_office16", marks=pytest.mark.slow)])
