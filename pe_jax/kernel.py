@@ -908,17 +908,28 @@ def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajSt
     stride = cfg.trace_stride
     if not stride:
         return run(s0, (z, w, ns)), None
-    # an outer scan over blocks of ``stride`` steps records once per block: memory ∝ steps / stride
-    n_rec = cfg.steps // stride
-    blocks = jax.tree_util.tree_map(lambda x: x[: n_rec * stride].reshape(n_rec, stride), (z, w, ns))
+    # an outer scan over blocks of ``stride`` steps records once per block: memory ∝ steps / stride.
+    # Where stride does not divide the steps, the last block is padded with steps that leave the
+    # state as it is, and its row dropped: one copy of the step in the program, not two (a second
+    # scan for the rest: spike, waypoints, 60 steps, stride 7, 15,634 HLO instructions against
+    # 10,509 now and 10,385 at stride 6; benchmarks/compile_costs.py).
+    n_rec, extra = cfg.steps // stride, -cfg.steps % stride
+    n_blocks = n_rec + (extra > 0)
+    padded = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.zeros((extra,), x.dtype)]), (z, w, ns))
+    blocks = jax.tree_util.tree_map(lambda x: x.reshape(n_blocks, stride), padded)
 
     def block(s, xs):
-        s2 = run(s, xs)
+        if not extra:
+            s2 = run(s, xs)
+        else:
+            def body(s, x):  # a padding step (its ns is 0) keeps the state
+                return jax.tree_util.tree_map(partial(jnp.where, x[2] > 0), step(cfg, prm, t, s, *x), s), None
+
+            s2 = jax.lax.scan(body, s, xs)[0]
         return s2, trace_row(cfg, prm, t, s2)
 
     s, trace = jax.lax.scan(block, s0, blocks)
-    rest = jax.tree_util.tree_map(lambda x: x[n_rec * stride :], (z, w, ns))
-    return (run(s, rest) if cfg.steps % stride else s), trace
+    return s, jax.tree_util.tree_map(lambda x: x[:n_rec], trace)
 
 
 @partial(jax.jit, static_argnums=0)
