@@ -1,7 +1,8 @@
 """Test configuration: the tests' own cache, the x64 marker, the fixtures, hypothesis profiles.
 
 - XLA's compiled programs are cached on disk in ``.pytest_cache/xla`` (``JAX_COMPILATION_CACHE_DIR``
-  overrides it), for every worker and subprocess of the run and for the next run.
+  overrides it), for every worker and subprocess of the run and for the next run. They are compiled
+  with LLVM's optimisation off (``PE_JAX_TEST_XLA_OPT=1``: as users compile them), below.
 - Built tensors are cached on disk (pe_jax.simulate.cached_tensors): the tests always use a cache
   folder of their own, whatever ``PE_JAX_CACHE`` says, so they never write into a user's cache.
 - ``@pytest.mark.x64`` (or ``pytestmark = pytest.mark.x64`` in a module) runs a test with JAX's x64
@@ -28,6 +29,13 @@ os.environ["PE_JAX_CACHE"] = tempfile.mkdtemp(prefix="pe-jax-test-cache-")
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "xla"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 * 2**30))  # least recently used evicted
+# XLA's HLO passes as users get them, LLVM's optimisation of the generated code off: compilation is
+# most of the suite (benchmarks/suite_costs.py), and this cuts a kernel's (adversary × S set, zigzag4,
+# float64: benchmarks/compile_costs.py) from 11.4 to 7.6 s. The tests that run long programs (field
+# builds) run them on smaller grids to match. PE_JAX_TEST_XLA_OPT=1 compiles as users do (and expects
+# the sharded run's last bits to differ: tests/test_sharding.py). The suite's subprocesses inherit it.
+if os.environ.get("PE_JAX_TEST_XLA_OPT") != "1":
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
 
 import helpers  # noqa: E402 (after the cache folder is set)
 

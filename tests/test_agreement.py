@@ -76,9 +76,9 @@ def _inputs(name: str, n: int, steps: int):
     return E0, P0, rng.uniform(0, 2 * np.pi, n), rng.standard_normal((n, steps)), rng.uniform(size=(n, steps))
 
 
-#: the guarded CI subset: the guarded pursuer against a random walk and against the adversary that
-#: models it (region dashes included); every other pair runs with ``-m slow``
-GUARD_CI_PAIRS = [("random_walk", "s_set"), ("adversary", "s_set")]
+#: the guarded CI subset: the guarded pursuer against the adversary that models it (region dashes
+#: included); every other pair, the random walk's among them, runs with ``-m slow`` (suite time)
+GUARD_CI_PAIRS = [("adversary", "s_set")]
 
 
 def _spec(evader: str, pursuer: str, steps: int, guard: str = "none"):

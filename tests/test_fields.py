@@ -1,7 +1,7 @@
 """The distance field (pe_jax/fields.py, geodesic="field") against the exact geodesics it samples.
 
-Fields are built once per fixture (functools.lru_cache) at the default grid (about 65536 nodes);
-office58's takes minutes on two cores (58 reflex vertices, 290 columns), so its cases are
+Fields are built once per fixture (functools.lru_cache) at the default grid (about 65536 nodes; the
+generated floor's at 16384); office58's takes minutes on two cores (58 reflex vertices, 290 columns), so its cases are
 ``@pytest.mark.slow``.
 """
 
@@ -36,10 +36,12 @@ DT = 0.05
 
 @lru_cache(maxsize=None)
 def field_tensors(name: str):
-    """(geometry, float64 device tensors with the field filled, tol)."""
+    """(geometry, float64 device tensors with the field filled, tol); the generated floor's field on
+    16384 nodes (its build at 65536 took a minute of the suite; the error bound scales with h)."""
     g, res, _ = setup(name)
     tol = kernel_tolerance(g.spec.tol.scale)
-    return g, PT.to_device(F.with_field(T.build_tensors(g, res), tol), dtype=np.float64), tol
+    nodes = 16384 if name == GENERATED else 65536
+    return g, PT.to_device(F.with_field(T.build_tensors(g, res, field_nodes=nodes), tol), dtype=np.float64), tol
 
 
 def _params(name: str):
@@ -106,9 +108,11 @@ def _in_s(name: str, mode: str, E, P):
     return jax.device_get(run(E, P))
 
 
-#: S-set membership in CI on the maps with a hole, a zigzag and a generated floor; the hand-case maps
-#: (l_shape, spike: 7 s each, mostly compilation) with ``-m slow``
-MEMBERSHIP = [pytest.param(f, marks=pytest.mark.slow) for f in ("l_shape", "spike")] + FIXTURES[2:]
+#: S-set membership in CI on the maps with a hole and a zigzag; the hand-case maps (l_shape, spike: 7 s
+#: each, mostly compilation), the generated floor (18 s; its field's error bound is checked in CI above)
+#: and office58 with ``-m slow``
+MEMBERSHIP = ([pytest.param(f, marks=pytest.mark.slow) for f in ("l_shape", "spike")] + ["zigzag4", "pillar5"]
+              + [pytest.param(GENERATED, id="gen_office16", marks=pytest.mark.slow), FIXTURES[-1]])
 
 
 @pytest.mark.parametrize("name", MEMBERSHIP)
@@ -217,7 +221,8 @@ def _pruned_and_full(name: str, n: int):
     return (np.asarray(x) for x in jax.jit(jax.vmap(one))(jnp.asarray(E), jnp.asarray(P)))
 
 
-@pytest.mark.parametrize("name, regions", [("zigzag4", 3), pytest.param(GENERATED, None, id="gen_office16")])
+@pytest.mark.parametrize("name, regions", [("zigzag4", 3),  # the generated floor: 32 s, with -m slow
+                                           pytest.param(GENERATED, None, id="gen_office16", marks=pytest.mark.slow)])
 def test_the_pruned_guard_is_the_minimum_where_it_says_so_and_below_it_elsewhere(name, regions, monkeypatch):
     """Where the lower bound certifies the pruned minimum it equals the minimum over all N regions;
     elsewhere it is below it (the guard errs on its own side). With 3 regions (zigzag4) both cases

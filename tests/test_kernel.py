@@ -19,7 +19,7 @@ FIXTURES = ["l_shape", "spike", "zigzag4", "pillar5", "office58"]
 def test_geodesics_match_precompute(name):
     g, res, t = setup(name)
     rng = np.random.default_rng(1)
-    n = 10_000
+    n = 2_500 if name == "office58" else 10_000  # office58's exact geodesics: most of the test's time
     pts = random_points(g, n, rng)
     tol = 1e-9 * g.spec.tol.scale
     direct = jax.jit(jax.vmap(lambda p: G.reflex_direct(p, t, tol)))(pts)

@@ -67,7 +67,8 @@ print(json.dumps({"devices": len(jax.devices()), "seen": seen, "differ": differ,
 
 
 def _sharded_vs_one(**case) -> dict:
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()  # the suite's too
+    env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
     root = Path(__file__).resolve().parents[1]
     done = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(case)], capture_output=True, text=True, env=env,
                           cwd=root, timeout=600)
@@ -122,8 +123,14 @@ def test_sharded_s_set_field_adversary_matches_one_device(s_set_case):
     assert all(g <= 1e-5 for g in got["gaps"].values()), got["gaps"]
 
 
-@pytest.mark.xfail(strict=True, reason="sharded runs are not bit-identical to one device; measured "
-                   "(float32, at HEAD d3d49ad too; x64 too, by 1e-15): final E, min_slack and the traced E, t_e and "
-                   "slack differ in the last bits on 3 of 21 trajectories (≤ 1.2e-6), every decision the same")
+#: LLVM optimises the per-device program (11 trajectories) and the one-device one (21) differently;
+#: with its optimisation off, as the suite compiles (tests/conftest.py), the two are bit-identical
+OPTIMISED = os.environ.get("PE_JAX_TEST_XLA_OPT") == "1"
+
+
+@pytest.mark.xfail(OPTIMISED, strict=True, reason="compiled as users do, sharded runs are not bit-identical to one "
+                   "device; measured (float32, at HEAD d3d49ad too; x64 too, by 1e-15): final E, min_slack and the "
+                   "traced E, t_e and slack differ in the last bits on 3 of 21 trajectories (≤ 1.2e-6), every "
+                   "decision the same")
 def test_sharded_s_set_field_adversary_bit_identical(s_set_case):
     assert s_set_case["differ"] == [] and s_set_case["differ_traces"] == [], s_set_case["gaps"]

@@ -41,11 +41,11 @@ def _plain(points, queries, t, tol):
 # (map, grid spacing h): the field grid starts at xmin − h, so with these spacings its nodes fall on
 # the maps' integer (l_shape, pillar5, zigzag4) or decimetre (the generated floor) walls and corners;
 # float32 (what users run) on each, float64 on two with walls on the grid (suite time: each case
-# compiles its own programs, 5–10 s)
+# compiles its own programs, 5–10 s; the generated floor's 33 s, with -m slow)
 GRIDS = [("l_shape", 0.125, "l_shape", (False,)), ("pillar5", 0.25, "pillar5", (False, True)),
          ("zigzag4", 0.25, "zigzag4", (False, True)), (GENERATED, 0.1, "gen_office16", (False,))]
 ALIGNED = [pytest.param(name, h, x64, id=f"{label}-{'float64' if x64 else 'float32'}",
-                        marks=[pytest.mark.x64] if x64 else [])
+                        marks=([pytest.mark.x64] if x64 else []) + ([pytest.mark.slow] if name == GENERATED else []))
            for name, h, label, widths in GRIDS for x64 in widths]
 
 
@@ -81,12 +81,13 @@ def test_culled_visibility_is_the_plain_test_node_for_node(name, h, x64):
     assert plain[:, np.isin(query_set, onwall)].any()
 
 
-@pytest.mark.parametrize("name", ["zigzag4", GENERATED])
+@pytest.mark.parametrize("name", ["zigzag4", pytest.param(GENERATED, id="gen_office16", marks=pytest.mark.slow)])
 def test_guard_sub_batches_of_few_nodes_give_the_plain_guard_field(name):
     """The culled guard field's sub-batches of 8 nodes visit only the reflex vertices and MVG blocks
     those nodes see (fields._guard_sub_batch), and d(·, Prev(R)) splits into a straight part and one
-    through the reflex vertices: still every value equal to the plain build's, float32."""
-    g, t = _tensors(name)
+    through the reflex vertices: still every value equal to the plain build's, float32 (on a grid of
+    16384 nodes: the generated floor's plain guard build at 65536 took most of a minute)."""
+    g, t = _tensors(name, field_nodes=16384)
     tol = kernel_tolerance(g.spec.tol.scale, x64=False)
     listed, real = [], F._listed
 
@@ -111,8 +112,9 @@ def test_guard_sub_batches_of_few_nodes_give_the_plain_guard_field(name):
 def test_culled_fields_are_the_plain_ones(name):
     """Both fields, float32 (what users run): every value and rounding bit equal (a map with a hole;
     with ``-m slow`` a generated floor too: 37 s, four builds, where the node-for-node test above
-    already checks its visibility). The node-for-node test covers the other maps."""
-    g, t = _tensors(name)
+    already checks its visibility). The node-for-node test covers the other maps. 16384 nodes: the
+    four builds at 65536 took most of a minute."""
+    g, t = _tensors(name, field_nodes=16384)
     tol = kernel_tolerance(g.spec.tol.scale, x64=False)
     culled, plain = F.with_field(t, tol, culled=True), F.with_field(t, tol, culled=False)
     np.testing.assert_array_equal(culled.field_values, plain.field_values)
