@@ -37,9 +37,9 @@ from precompute.starts import random_starts
 from sims.maps import resolve_map
 
 geom = build_geometry(resolve_map(case["map"]))
+inner = geom.spec.polygon.representative_point().coords[0]  # the waypoints' values do not change the program
 spec = RunSpec(vp=1.2, ve=1.0, dt=0.05, n=case["n"], steps=case["steps"], trace_stride=case["stride"],
-               evader=case["evader"], pursuer=case["pursuer"],
-               waypoints=(geom.spec.polygon.representative_point().coords[0],) * 2 if case["evader"] == "waypoints" else ())
+               evader=case["evader"], pursuer=case["pursuer"], waypoints=(inner,) * 2 if case["evader"] == "waypoints" else ())
 t, _ = cached_tensors(geom, spec.vp, spec.ve, field=spec.geodesic == "field")
 dtype = np.float64 if case["x64"] else np.float32
 prm = spec.kernel_params(geom.spec.tol.scale, dtype)

@@ -1,8 +1,8 @@
 """The distance field (pe_jax/fields.py, geodesic="field") against the exact geodesics it samples.
 
 Fields are built once per fixture (functools.lru_cache) at the default grid (about 65536 nodes; the
-generated floor's at 16384); office58's takes minutes on two cores (58 reflex vertices, 290 columns), so its cases are
-``@pytest.mark.slow``.
+generated floor's at 16384); office58's takes minutes on two cores (58 reflex vertices, 290
+columns), so its cases are ``@pytest.mark.slow``.
 """
 
 from __future__ import annotations
