@@ -268,8 +268,9 @@ def _guard_queries(x, t: MapTensors, tol):
 
 
 #: The culled guard field takes chunks of whole coarsest tiles (up to 4096 nodes); its queries are
-#: computed this many nodes at a time (its values GUARD_SUB_BATCH at a time): vmapped over 4096, every region's closest points
-#: for every node alone are 0.9 GB on office256 (4096 nodes × 3362 regions × 8 feet × 2 × 4 B).
+#: computed this many nodes at a time (its values GUARD_SUB_BATCH at a time): vmapped over 4096,
+#: every region's closest points for every node alone are 0.9 GB on office256 (4096 nodes × 3362
+#: regions × 8 feet × 2 × 4 B).
 VALUES_BATCH = 512
 
 

@@ -899,9 +899,12 @@ def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajSt
     ns = jnp.arange(1, cfg.steps + 1, dtype=jnp.int32)
     s0 = started(cfg, prm, t, s0)
 
-    def run(s, xs):
+    def run(s, xs, padded=False):
         def body(s, x):
-            return step(cfg, prm, t, s, *x), None
+            s2 = step(cfg, prm, t, s, *x)
+            if padded:  # a padding step (its ns is 0) keeps the state
+                s2 = jax.tree_util.tree_map(partial(jnp.where, x[2] > 0), s2, s)
+            return s2, None
 
         return jax.lax.scan(body, s, xs)[0]
 
@@ -919,13 +922,7 @@ def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajSt
     blocks = jax.tree_util.tree_map(lambda x: x.reshape(n_blocks, stride), padded)
 
     def block(s, xs):
-        if not extra:
-            s2 = run(s, xs)
-        else:
-            def body(s, x):  # a padding step (its ns is 0) keeps the state
-                return jax.tree_util.tree_map(partial(jnp.where, x[2] > 0), step(cfg, prm, t, s, *x), s), None
-
-            s2 = jax.lax.scan(body, s, xs)[0]
+        s2 = run(s, xs, padded=extra > 0)
         return s2, trace_row(cfg, prm, t, s2)
 
     s, trace = jax.lax.scan(block, s0, blocks)

@@ -125,7 +125,7 @@ def test_sharded_s_set_field_adversary_matches_one_device(s_set_case):
 
 #: LLVM optimises the per-device program (11 trajectories) and the one-device one (21) differently;
 #: with its optimisation off, as the suite compiles (tests/conftest.py), the two are bit-identical
-OPTIMISED = os.environ.get("PE_JAX_TEST_XLA_OPT") == "1"
+OPTIMISED = "--xla_backend_optimization_level=0" not in os.environ.get("XLA_FLAGS", "")
 
 
 @pytest.mark.xfail(OPTIMISED, strict=True, reason="compiled as users do, sharded runs are not bit-identical to one "
