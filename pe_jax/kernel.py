@@ -257,8 +257,10 @@ class EvaderView:
     adm: jax.Array  # (T,) bool
 
 
-def evader_view(cfg: SimConfig, t: MapTensors, X, slots: Slots, tol, corners: F.Corners | None = None) -> EvaderView:
-    """What the S set needs of the evader at X; in the field mode from X's ``corners`` (computed if not given)."""
+def evader_view(cfg: SimConfig, t: MapTensors, X, slots: Slots, tol, corners: F.Corners | None = None,
+                direct=None) -> EvaderView:
+    """What the S set needs of the evader at X; in the field mode from X's ``corners``, in the exact
+    mode from ``direct`` = G.reflex_direct(X) (each computed if not given)."""
     if cfg.geodesic == "field":
         c = F.corners(X, t, tol) if corners is None else corners
         dist = F.interpolate(c, slots.v, t)
@@ -269,7 +271,8 @@ def evader_view(cfg: SimConfig, t: MapTensors, X, slots: Slots, tol, corners: F.
         own = G.rounding_directions_by_cross(slots.v, jnp.broadcast_to(X, (slots.v.shape[0], 2)), t, tol)
         adm = jnp.where(sees[:, None], own, F.admissible(c, slots.v, t))
     else:
-        dist_all, q = G.geodesic_to_reflex(X, G.reflex_direct(X, t, tol), t, tol)
+        direct = G.reflex_direct(X, t, tol) if direct is None else direct
+        dist_all, q = G.geodesic_to_reflex(X, direct, t, tol)
         dist = dist_all[slots.v]
         adm = G.rounding_directions(slots.v, q[slots.v], t, tol)
     return EvaderView(dist=dist, adm=jnp.take_along_axis(adm, slots.d[:, None], axis=1)[:, 0])
@@ -315,10 +318,13 @@ def time_tol(prm: SimParams):
     return prm.tol / jnp.minimum(prm.ve, prm.vp)
 
 
-def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
-    """The active threat with the least t_e − t_pe. → (flattened index or −1, t_e, t_pe)"""
-    slots = threat_slots(cfg, t, P, prm.tol)
-    view = evader_view(cfg, t, E, slots, prm.tol)
+def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, slots: Slots | None = None,
+                view: EvaderView | None = None):
+    """The active threat with the least t_e − t_pe. ``slots``: P's threat slots, ``view``: the
+    evader_view of E for them, where the caller has them (each traced site of the two is a copy of its
+    segment tests in the compiled step). → (flattened index or −1, t_e, t_pe)"""
+    slots = threat_slots(cfg, t, P, prm.tol) if slots is None else slots
+    view = evader_view(cfg, t, E, slots, prm.tol) if view is None else view
     t_e = view.dist / prm.ve
     t_pe = ray_distances(cfg, t, P, slots, prm.tol) / prm.vp
     active = slots.valid & view.adm
@@ -640,13 +646,13 @@ def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, 
     """One-step minimax against the modelled S-set pursuer (docs/step.md)."""
     L = prm.ve * prm.dt
     direct, hop = _reflex_direct_from(s.E, t, prm.tol)
-    slots = ctx.slots
-    urgent, t_e, t_pe = most_urgent(cfg, prm, t, s.E, s.P)
+    slots = ctx.slots  # P_t's threat slots
+    view_E = evader_view(cfg, t, s.E, slots, prm.tol, direct=direct)
+    urgent, t_e, t_pe = most_urgent(cfg, prm, t, s.E, s.P, slots, view_E)
     slot_of = jnp.argmax((2 * slots.v + slots.d) == urgent)
     dashes = jax.vmap(lambda v, d: dash(cfg, prm, t, s.E, v, d, direct, hop))(slots.v, slots.d)  # (T, 2)
     moved, _ = jax.vmap(lambda u: move(cfg, s.E, u, L, t, prm.tol))(headings(cfg.evader_headings, s.E.dtype))
     options = jnp.concatenate([s.E[None], moved, dashes], axis=0)  # (O, 2)
-    view_E = evader_view(cfg, t, s.E, slots, prm.tol)
     option_ok = jnp.concatenate([jnp.ones(1 + cfg.evader_headings, bool), slots.valid & view_E.adm])
     feasible = t_e < t_pe - time_tol(prm)
     fallback = dashes[slot_of]
@@ -736,8 +742,9 @@ def adversary(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w,
 @evader_policy("shortest_escape")
 def shortest_escape(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, ctx):
     """The dash at the most urgent threat, or stay."""
-    urgent, _, _ = most_urgent(cfg, prm, t, s.E, s.P)
     direct, hop = _reflex_direct_from(s.E, t, prm.tol)
+    view = evader_view(cfg, t, s.E, ctx.slots, prm.tol, direct=direct)
+    urgent, _, _ = most_urgent(cfg, prm, t, s.E, s.P, ctx.slots, view)
     v, d = jnp.maximum(urgent, 0) // 2, jnp.maximum(urgent, 0) % 2
     return jnp.where(urgent >= 0, dash(cfg, prm, t, s.E, v, d, direct, hop), s.E), s.heading, s.goal
 

@@ -2,11 +2,13 @@
 
 Its certificates and culls are proofs about whole tiles, so the answers must be the plain ones, node
 for node: checked directly on grids laid so that nodes fall on walls and on reflex vertices, and
-through the fields it builds (values and rounding bits, both fields).
+through the fields it builds (values and rounding bits, both fields, as users compile; the guard
+field to float32 rounding under the suite's cheaper code generation: ROUNDS_ALIKE below).
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -108,6 +110,12 @@ def test_guard_sub_batches_of_few_nodes_give_the_plain_guard_field(name):
         assert min(n for s, n in listed if s == size) < size, size
 
 
+#: Whether XLA compiles as users get it here: the suite's cheaper code generation (tests/conftest.py,
+#: the fusion emitters off) rounds the culled and the plain guard builds differently in float32
+#: (measured on pillar5: 2.7 % of the values, by at most 1.4e-6); as users compile, they are equal bit for bit
+ROUNDS_ALIKE = "--xla_cpu_use_fusion_emitters=false" not in os.environ.get("XLA_FLAGS", "")
+
+
 @pytest.mark.parametrize("name", ["pillar5", pytest.param(GENERATED, id="gen_office16", marks=pytest.mark.slow)])
 def test_culled_fields_are_the_plain_ones(name):
     """Both fields, float32 (what users run): every value and rounding bit equal (a map with a hole;
@@ -119,4 +127,12 @@ def test_culled_fields_are_the_plain_ones(name):
     culled, plain = F.with_field(t, tol, culled=True), F.with_field(t, tol, culled=False)
     np.testing.assert_array_equal(culled.field_values, plain.field_values)
     np.testing.assert_array_equal(culled.field_admissible, plain.field_admissible)
-    np.testing.assert_array_equal(np.asarray(F.guard_field(t, tol, culled=True)), np.asarray(F.guard_field(t, tol, culled=False)))
+    culled_guard, plain_guard = (np.asarray(F.guard_field(t, tol, culled=c)) for c in (True, False))
+    if ROUNDS_ALIKE:
+        np.testing.assert_array_equal(culled_guard, plain_guard)
+    else:  # the same infinities (where a wrong cull shows), the values to float32 rounding at the map's scale
+        np.testing.assert_array_equal(np.isinf(culled_guard), np.isinf(plain_guard))
+        finite = np.isfinite(plain_guard)
+        gap = np.abs(culled_guard[finite] - plain_guard[finite]).max(initial=0.0)
+        print(f"{name}: {(culled_guard != plain_guard).mean():.2%} of the guard values differ, by ≤ {gap:.2e}")
+        assert gap <= 16 * np.finfo(np.float32).eps * g.spec.tol.scale
