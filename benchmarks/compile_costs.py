@@ -48,12 +48,15 @@ E0, P0 = random_starts(geom, case["n"], np.random.default_rng(0))
 s0 = K.initial_state(E0.astype(dtype), P0.astype(dtype), np.zeros(case["n"], dtype))
 keys = jax.random.split(jax.random.key(0), case["n"])
 t0 = time.perf_counter()
-lowered = K.simulate_batch.trace(cfg, prm, t, s0, keys).lower()
+# the kernel's two programs (pe_jax.kernel.simulate_batch): the start's accounting, then the rollout
+start_cfg = K.start_config(cfg)
+lowered = [K.start_batch.trace(start_cfg, prm, t, s0).lower(),
+           K.rollout_batch.trace(cfg, prm, t, s0, keys).lower()]  # a started state has s0's shapes
 t1 = time.perf_counter()
-compiled = lowered.compile()
+compiled = [lo.compile() for lo in lowered]
 t2 = time.perf_counter()
 print(json.dumps({"trace_lower_s": t1 - t0, "compile_s": t2 - t1,
-                  "hlo_instructions": sum(" = " in line for line in compiled.as_text().splitlines())}))
+                  "hlo_instructions": sum(" = " in line for c in compiled for line in c.as_text().splitlines())}))
 """
 
 

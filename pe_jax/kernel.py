@@ -887,13 +887,30 @@ def started(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState) -> Tra
     return dataclasses.replace(s0, start_in_s=in_s, start_guarded=guarded, slack=score)
 
 
+def start_config(cfg: SimConfig) -> SimConfig:
+    """``cfg`` with only what :func:`started` reads kept (the geodesic mode, the guard, start_guard,
+    the threat slots): one start program serves every evader, pursuer, horizon and trace stride on a
+    map, and the rollout's program holds no copy of the start's S-set evaluation (a quarter of its
+    instructions: benchmarks/compile_costs.py)."""
+    return SimConfig(steps=1, n_headings=1, evader="static", pursuer="static", max_threats=cfg.max_threats,
+                     trace_stride=0, evader_headings=1, geodesic=cfg.geodesic, guard=cfg.guard,
+                     start_guard=cfg.start_guard)
+
+
+@partial(jax.jit, static_argnums=0)
+def start_batch(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState) -> TrajState:
+    """:func:`started` for B start states (s0 fields (B, ...)); ``cfg`` a :func:`start_config`."""
+    return jax.vmap(lambda s: started(cfg, prm, t, s))(s0)
+
+
 def trace_row(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState) -> Trace:
     """The trace row of one state: positions, the most urgent threat with t_e and t_pe, S-empty, slack."""
     return Trace(s.E, s.P, *most_urgent(cfg, prm, t, s.E, s.P), s.s_empty, s.slack)
 
 
 def rollout(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, key):
-    """``cfg.steps`` steps of one trajectory with ``lax.scan``. → (final state, Trace or None).
+    """``cfg.steps`` steps of one trajectory with ``lax.scan`` from ``s0``, a :func:`started` state.
+    → (final state, Trace or None).
 
     The noise comes from ``key`` (:func:`step_noise`); the trace (if ``cfg.trace_stride``) holds
     every ``trace_stride``-th state: (steps // stride, ...)."""
@@ -904,7 +921,6 @@ def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajSt
     """As :func:`rollout` with the per-step normals z (steps,) and uniforms w (steps,) given."""
     w = jnp.zeros_like(z) if w is None else w
     ns = jnp.arange(1, cfg.steps + 1, dtype=jnp.int32)
-    s0 = started(cfg, prm, t, s0)
 
     def run(s, xs, padded=False):
         def body(s, x):
@@ -936,15 +952,26 @@ def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajSt
     return s, jax.tree_util.tree_map(lambda x: x[:n_rec], trace)
 
 
-@partial(jax.jit, static_argnums=0)
 def simulate_batch(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, keys):
-    """vmap of :func:`rollout` over B trajectories: s0 fields (B, ...), keys (B,)."""
+    """B trajectories from the start states s0 (fields (B, ...)) with keys (B,): the start's accounting
+    (:func:`start_batch`), then :func:`rollout_batch`. → (final state, Trace or None)"""
+    return rollout_batch(cfg, prm, t, start_batch(start_config(cfg), prm, t, s0), keys)
+
+
+@partial(jax.jit, static_argnums=0)
+def rollout_batch(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, keys):
+    """vmap of :func:`rollout` over B started trajectories: s0 fields (B, ...), keys (B,)."""
     return jax.vmap(lambda s, k: rollout(cfg, prm, t, s, k))(s0, keys)
 
 
-@partial(jax.jit, static_argnums=0)
 def simulate_batch_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, z, w=None):
-    """vmap of :func:`rollout_with_noise`: z, w (B, steps)."""
+    """As :func:`simulate_batch` with the normals z and uniforms w (B, steps) given."""
+    return rollout_batch_with_noise(cfg, prm, t, start_batch(start_config(cfg), prm, t, s0), z, w)
+
+
+@partial(jax.jit, static_argnums=0)
+def rollout_batch_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, z, w=None):
+    """vmap of :func:`rollout_with_noise` over B started trajectories: z, w (B, steps)."""
     w = jnp.zeros_like(z) if w is None else w
     return jax.vmap(lambda s, zz, ww: rollout_with_noise(cfg, prm, t, s, zz, ww))(s0, z, w)
 

@@ -338,31 +338,25 @@ SEGMENTS = 16
 
 @partial(jax.jit, static_argnums=0)
 def _start_rows(cfg, prm, t, s0):
-    """The step-0 trace rows of B start states (s0 fields (B, ...)): the kernel's trace begins after
-    the first stride. Not S-empty (no step taken yet); the slack is P_0's start score."""
-    return jax.vmap(lambda s: K.trace_row(cfg, prm, t, K.started(cfg, prm, t, s)))(s0)
+    """The step-0 trace rows of B started states (s0 fields (B, ...): pe_jax.kernel.start_batch): the
+    kernel's trace begins after the first stride. Not S-empty (no step taken yet); the slack is P_0's
+    start score."""
+    return jax.vmap(lambda s: K.trace_row(cfg, prm, t, s))(s0)
 
 
-@partial(jax.jit, static_argnums=(0, 5))
-def _begin(cfg, prm, t, s0, keys, length: int):
-    """What :func:`pe_jax.kernel.rollout` does before its time scan, for B trajectories: the start
-    accounting, and the per-step normals and uniforms drawn from each key exactly as it draws them
+@partial(jax.jit, static_argnums=(0, 2, 3))
+def _noise(cfg, keys, dtype, length: int):
+    """The per-step normals and uniforms that :func:`pe_jax.kernel.rollout` draws from each key
     (shape (steps,) each: the numbers depend on the horizon), zero-padded to ``length`` steps.
-    → (started state, z (B, length), w (B, length), step-0 trace rows or None)"""
-
-    def one(s, key):
-        z, w = K.step_noise(cfg, key, s.E.dtype)
-        s = K.started(cfg, prm, t, s)
-        pad = (0, length - cfg.steps)
-        return s, jnp.pad(z, pad), jnp.pad(w, pad), (K.trace_row(cfg, prm, t, s) if cfg.trace_stride else None)
-
-    return jax.vmap(one)(s0, keys)
+    → z (B, length), w (B, length)"""
+    pad = (0, length - cfg.steps)
+    return jax.vmap(lambda key: tuple(jnp.pad(x, pad) for x in K.step_noise(cfg, key, dtype)))(keys)
 
 
 @partial(jax.jit, static_argnums=(0, 4))
 def _segment(cfg, prm, t, s, length: int, z, w, first, last):
     """Steps first+1 … first+length of B trajectories (s fields (B, ...); z, w (B, padded steps) from
-    :func:`_begin`): the kernel's step in the kernel's scan, recording every stride-th state as
+    :func:`_noise`; s started: pe_jax.kernel.start_batch): the kernel's step in the kernel's scan, recording every stride-th state as
     :func:`pe_jax.kernel.rollout_with_noise` does (``first`` a multiple of the stride). Steps past
     ``last`` (padding) leave the state as it is. One compilation per configuration and length,
     whatever ``first`` and ``last``. → (state, Trace (B, length // stride) or None)"""
@@ -422,7 +416,9 @@ def _rollout_segments(cfg, prm, t, s0, keys, segments: int, on_segment=None):
     blocked = (cfg.steps // stride) * stride if record else cfg.steps
     length = segment_length(blocked, stride if record else 1, segments)
     n_seg = -(-blocked // length)
-    s, z, w, row0 = _begin(cfg, prm, t, s0, keys, max(n_seg * length, cfg.steps))
+    s = K.start_batch(K.start_config(cfg), prm, t, s0)
+    z, w = _noise(cfg, keys, s.E.dtype, max(n_seg * length, cfg.steps))
+    row0 = _start_rows(cfg, prm, t, s) if stride else None
     plain = cfg if not stride else dataclasses.replace(cfg, trace_stride=0)
     parts = []
     for k in range(n_seg):
@@ -516,7 +512,8 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = CHUN
                 on_steps(done + m * k, total_steps)
 
         if segments == 1:
-            final, trace = K.simulate_batch(cfg, prm, t, s0, keys)
+            s0 = K.start_batch(K.start_config(cfg), prm, t, s0)
+            final, trace = K.rollout_batch(cfg, prm, t, s0, keys)
             row0 = _start_rows(cfg, prm, t, s0) if cfg.trace_stride else None
             segment_done(spec.steps)
         else:

@@ -30,7 +30,7 @@ geom = load_geometry(case.pop("map"))
 spec = RunSpec(**case)
 tensors, _ = S.cached_tensors(geom, spec.vp, spec.ve, field=spec.geodesic == "field")
 seen = []
-real = K.simulate_batch
+real = K.rollout_batch
 
 def spy(cfg, prm, t, s0, keys):
     final, trace = real(cfg, prm, t, s0, keys)
@@ -38,7 +38,7 @@ def spy(cfg, prm, t, s0, keys):
                  int(keys.shape[0])])
     return final, trace
 
-K.simulate_batch = spy
+K.rollout_batch = spy
 tr_many, tr_one = {}, {}
 many = S.run(geom, tensors, spec, traces=tr_many)
 one = S.run(geom, tensors, spec, traces=tr_one, devices=jax.devices()[:1])
