@@ -6,7 +6,9 @@ configuration in a fresh process with no compile cache, so that every run compil
         [--n B] [--strides K ...] [--xla-flags FLAGS ...] [--repeats R] [--x64]
 
 Compilation is most of ``make test`` (each test compiles its own kernels) and the first seconds of
-every ``pe-jax simulate``. Examples: the trace stride's copy of the step,
+every ``pe-jax simulate``. The kernel is two programs (pe_jax.kernel.simulate_batch): the start's
+accounting, which every evader, pursuer, horizon and stride on a map shares, and the rollout; both
+are measured, and the rollout's numbers are printed apart. Examples: the trace stride's copy of the step,
 ``compile_costs.py spike --evader waypoints --pursuer static --steps 60 --strides 0 6 7``; LLVM's
 optimisation, which the test suite turns off (tests/conftest.py),
 ``compile_costs.py zigzag4 --evader adversary --x64 --xla-flags '' --xla-flags=--xla_backend_optimization_level=0``.
@@ -47,16 +49,21 @@ cfg = spec.kernel_config(t, prm)
 E0, P0 = random_starts(geom, case["n"], np.random.default_rng(0))
 s0 = K.initial_state(E0.astype(dtype), P0.astype(dtype), np.zeros(case["n"], dtype))
 keys = jax.random.split(jax.random.key(0), case["n"])
-t0 = time.perf_counter()
-# the kernel's two programs (pe_jax.kernel.simulate_batch): the start's accounting, then the rollout
-start_cfg = K.start_config(cfg)
-lowered = [K.start_batch.trace(start_cfg, prm, t, s0).lower(),
-           K.rollout_batch.trace(cfg, prm, t, s0, keys).lower()]  # a started state has s0's shapes
-t1 = time.perf_counter()
-compiled = [lo.compile() for lo in lowered]
-t2 = time.perf_counter()
-print(json.dumps({"trace_lower_s": t1 - t0, "compile_s": t2 - t1,
-                  "hlo_instructions": sum(" = " in line for c in compiled for line in c.as_text().splitlines())}))
+# the kernel's two programs (pe_jax.kernel.simulate_batch): the start's accounting, shared by every
+# configuration with the same start_config, then the rollout (a started state has s0's shapes)
+out = {}
+for name, fn, args in (("start", K.start_batch, (K.start_config(cfg), prm, t, s0)),
+                       ("rollout", K.rollout_batch, (cfg, prm, t, s0, keys))):
+    t0 = time.perf_counter()
+    lowered = fn.trace(*args).lower()
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    t2 = time.perf_counter()
+    out.update({f"{name}_trace_lower_s": t1 - t0, f"{name}_compile_s": t2 - t1,
+                f"{name}_hlo_instructions": sum(" = " in line for line in compiled.as_text().splitlines())})
+for k in ("trace_lower_s", "compile_s", "hlo_instructions"):
+    out[k] = out["start_" + k] + out["rollout_" + k]
+print(json.dumps(out))
 """
 
 
@@ -94,7 +101,9 @@ def main() -> None:
             row = {**case, "xla_flags": flags, **measure(case, flags, args.repeats)}
             rows.append(row)
             print(f"stride {stride:3d}  XLA_FLAGS={flags!r:45s} trace+lower {row['trace_lower_s']:5.1f} s  "
-                  f"compile {row['compile_s']:5.1f} s  {row['hlo_instructions']:6.0f} HLO instructions", flush=True)
+                  f"compile {row['compile_s']:5.1f} s  {row['hlo_instructions']:6.0f} HLO instructions (the "
+                  f"rollout's: {row['rollout_trace_lower_s']:.1f} s, {row['rollout_compile_s']:.1f} s, "
+                  f"{row['rollout_hlo_instructions']:.0f})", flush=True)
     print(json.dumps(rows))
 
 

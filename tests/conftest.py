@@ -4,7 +4,8 @@
   overrides it), for every worker and subprocess of the run and for the next run. They are compiled
   with LLVM's optimisation off (``PE_JAX_TEST_XLA_OPT=1``: as users compile them), below.
 - Built tensors are cached on disk (pe_jax.simulate.cached_tensors): the tests always use a cache
-  folder of their own, whatever ``PE_JAX_CACHE`` says, so they never write into a user's cache.
+  folder of their own (one per run, shared by the workers), whatever ``PE_JAX_CACHE`` says, so they
+  never write into a user's cache.
 - ``@pytest.mark.x64`` (or ``pytestmark = pytest.mark.x64`` in a module) runs a test with JAX's x64
   enabled, for that test alone (``jax.enable_x64``); every other test runs float32, as users do.
 - Fixtures: ``geometry`` (name → MapGeometry, built once per session) and ``expected`` (name → the
@@ -22,7 +23,11 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, settings
 
-os.environ["PE_JAX_CACHE"] = tempfile.mkdtemp(prefix="pe-jax-test-cache-")
+# The tests' own cache folder, made once by the xdist controller and inherited by its workers and the
+# subprocesses: each map's tensors are built once a run, not once a worker (writes are atomic)
+if "PE_JAX_TEST_CACHE" not in os.environ:
+    os.environ["PE_JAX_TEST_CACHE"] = tempfile.mkdtemp(prefix="pe-jax-test-cache-")
+os.environ["PE_JAX_CACHE"] = os.environ["PE_JAX_TEST_CACHE"]
 # XLA's compiled programs on disk, shared by the xdist workers and the CLI subprocesses (they inherit
 # the environment): measured, a cold suite 509 → 467 s (programs compiled twice within a run), a warm
 # one 225 s. Compilation is more than half of the suite. Set before anything imports JAX.

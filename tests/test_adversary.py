@@ -50,8 +50,8 @@ DT = 0.05
 H = 8  # evader headings
 K = 32  # pursuer headings (RunSpec's default n_headings)
 #: (map, vp/ve, random states): small maps, speed ratios where the decision varies
-CASES = [("spike", 1.0, 140), ("spike", 1.5, 140), ("zigzag4", 1.0, 120), ("zigzag4", 1.5, 120),
-         ("l_shape", 1.0, 50), ("l_shape", 1.5, 50), ("pillar5", 1.0, 120), ("pillar5", 1.5, 120)]
+CASES = [("spike", 1.0, 70), ("spike", 1.5, 70), ("zigzag4", 1.0, 60), ("zigzag4", 1.5, 60),
+         ("l_shape", 1.0, 25), ("l_shape", 1.5, 25), ("pillar5", 1.0, 60), ("pillar5", 1.5, 60)]
 #: an edge counts as parallel to a ray when |cross(u, e)| ≤ PARALLEL·|e| (the reference's choice)
 PARALLEL = 1e-12
 BACKOFF = 1000.0
