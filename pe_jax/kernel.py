@@ -321,8 +321,8 @@ def time_tol(prm: SimParams):
 def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, slots: Slots | None = None,
                 view: EvaderView | None = None):
     """The active threat with the least t_e − t_pe. ``slots``: P's threat slots, ``view``: the
-    evader_view of E for them, where the caller has them (each traced site of the two is a copy of its
-    segment tests in the compiled step). → (flattened index or −1, t_e, t_pe)"""
+    evader_view of E for them, where the caller has them (computing them again would trace another
+    copy of their segment tests into the step). → (flattened index or −1, t_e, t_pe)"""
     slots = threat_slots(cfg, t, P, prm.tol) if slots is None else slots
     view = evader_view(cfg, t, E, slots, prm.tol) if view is None else view
     t_e = view.dist / prm.ve
@@ -889,7 +889,7 @@ def started(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState) -> Tra
 
 def start_config(cfg: SimConfig) -> SimConfig:
     """``cfg`` with only what :func:`started` reads kept (the geodesic mode, the guard, start_guard,
-    the threat slots): one start program serves every evader, pursuer, horizon and trace stride on a
+    the threat slots; the rest at fixed valid values): one start program serves every evader, pursuer, horizon and trace stride on a
     map, and the rollout's program holds no copy of the start's S-set evaluation (a quarter of its
     instructions: benchmarks/compile_costs.py)."""
     return SimConfig(steps=1, n_headings=1, evader="static", pursuer="static", max_threats=cfg.max_threats,

@@ -355,11 +355,11 @@ def _noise(cfg, keys, dtype, length: int):
 
 @partial(jax.jit, static_argnums=(0, 4))
 def _segment(cfg, prm, t, s, length: int, z, w, first, last):
-    """Steps first+1 … first+length of B trajectories (s fields (B, ...); z, w (B, padded steps) from
-    :func:`_noise`; s started: pe_jax.kernel.start_batch): the kernel's step in the kernel's scan, recording every stride-th state as
-    :func:`pe_jax.kernel.rollout_with_noise` does (``first`` a multiple of the stride). Steps past
-    ``last`` (padding) leave the state as it is. One compilation per configuration and length,
-    whatever ``first`` and ``last``. → (state, Trace (B, length // stride) or None)"""
+    """Steps first+1 … first+length of B started trajectories (s fields (B, ...), from
+    pe_jax.kernel.start_batch; z, w (B, padded steps) from :func:`_noise`): the kernel's step in the
+    kernel's scan, recording every stride-th state as :func:`pe_jax.kernel.rollout_with_noise` does
+    (``first`` a multiple of the stride). Steps past ``last`` (padding) leave the state as it is. One
+    compilation per configuration and length, whatever ``first`` and ``last``. → (state, Trace (B, length // stride) or None)"""
     ns = first + 1 + jnp.arange(length, dtype=jnp.int32)
     ok = ns <= last
 
