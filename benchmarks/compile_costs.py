@@ -52,7 +52,7 @@ keys = jax.random.split(jax.random.key(0), case["n"])
 # the kernel's two programs (pe_jax.kernel.simulate_batch): the start's accounting, shared by every
 # configuration with the same start_config, then the rollout (a started state has s0's shapes)
 out = {}
-for name, fn, args in (("start", K.start_batch, (K.start_config(cfg), prm, t, s0)),
+for name, fn, args in (("start", K._start_program, (K.start_config(cfg), prm, t, s0)),
                        ("rollout", K.rollout_batch, (cfg, prm, t, s0, keys))):
     t0 = time.perf_counter()
     lowered = fn.trace(*args).lower()

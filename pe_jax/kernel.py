@@ -889,17 +889,22 @@ def started(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState) -> Tra
 
 def start_config(cfg: SimConfig) -> SimConfig:
     """``cfg`` with only what :func:`started` reads kept (the geodesic mode, the guard, start_guard,
-    the threat slots; the rest at fixed valid values): one start program serves every evader, pursuer, horizon and trace stride on a
-    map, and the rollout's program holds no copy of the start's S-set evaluation (a quarter of its
-    instructions: benchmarks/compile_costs.py)."""
+    the threat slots; the rest at fixed valid values), the key of the start's program."""
     return SimConfig(steps=1, n_headings=1, evader="static", pursuer="static", max_threats=cfg.max_threats,
                      trace_stride=0, evader_headings=1, geodesic=cfg.geodesic, guard=cfg.guard,
                      start_guard=cfg.start_guard)
 
 
-@partial(jax.jit, static_argnums=0)
 def start_batch(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState) -> TrajState:
-    """:func:`started` for B start states (s0 fields (B, ...)); ``cfg`` a :func:`start_config`."""
+    """:func:`started` for B start states (s0 fields (B, ...)), compiled for :func:`start_config`
+    (cfg): one start program serves every evader, pursuer, horizon and trace stride on a map, and
+    the rollout's program holds no copy of the start's S-set evaluation (a quarter of the kernel's
+    instructions: benchmarks/compile_costs.py)."""
+    return _start_program(start_config(cfg), prm, t, s0)
+
+
+@partial(jax.jit, static_argnums=0)
+def _start_program(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState) -> TrajState:
     return jax.vmap(lambda s: started(cfg, prm, t, s))(s0)
 
 
@@ -955,7 +960,7 @@ def rollout_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajSt
 def simulate_batch(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, keys):
     """B trajectories from the start states s0 (fields (B, ...)) with keys (B,): the start's accounting
     (:func:`start_batch`), then :func:`rollout_batch`. → (final state, Trace or None)"""
-    return rollout_batch(cfg, prm, t, start_batch(start_config(cfg), prm, t, s0), keys)
+    return rollout_batch(cfg, prm, t, start_batch(cfg, prm, t, s0), keys)
 
 
 @partial(jax.jit, static_argnums=0)
@@ -966,7 +971,7 @@ def rollout_batch(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, 
 
 def simulate_batch_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState, z, w=None):
     """As :func:`simulate_batch` with the normals z and uniforms w (B, steps) given."""
-    return rollout_batch_with_noise(cfg, prm, t, start_batch(start_config(cfg), prm, t, s0), z, w)
+    return rollout_batch_with_noise(cfg, prm, t, start_batch(cfg, prm, t, s0), z, w)
 
 
 @partial(jax.jit, static_argnums=0)

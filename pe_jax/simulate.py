@@ -359,7 +359,8 @@ def _segment(cfg, prm, t, s, length: int, z, w, first, last):
     pe_jax.kernel.start_batch; z, w (B, padded steps) from :func:`_noise`): the kernel's step in the
     kernel's scan, recording every stride-th state as :func:`pe_jax.kernel.rollout_with_noise` does
     (``first`` a multiple of the stride). Steps past ``last`` (padding) leave the state as it is. One
-    compilation per configuration and length, whatever ``first`` and ``last``. → (state, Trace (B, length // stride) or None)"""
+    compilation per configuration and length, whatever ``first`` and ``last``.
+    → (state, Trace (B, length // stride) or None)"""
     ns = first + 1 + jnp.arange(length, dtype=jnp.int32)
     ok = ns <= last
 
@@ -407,16 +408,15 @@ def segment_length(steps: int, unit: int, segments: int) -> int:
 def _rollout_segments(cfg, prm, t, s0, keys, segments: int, on_segment=None):
     """:func:`pe_jax.kernel.simulate_batch`'s result with the time scan run in about ``segments``
     segments (``on_segment(steps done)`` after each, once the device has finished it): the same
-    numbers, bit for bit (tests/test_progress.py), which needs the kernel's structure: with a trace,
-    the steps up to the last recorded one in recorded blocks, the rest (fewer than a stride) in a
-    plain scan of their own (XLA may round the two scans' steps differently).
+    numbers, bit for bit (tests/test_progress.py): with a trace, the steps up to the last recorded
+    one in recorded blocks, the rest (fewer than a stride) in an unrecorded segment of their own.
     → (final state, Trace (B, steps // stride) or None, step-0 rows or None)"""
     stride = cfg.trace_stride
     record = bool(stride) and cfg.steps >= stride
     blocked = (cfg.steps // stride) * stride if record else cfg.steps
     length = segment_length(blocked, stride if record else 1, segments)
     n_seg = -(-blocked // length)
-    s = K.start_batch(K.start_config(cfg), prm, t, s0)
+    s = K.start_batch(cfg, prm, t, s0)
     z, w = _noise(cfg, keys, s.E.dtype, max(n_seg * length, cfg.steps))
     row0 = _start_rows(cfg, prm, t, s) if stride else None
     plain = cfg if not stride else dataclasses.replace(cfg, trace_stride=0)
@@ -512,7 +512,7 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = CHUN
                 on_steps(done + m * k, total_steps)
 
         if segments == 1:
-            s0 = K.start_batch(K.start_config(cfg), prm, t, s0)
+            s0 = K.start_batch(cfg, prm, t, s0)
             final, trace = K.rollout_batch(cfg, prm, t, s0, keys)
             row0 = _start_rows(cfg, prm, t, s0) if cfg.trace_stride else None
             segment_done(spec.steps)

@@ -34,21 +34,19 @@ os.environ["PE_JAX_CACHE"] = os.environ["PE_JAX_TEST_CACHE"]
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "xla"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 * 2**30))  # least recently used evicted
-# XLA's HLO passes as users get them, the code generation cheaper: compilation is most of the suite
-# (benchmarks/suite_costs.py). LLVM's optimisation off cut a kernel's (adversary × S set, zigzag4,
-# float64: benchmarks/compile_costs.py) from 11.4 to 7.6 s; with the MLIR fusion emitters off as well
-# (their per-fusion MLIR pipeline was 39 % of that compile, by perf), from 10.4 to 4.9 s on a later day.
-# That flag only on the jaxlib it was measured on: an unknown flag aborts XLA. The tests that run long
-# programs (field builds) run them on smaller grids to match. PE_JAX_TEST_XLA_OPT=1 compiles as users
-# do (and expects the sharded run's last bits to differ: tests/test_sharding.py). The suite's
-# subprocesses inherit the flags.
-TEST_XLA_FLAGS = "--xla_backend_optimization_level=0"
-TEST_XLA_FLAGS_BY_JAXLIB = {"0.10": "--xla_cpu_use_fusion_emitters=false"}
+# XLA's HLO passes as users get them, the code generation cheaper (tests/xla_flags.py): LLVM's
+# optimisation off cut a kernel's compile (adversary × S set, zigzag4, float64:
+# benchmarks/compile_costs.py) from 11.4 to 7.6 s; with the MLIR fusion emitters off as well, from
+# 10.4 to 4.9 s on a later day. The tests that run long programs (field builds) run them on smaller
+# grids to match. PE_JAX_TEST_XLA_OPT=1 compiles as users do (tests/test_sharding.py and
+# tests/test_visibility.py then expect the bits that the cheaper code generation rounds alike).
 if os.environ.get("PE_JAX_TEST_XLA_OPT") != "1":
     from importlib.metadata import version
 
-    _more = TEST_XLA_FLAGS_BY_JAXLIB.get(".".join(version("jaxlib").split(".")[:2]), "")
-    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), TEST_XLA_FLAGS, _more]).strip()
+    import xla_flags
+
+    _more = xla_flags.BY_JAXLIB.get(".".join(version("jaxlib").split(".")[:2]), "")
+    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), xla_flags.LLVM_O0, _more]).strip()
 
 import helpers  # noqa: E402 (after the cache folder is set)
 

@@ -103,7 +103,7 @@ def test_vmapped_equals_looped():
     z = np.random.default_rng(6).standard_normal((8, 60))
     batched = run_kernel("spike", "s_set", E0, P0, z, 0.05)
     cfg, prm = kernel_for(g, t, spec_for("spike", 60))
-    one = jax.jit(lambda s, zz: K.rollout_with_noise(cfg, prm, t, K.started(K.start_config(cfg), prm, t, s), zz)[0])
+    one = jax.jit(lambda s, zz: K.rollout_with_noise(cfg, prm, t, K.started(cfg, prm, t, s), zz)[0])
     for i in range(8):
         single = one(K.initial_state(E0[i], P0[i], 0.0), z[i])
         for f in ("E", "P", "escape_step", "s_empty_steps"):
@@ -140,12 +140,12 @@ def test_traces_once_per_config():
     E0, P0 = surveilled_starts(g, 4, seed=8)
     keys = jax.random.split(jax.random.key(0), 4)
     K.simulate_batch(cfg, prm, t, K.initial_state(E0, P0, np.zeros(4)), keys)
-    before = K.rollout_batch._cache_size(), K.start_batch._cache_size()
+    before = K.rollout_batch._cache_size(), K._start_program._cache_size()
     _, prm2 = kernel_for(g, t, spec_for("spike", 10, vp=2.0))  # new numbers, same config
     K.simulate_batch(cfg, prm2, t, K.initial_state(E0 + 0.01, P0, np.zeros(4)), keys)
     # another evader and horizon: a rollout of its own, the same start program
     K.simulate_batch(dataclasses.replace(cfg, evader="static", steps=5), prm2, t, K.initial_state(E0, P0, np.zeros(4)), keys)
-    assert (K.rollout_batch._cache_size(), K.start_batch._cache_size()) == (before[0] + 1, before[1])
+    assert (K.rollout_batch._cache_size(), K._start_program._cache_size()) == (before[0] + 1, before[1])
 
 
 def test_l_shape_static_pursuer_at_the_reflex_vertex_never_loses_the_evader():

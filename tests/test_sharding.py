@@ -85,7 +85,7 @@ def test_sharded_run_equals_one_device():
     assert got["seen"] == [[2, 2, 2, 38], [1, 1, 1, 37]]  # sharded over both (padded to 38), then on one
     assert got["rows"] == got["trace_rows"] == 37
     # positions bit for bit (a static pursuer: only moves and checks); the min slack, which every
-    # pursuer now reports, to float32 rounding (measured 1.2e-7, traced 2.4e-7: see the xfail below)
+    # pursuer now reports, to float32 rounding (measured 1.2e-7, traced 2.4e-7, as users compiled)
     assert not {"E_x", "E_y", "P_x", "P_y"} & set(got["differ"]), got["gaps"]
     differ = set(got["differ"]) | {"trace " + c for c in got["differ_traces"]}
     assert not differ & set(DISCRETE), got["gaps"]
@@ -116,21 +116,16 @@ def test_sharded_s_set_field_adversary_matches_one_device(s_set_case):
     # not vacuous: some escape and some do not, S empties on some, both players move, threats are traced
     assert 0 < got["escaped"] < 21 and got["s_empty"] > 0
     assert got["e_moved"] >= 10 and got["p_moved"] >= 10 and got["threats"] > 0
-    # every decision the same; positions, slacks and threat times the same to float32 rounding
-    # (measured: E 6.0e-7, min_slack 7.2e-7, traced t_e and slack 1.2e-6 at most; spike spans about 10)
+    # every decision the same; positions, slacks and threat times the same to float32 rounding, for
+    # a backend that rounds the two shapes apart (measured as users compiled before the adversary's
+    # view was computed once: E 6.0e-7, min_slack 7.2e-7, traced t_e and slack 1.2e-6; spike spans about 10)
     differ = set(got["differ"]) | {"trace " + c for c in got["differ_traces"]}
     assert not differ & set(DISCRETE), got["gaps"]
     assert all(g <= 1e-5 for g in got["gaps"].values()), got["gaps"]
 
 
-#: LLVM optimises the per-device program (11 trajectories) and the one-device one (21) differently;
-#: with its optimisation off, as the suite compiles (tests/conftest.py), the two are bit-identical
-OPTIMISED = "--xla_backend_optimization_level=0" not in os.environ.get("XLA_FLAGS", "")
-
-
-@pytest.mark.xfail(OPTIMISED, strict=True, reason="compiled as users do, sharded runs are not bit-identical to one "
-                   "device; measured (float32, at HEAD d3d49ad too; x64 too, by 1e-15): final E, min_slack and the "
-                   "traced E, t_e and slack differ in the last bits on 3 of 21 trajectories (≤ 1.2e-6), every "
-                   "decision the same")
 def test_sharded_s_set_field_adversary_bit_identical(s_set_case):
+    """Bit for bit, traces included, as the suite compiles and as users do (PE_JAX_TEST_XLA_OPT=1).
+    Until the adversary computed its evader view once, LLVM's code for the duplicated view at the
+    per-device shape rounded differently as users compiled (last bits on 3 of 21 trajectories)."""
     assert s_set_case["differ"] == [] and s_set_case["differ_traces"] == [], s_set_case["gaps"]

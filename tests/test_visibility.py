@@ -8,13 +8,13 @@ field to float32 rounding under the suite's cheaper code generation: ROUNDS_ALIK
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 from helpers import geometry
 from kernel_helpers import RATIO, random_points
+from xla_flags import NO_FUSION_EMITTERS, compiled_with
 
 import jax
 import jax.numpy as jnp
@@ -113,7 +113,7 @@ def test_guard_sub_batches_of_few_nodes_give_the_plain_guard_field(name):
 #: Whether XLA compiles as users get it here: the suite's cheaper code generation (tests/conftest.py,
 #: the fusion emitters off) rounds the culled and the plain guard builds differently in float32
 #: (measured on pillar5: 2.7 % of the values, by at most 1.4e-6); as users compile, they are equal bit for bit
-ROUNDS_ALIKE = "--xla_cpu_use_fusion_emitters=false" not in os.environ.get("XLA_FLAGS", "")
+ROUNDS_ALIKE = not compiled_with(NO_FUSION_EMITTERS)
 
 
 @pytest.mark.parametrize("name", ["pillar5", pytest.param(GENERATED, id="gen_office16", marks=pytest.mark.slow)])
