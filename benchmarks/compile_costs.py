@@ -4,6 +4,7 @@ configuration in a fresh process with no compile cache, so that every run compil
 
     .venv/bin/python benchmarks/compile_costs.py [MAP] [--evader E] [--pursuer P] [--steps T]
         [--n B] [--strides K ...] [--xla-flags FLAGS ...] [--repeats R] [--x64]
+        [--geodesic exact|field] [--guard none|eq31]
 
 Compilation is most of ``make test`` (each test compiles its own kernels) and the first seconds of
 every ``pe-jax simulate``. The kernel is two programs (pe_jax.kernel.simulate_batch): the start's
@@ -32,7 +33,7 @@ import jax
 jax.config.update("jax_enable_x64", case["x64"])
 import numpy as np
 import pe_jax.kernel as K
-from pe_jax.simulate import cached_tensors
+from pe_jax.simulate import cached_tensors, with_guard_field
 from pe_jax.spec import RunSpec
 from precompute.build import build_geometry
 from precompute.starts import random_starts
@@ -41,8 +42,11 @@ from sims.maps import resolve_map
 geom = build_geometry(resolve_map(case["map"]))
 inner = geom.spec.polygon.representative_point().coords[0]  # the waypoints' values do not change the program
 spec = RunSpec(vp=1.2, ve=1.0, dt=0.05, n=case["n"], steps=case["steps"], trace_stride=case["stride"],
-               evader=case["evader"], pursuer=case["pursuer"], waypoints=(inner,) * 2 if case["evader"] == "waypoints" else ())
+               evader=case["evader"], pursuer=case["pursuer"], geodesic=case["geodesic"], guard=case["guard"],
+               waypoints=(inner,) * 2 if case["evader"] == "waypoints" else ())
 t, _ = cached_tensors(geom, spec.vp, spec.ve, field=spec.geodesic == "field")
+if spec.guard == "eq31" and spec.geodesic == "field":
+    t = with_guard_field(geom, t)
 dtype = np.float64 if case["x64"] else np.float32
 prm = spec.kernel_params(geom.spec.tol.scale, dtype)
 cfg = spec.kernel_config(t, prm)
@@ -92,12 +96,15 @@ def main() -> None:
                     help="XLA_FLAGS to compare (repeatable; default: the environment's)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--x64", action="store_true", help="float64, as the agreement tests run")
+    ap.add_argument("--geodesic", choices=("exact", "field"), default="exact")
+    ap.add_argument("--guard", choices=("none", "eq31"), default="none")
     args = ap.parse_args()
     rows = []
     for flags in args.xla_flags or [os.environ.get("XLA_FLAGS", "")]:
         for stride in args.strides:
             case = dict(map=args.map, evader=args.evader, pursuer=args.pursuer, steps=args.steps, n=args.n,
-                        stride=stride, x64=args.x64)
+                        stride=stride, x64=args.x64,
+                        geodesic=args.geodesic, guard=args.guard)
             row = {**case, "xla_flags": flags, **measure(case, flags, args.repeats)}
             rows.append(row)
             print(f"stride {stride:3d}  XLA_FLAGS={flags!r:45s} trace+lower {row['trace_lower_s']:5.1f} s  "

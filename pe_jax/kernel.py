@@ -75,12 +75,16 @@ class SimConfig:
 # ----------------------------------------------------------------------------------------------
 # the policy registries: one function per policy, keyed by the names the reference uses too
 
-#: evader name → fn(cfg, prm, t, s, z, w, ctx) → (E_{t+1}, heading, goal). ``ctx`` is the S-set
-#: pursuer's Reply at P_t (the adversary models that pursuer); z, w: this step's normal and uniform.
+#: evader name → fn(cfg, prm, t, s, z, w, ctx) → (E_{t+1}, heading, goal[, judged]). ``ctx`` is the
+#: S-set pursuer's Reply at P_t (the adversary models that pursuer); z, w: this step's normal and
+#: uniform. ``judged``, where not None: :func:`judge_parts`' row of E_{t+1} (region_ok, score, eq. 5.1
+#: slack (C,) each of ctx's candidates, E_{t+1}'s evader_view) for an E_{t+1} in W (the adversary has
+#: judged it among its options); otherwise the step keeps E_{t+1} in W and judges it.
 EVADER_POLICIES: dict[str, Callable] = {}
 #: pursuer name → fn(cfg, prm, t, s, E_new, ctx, judged) → (P_{t+1}, its min slack or None). ``judged``
-#: = (region_ok, min slack) of ctx's candidates against E_{t+1}: a pursuer that moves to a candidate
-#: returns that candidate's slack; None (a pursuer off the candidates): the step evaluates P_{t+1}.
+#: = (region_ok, min slack) of ctx's candidates against E_{t+1} and E_{t+1}'s evader_view for ctx's
+#: slots: a pursuer that moves to a candidate returns that candidate's slack; None (a pursuer off the
+#: candidates): the step evaluates P_{t+1}.
 PURSUER_POLICIES: dict[str, Callable] = {}
 
 
@@ -95,7 +99,7 @@ def _register(registry: dict, name: str):
 
 
 def evader_policy(name: str):
-    """Register ``fn(cfg, prm, t, s, z, w, ctx) → (E_new, heading, goal)`` as evader ``name``."""
+    """Register ``fn(cfg, prm, t, s, z, w, ctx) → (E_new, heading, goal[, judged])`` as evader ``name``."""
     return _register(EVADER_POLICIES, name)
 
 
@@ -278,19 +282,33 @@ def evader_view(cfg: SimConfig, t: MapTensors, X, slots: Slots, tol, corners: F.
     return EvaderView(dist=dist, adm=jnp.take_along_axis(adm, slots.d[:, None], axis=1)[:, 0])
 
 
-def omega_distances(cfg: SimConfig, t: MapTensors, c, slots: Slots, tol, corners: F.Corners | None = None):
-    """d(c, Ω(v, δ)) per slot; in the field mode from c's ``corners`` (computed if not given). → (T,)"""
+def omega_distances(cfg: SimConfig, t: MapTensors, c, slots: Slots, tol, corners: F.Corners | None = None,
+                    direct=None):
+    """d(c, Ω(v, δ)) per slot; in the field mode from c's ``corners``, in the exact mode from
+    ``direct`` = G.reflex_direct(c) (each computed if not given). → (T,)"""
     if cfg.geodesic == "field":
         corners = F.corners(c, t, tol) if corners is None else corners
         return F.interpolate(corners, F.omega_columns(slots.v, slots.d, t.reflex_xy.shape[0]), t)
-    return G.distance_to_omega(c, G.reflex_direct(c, t, tol), slots.v, slots.d, t, tol)
+    direct = G.reflex_direct(c, t, tol) if direct is None else direct
+    return G.distance_to_omega(c, direct, slots.v, slots.d, t, tol)
 
 
-def ray_distances(cfg: SimConfig, t: MapTensors, c, slots: Slots, tol):
-    """d(c, ρ(v, δ)) to each slot's whole prevention ray. → (T,)"""
+def ray_distances(cfg: SimConfig, t: MapTensors, c, slots: Slots, tol, corners: F.Corners | None = None,
+                  direct=None):
+    """d(c, ρ(v, δ)) to each slot's whole prevention ray; ``corners``, ``direct`` as in
+    :func:`omega_distances`. → (T,)"""
     if cfg.geodesic == "field":
-        return F.interpolate(F.corners(c, t, tol), F.ray_columns(slots.v, slots.d, t.reflex_xy.shape[0]), t)
-    return G.distance_to_prevention_ray(c, G.reflex_direct(c, t, tol), slots.v, slots.d, t, tol)
+        corners = F.corners(c, t, tol) if corners is None else corners
+        return F.interpolate(corners, F.ray_columns(slots.v, slots.d, t.reflex_xy.shape[0]), t)
+    direct = G.reflex_direct(c, t, tol) if direct is None else direct
+    return G.distance_to_prevention_ray(c, direct, slots.v, slots.d, t, tol)
+
+
+def pursuer_ray_distances(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: "Reply"):
+    """:func:`ray_distances` of P_t (candidate 0 of ``ctx``) for ctx's slots, from the corners or the
+    visibility ctx already holds for it. → (T,)"""
+    at_P = lambda x: None if x is None else jax.tree_util.tree_map(lambda a: a[0], x)  # noqa: E731
+    return ray_distances(cfg, t, ctx.cands[0], ctx.slots, prm.tol, at_P(ctx.cand_corners), at_P(ctx.cand_direct))
 
 
 def min_slacks(prm: SimParams, view: EvaderView, d_omega, slots: Slots):
@@ -319,14 +337,15 @@ def time_tol(prm: SimParams):
 
 
 def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, slots: Slots | None = None,
-                view: EvaderView | None = None):
+                view: EvaderView | None = None, d_ray=None):
     """The active threat with the least t_e − t_pe. ``slots``: P's threat slots, ``view``: the
-    evader_view of E for them, where the caller has them (computing them again would trace another
-    copy of their segment tests into the step). → (flattened index or −1, t_e, t_pe)"""
+    evader_view of E for them, ``d_ray``: P's ray_distances for them, where the caller has them
+    (computing them again would trace another copy of their segment tests into the step).
+    → (flattened index or −1, t_e, t_pe)"""
     slots = threat_slots(cfg, t, P, prm.tol) if slots is None else slots
     view = evader_view(cfg, t, E, slots, prm.tol) if view is None else view
     t_e = view.dist / prm.ve
-    t_pe = ray_distances(cfg, t, P, slots, prm.tol) / prm.vp
+    t_pe = (ray_distances(cfg, t, P, slots, prm.tol) if d_ray is None else d_ray) / prm.vp
     active = slots.valid & view.adm
     gap = jnp.where(active, t_e - t_pe, jnp.inf)
     j = _lowest_within(gap, time_tol(prm))  # ties within a time tolerance
@@ -341,7 +360,8 @@ def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, slots: Slot
 
 
 @partial(jax.tree_util.register_dataclass,
-         data_fields=["cands", "slots", "d_omega", "mvg_words", "escapable", "d_prev", "cand_corners", "prev_upper"],
+         data_fields=["cands", "slots", "d_omega", "mvg_words", "escapable", "d_prev", "cand_corners", "cand_direct",
+                      "prev_upper"],
          meta_fields=[])
 @dataclass(frozen=True)
 class Reply:
@@ -355,7 +375,8 @@ class Reply:
     escapable: jax.Array | None  # (C, N) bool with the guard in the exact mode (the regions no region of c
     #                               sees; the field mode reads them from mvg_words where needed), else None
     d_prev: jax.Array | None  # (C, N) d(c, Prev(R)) with the guard in the exact mode, else None
-    cand_corners: F.Corners | None  # (C, 4) each: the candidates' field corners, with the guard in the field mode
+    cand_corners: F.Corners | None  # (C, 4) each: the candidates' field corners in the field mode, else None
+    cand_direct: jax.Array | None  # (C, R): G.reflex_direct of each candidate in the exact mode, else None
     prev_upper: jax.Array | None  # (N,) with the guard in the field mode: ≥ d(c, Prev(R)) for every
     #                                candidate c that has R escapable (−inf where none has; +inf if unknown)
 
@@ -369,22 +390,26 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts) -> Reply:
     """What judging the points ``pts`` (C, 2) as pursuer positions needs from the pursuer at P (its
     threat slots) without the evader's next position."""
     slots = threat_slots(cfg, t, P, prm.tol)
-    # the field mode's corners of each candidate serve its Ω distances and its guard distances
-    corners = jax.vmap(lambda c: F.corners(c, t, prm.tol))(pts) if cfg.geodesic == "field" else None
-    d_omega = jax.vmap(lambda c, cn: omega_distances(cfg, t, c, slots, prm.tol, cn))(pts, corners)
+    # each candidate's corners (field mode) or visible reflex vertices (exact mode) serve its Ω
+    # distances, its guard distances and, for P_t, the prevention rays' (pursuer_ray_distances)
+    corners = direct = None
+    if cfg.geodesic == "field":
+        corners = jax.vmap(lambda c: F.corners(c, t, prm.tol))(pts)
+    else:
+        direct = jax.vmap(lambda c: G.reflex_direct(c, t, prm.tol))(pts)
+    d_omega = jax.vmap(lambda c, cn, dr: omega_distances(cfg, t, c, slots, prm.tol, cn, dr))(pts, corners, direct)
     ids, ok = jax.vmap(lambda c: G.regions_of(c, t, prm.tol))(pts)
     # one row per candidate, so each evader position costs C·Cr lookups instead of C·Cr²
     words = G.mvg_words_of(ids, ok, t)  # (C, W)
-    escapable = d_prev = cand_corners = prev_upper = None
+    escapable = d_prev = prev_upper = None
     if cfg.guard == "eq31" and cfg.geodesic == "field":  # d(c, Prev(R)) at the regions each judge selects
-        cand_corners = corners
-        prev_upper = prevention_upper_bound(cfg, t, P, pts, cand_corners, words)
+        prev_upper = prevention_upper_bound(cfg, t, P, pts, corners, words)
     elif cfg.guard == "eq31":  # unpacked once per context: every judge of the step reuses it
         seen = G.seen_rows(words, t.mvg.shape[0])
         escapable = ~seen
-        d_prev = jax.vmap(lambda c, sn: prevention_distances(t, c, sn, prm.tol))(pts, seen)
+        d_prev = jax.vmap(lambda c, sn, dr: prevention_distances(t, c, sn, prm.tol, dr))(pts, seen, direct)
     return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_words=words, escapable=escapable, d_prev=d_prev,
-                 cand_corners=cand_corners, prev_upper=prev_upper)
+                 cand_corners=corners, cand_direct=direct, prev_upper=prev_upper)
 
 
 def guard_columns(corners: F.Corners, cols, t: MapTensors):
@@ -401,10 +426,12 @@ def region_distances(mode: str, t: MapTensors, X, seen, tol):
     return G.distances_to_regions(X, G.reflex_direct(X, t, tol), seen, t, tol)[0]
 
 
-def prevention_distances(t: MapTensors, c, seen, tol):
+def prevention_distances(t: MapTensors, c, seen, tol, direct=None):
     """d(c, Prev(R)) for every region R, exactly (the field mode reads its guard columns at the
-    regions a judge selects: :func:`field_guard_slacks`). → (N,)"""
-    return G.prevention_distances(G.distances_to_regions(c, G.reflex_direct(c, t, tol), seen, t, tol)[0], t)
+    regions a judge selects: :func:`field_guard_slacks`); ``direct`` = G.reflex_direct(c) (computed
+    if not given). → (N,)"""
+    direct = G.reflex_direct(c, t, tol) if direct is None else direct
+    return G.prevention_distances(G.distances_to_regions(c, direct, seen, t, tol)[0], t)
 
 
 def guard_slacks(prm: SimParams, d_E, d_prev, escapable):
@@ -509,7 +536,7 @@ def s_set_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, pts):
 def judge(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, X, pruned: bool = True):
     """Each candidate against the evader at X: region_ok (C,) and min slack (C,) (the score with the
     guard; ``pruned``: :func:`field_guard_slacks`)."""
-    region_ok, score, _ = judge_parts(cfg, prm, t, ctx, X[None], pruned)
+    region_ok, score, _, _ = judge_parts(cfg, prm, t, ctx, X[None], pruned)
     return region_ok[0], score[0]
 
 
@@ -521,19 +548,21 @@ def judge_many(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
 
 def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True):
     """:func:`judge_many` with the eq. 5.1 part apart: region_ok (O, C), score (O, C) (= eq. 5.1's min
-    slack without the guard; min(it, guard slack) with it) and eq. 5.1's min slack (O, C)."""
+    slack without the guard; min(it, guard slack) with it), eq. 5.1's min slack (O, C) and the
+    evader_view of each point of Xs (fields (O, T))."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, prm.tol))(Xs)  # (O, Cr)
     region_ok = (G.word_bits(ctx.mvg_words, jnp.maximum(ids, 0)) & ok[None]).any(axis=-1).T
     corners = jax.vmap(lambda X: F.corners(X, t, prm.tol))(Xs) if cfg.geodesic == "field" else None
     view = jax.vmap(lambda X, cn: evader_view(cfg, t, X, ctx.slots, prm.tol, cn))(Xs, corners)
     slack = min_slacks(prm, view, ctx.d_omega, ctx.slots)
     if cfg.guard != "eq31":
-        return region_ok, slack, slack
+        return region_ok, slack, slack, view
     if cfg.geodesic == "field":
-        return region_ok, jnp.minimum(slack, field_guard_slacks(cfg, prm, t, ctx, Xs, pruned, corners)[0]), slack
+        guard = field_guard_slacks(cfg, prm, t, ctx, Xs, pruned, corners)[0]
+        return region_ok, jnp.minimum(slack, guard), slack, view
     seen = G.seen_rows(G.mvg_words_of(ids, ok, t), t.mvg.shape[0])  # (O, N)
     d_E = jax.vmap(lambda X, sn: region_distances(cfg.geodesic, t, X, sn, prm.tol))(Xs, seen)
-    return region_ok, jnp.minimum(slack, guard_slacks(prm, d_E, ctx.d_prev, ctx.escapable)), slack
+    return region_ok, jnp.minimum(slack, guard_slacks(prm, d_E, ctx.d_prev, ctx.escapable)), slack, view
 
 
 def start_in_s(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
@@ -643,30 +672,34 @@ def rvg_step(prm: SimParams, t: MapTensors, s: TrajState, w):
 
 
 def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, ctx: Reply):
-    """One-step minimax against the modelled S-set pursuer (docs/step.md)."""
+    """One-step minimax against the modelled S-set pursuer (docs/step.md). → E_{t+1} and, without
+    the guard, the step's judgement of it (:func:`judge_parts`' row of the option it is, with
+    stay_in_w applied here); with the guard None, since its region escape need not be an option
+    and the field mode's pruned guard of the options depends on E's window."""
     L = prm.ve * prm.dt
     direct, hop = _reflex_direct_from(s.E, t, prm.tol)
     slots = ctx.slots  # P_t's threat slots
-    view_E = evader_view(cfg, t, s.E, slots, prm.tol, direct=direct)
-    urgent, t_e, t_pe = most_urgent(cfg, prm, t, s.E, s.P, slots, view_E)
-    slot_of = jnp.argmax((2 * slots.v + slots.d) == urgent)
     dashes = jax.vmap(lambda v, d: dash(cfg, prm, t, s.E, v, d, direct, hop))(slots.v, slots.d)  # (T, 2)
     moved, _ = jax.vmap(lambda u: move(cfg, s.E, u, L, t, prm.tol))(headings(cfg.evader_headings, s.E.dtype))
-    options = jnp.concatenate([s.E[None], moved, dashes], axis=0)  # (O, 2)
-    option_ok = jnp.concatenate([jnp.ones(1 + cfg.evader_headings, bool), slots.valid & view_E.adm])
-    feasible = t_e < t_pe - time_tol(prm)
-    fallback = dashes[slot_of]
+    options = jnp.concatenate([s.E[None], moved, dashes], axis=0)  # (O, 2): E first
+    dash_first = 1 + cfg.evader_headings
     if cfg.guard == "eq31":
         region_opts, region_ok_opts, region_escape, region_feasible = region_dashes(cfg, prm, t, s.E, ctx, direct, hop)
         options = jnp.concatenate([options, region_opts])
-        option_ok = jnp.concatenate([option_ok, region_ok_opts])
-        fallback = jnp.where(feasible, fallback, region_escape)
-        feasible = feasible | region_feasible
-
-    region_ok, slack = judge_many(cfg, prm, t, ctx, options)  # (O, C) each
+    judged = judge_parts(cfg, prm, t, ctx, options)  # (O, C) each, and the options' views (O, T)
+    region_ok, slack, _, views = judged
+    view_E = jax.tree_util.tree_map(lambda a: a[0], views)
+    urgent, t_e, t_pe = most_urgent(cfg, prm, t, s.E, s.P, slots, view_E, pursuer_ray_distances(cfg, prm, t, ctx))
+    slot_of = jnp.argmax((2 * slots.v + slots.d) == urgent)
+    option_ok = jnp.concatenate([jnp.ones(dash_first, bool), slots.valid & view_E.adm]
+                                + ([region_ok_opts] if cfg.guard == "eq31" else []))
+    feasible = t_e < t_pe - time_tol(prm)  # the most urgent threat's dash escapes
     value = jnp.where(option_ok, jnp.where(region_ok, slack, -jnp.inf).max(axis=1), jnp.inf)
-    best = options[_lowest_within(value, prm.tol)]
-    return jnp.where(feasible, fallback, best)
+    chosen = jnp.where(feasible, dash_first + slot_of, _lowest_within(value, prm.tol))
+    if cfg.guard == "eq31":
+        return jnp.where(feasible | ~region_feasible, options[chosen], region_escape), None
+    chosen = jnp.where(G.regions_of(options[chosen], t, prm.tol)[1].any(), chosen, 0)  # stay_in_w: E is option 0
+    return options[chosen], jax.tree_util.tree_map(lambda a: a[chosen], judged)
 
 
 def towards_region(prm: SimParams, t: MapTensors, E, r, hop_direct, seen):
@@ -736,7 +769,8 @@ def rvg_tour(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, 
 
 @evader_policy("adversary")
 def adversary(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, ctx: Reply):
-    return adversary_step(cfg, prm, t, s, ctx), s.heading, s.goal
+    E_new, judged = adversary_step(cfg, prm, t, s, ctx)
+    return E_new, s.heading, s.goal, judged
 
 
 @evader_policy("shortest_escape")
@@ -744,7 +778,7 @@ def shortest_escape(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState,
     """The dash at the most urgent threat, or stay."""
     direct, hop = _reflex_direct_from(s.E, t, prm.tol)
     view = evader_view(cfg, t, s.E, ctx.slots, prm.tol, direct=direct)
-    urgent, _, _ = most_urgent(cfg, prm, t, s.E, s.P, ctx.slots, view)
+    urgent, _, _ = most_urgent(cfg, prm, t, s.E, s.P, ctx.slots, view, pursuer_ray_distances(cfg, prm, t, ctx))
     v, d = jnp.maximum(urgent, 0) // 2, jnp.maximum(urgent, 0) % 2
     return jnp.where(urgent >= 0, dash(cfg, prm, t, s.E, v, d, direct, hop), s.E), s.heading, s.goal
 
@@ -764,7 +798,7 @@ def follow_target(t: MapTensors, P, E_new, tol):
 @pursuer_policy("s_set")
 def s_set(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx: Reply, judged):
     """definitions §5: the member of S(E_{t+1}, P_t) of largest min slack."""
-    k, _, slack = s_set_choice(*judged, prm.tol)
+    k, _, slack = s_set_choice(*judged[:2], prm.tol)
     return ctx.cands[k], slack
 
 
@@ -783,12 +817,13 @@ def follow(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, c
 def classic(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, E_new, ctx: Reply, judged):
     """Towards the prevention ray of the admissible threat the evader reaches first."""
     slots = ctx.slots
-    view = evader_view(cfg, t, E_new, slots, prm.tol)
+    view = judged[2]
     active = slots.valid & view.adm
     d_threat = jnp.where(active, view.dist, jnp.inf)
     j = _lowest_within(d_threat, prm.tol)
     first = Slots(v=slots.v[j][None], d=slots.d[j][None], valid=jnp.ones(1, bool))
-    dist = jax.vmap(lambda c: ray_distances(cfg, t, c, first, prm.tol)[0])(ctx.cands)
+    dist = jax.vmap(lambda c, cn, dr: ray_distances(cfg, t, c, first, prm.tol, cn, dr)[0])(
+        ctx.cands, ctx.cand_corners, ctx.cand_direct)
     k = jnp.where(active.any(), _lowest_within(dist, prm.tol), 0)
     return ctx.cands[k], judged[1][k]
 
@@ -803,10 +838,14 @@ def step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, w, n):
     # every pursuer gets its S-set diagnostics (S-empty when no candidate is in S(E_{t+1}, P_t); the
     # min slack of the point it moved to)
     ctx = reply_context(cfg, prm, t, s.P)
-    E_new, heading, goal = EVADER_POLICIES[cfg.evader](cfg, prm, t, s, z, w, ctx)
-    E_new = stay_in_w(t, s.E, E_new, prm.tol)
-    region_ok, score, slack51 = (x[0] for x in judge_parts(cfg, prm, t, ctx, E_new[None]))
-    judged = (region_ok, score)
+    E_new, heading, goal, *judged_new = EVADER_POLICIES[cfg.evader](cfg, prm, t, s, z, w, ctx)
+    if judged_new and judged_new[0] is not None:  # an evader that judged E_{t+1} already (it is in W)
+        region_ok, score, slack51, view_new = judged_new[0]
+    else:
+        E_new = stay_in_w(t, s.E, E_new, prm.tol)
+        region_ok, score, slack51, view_new = jax.tree_util.tree_map(
+            lambda a: a[0], judge_parts(cfg, prm, t, ctx, E_new[None]))
+    judged = (region_ok, score, view_new)
     P_new, slack = PURSUER_POLICIES[cfg.pursuer](cfg, prm, t, s, E_new, ctx, judged)
     s_empty = ~(region_ok & (score >= -prm.tol)).any()
     if slack is None:

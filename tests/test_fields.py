@@ -243,8 +243,10 @@ def test_the_pruned_guard_is_the_minimum_where_it_says_so_and_below_it_elsewhere
 def test_the_pruned_guard_compiles_to_top_k_not_a_sort():
     """XLA's CPU backend turns a top_k whose outputs are sliced into a full stable sort (measured:
     110 µs against 10 µs a trajectory at 697 regions); the pruned guard must keep the TopK call. In
-    float32, the runs' width: the CPU backend has TopK for float32 only."""
-    g, t, tol = guard_tensors(GENERATED)
+    float32, the runs' width: the CPU backend has TopK for float32 only. The program depends on the
+    guard field's shape, not its values: zeros stand in for it (its build took 13 s of the suite)."""
+    g, t, tol = field_tensors(GENERATED)
+    t = t._replace(guard_values=jnp.zeros((*t.field_node_inside.shape, 2 * t.mvg.shape[0])))
     t = jax.tree_util.tree_map(lambda a: a.astype(np.float32) if a.dtype == np.float64 else a, t)
     spec = spec_for(GENERATED, 1, DT, evader="random_walk", guard="eq31", geodesic="field")
     prm = spec.kernel_params(g.spec.tol.scale, np.float32)
