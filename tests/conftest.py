@@ -2,7 +2,7 @@
 
 - XLA's compiled programs are cached on disk in ``.pytest_cache/xla`` (``JAX_COMPILATION_CACHE_DIR``
   overrides it), for every worker and subprocess of the run and for the next run. They are compiled
-  with LLVM's optimisation off (``PE_JAX_TEST_XLA_OPT=1``: as users compile them), below.
+  with less of LLVM's optimisation (``PE_JAX_TEST_XLA_OPT=1``: as users compile them), below.
 - Built tensors are cached on disk (pe_jax.simulate.cached_tensors): the tests always use a cache
   folder of their own (one per run, shared by the workers), whatever ``PE_JAX_CACHE`` says, so they
   never write into a user's cache.
@@ -37,8 +37,8 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 * 2**30))  # least
 # XLA's HLO passes as users get them, the code generation cheaper (tests/xla_flags.py): LLVM's
 # optimisation off cut a kernel's compile (adversary × S set, zigzag4, float64:
 # benchmarks/compile_costs.py) from 11.4 to 7.6 s; with the MLIR fusion emitters off as well, from
-# 10.4 to 4.9 s on a later day. The tests that run long programs (field builds) run them on smaller
-# grids to match. PE_JAX_TEST_XLA_OPT=1 compiles as users do (tests/test_sharding.py and
+# 10.4 to 4.9 s on a later day. At -O0 the code ran 5× slower, so the suite compiles at -O1. The
+# tests that run long programs (field builds) run them on smaller grids. PE_JAX_TEST_XLA_OPT=1 compiles as users do (tests/test_sharding.py and
 # tests/test_visibility.py then expect the bits that the cheaper code generation rounds alike).
 if os.environ.get("PE_JAX_TEST_XLA_OPT") != "1":
     from importlib.metadata import version
@@ -46,7 +46,7 @@ if os.environ.get("PE_JAX_TEST_XLA_OPT") != "1":
     import xla_flags
 
     _more = xla_flags.BY_JAXLIB.get(".".join(version("jaxlib").split(".")[:2]), "")
-    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), xla_flags.LLVM_O0, _more]).strip()
+    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), xla_flags.LLVM_O1, _more]).strip()
 
 import helpers  # noqa: E402 (after the cache folder is set)
 

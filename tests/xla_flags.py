@@ -1,13 +1,14 @@
 """The XLA flags the suite compiles with (set by conftest.py) and what they change, in one place.
 
-LLVM's optimisation off and, on the jaxlib it was measured on, XLA's MLIR fusion emitters off:
-compilation is most of the suite (README, "Tests" under Measured). ``PE_JAX_TEST_XLA_OPT=1``
+LLVM at -O1 and, on the jaxlib it was measured on, XLA's MLIR fusion emitters off: compilation
+and the programs' run time are most of the suite (README, "Tests" under Measured). At -O0 a kernel
+compiled about 1 s faster but ran 5× slower, and -O1 took 6 % fewer worker-seconds overall. ``PE_JAX_TEST_XLA_OPT=1``
 compiles as users do. The suite's subprocesses inherit the flags.
 """
 
 import os
 
-LLVM_O0 = "--xla_backend_optimization_level=0"
+LLVM_O1 = "--xla_backend_optimization_level=1"
 NO_FUSION_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
 #: jaxlib minor version → the extra flags measured on it (an unknown flag aborts XLA)
 BY_JAXLIB = {"0.10": NO_FUSION_EMITTERS}
