@@ -51,8 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     sweeps = {"thesis": ("none", args.out / "sweep"), "guarded": ("eq31", args.out / "sweep_guarded")}
     points = []
     for label, (guard, out) in sweeps.items():
+        # force: the demo's own sweep folders start over where their manifest's parameters (the code's
+        # fingerprint among them) differ, and are reused where they match
         rows = run_sweep("spike", "1.0:2.4:0.2", [("adversary", "s_set"), ("random_walk", "s_set")], args.n,
-                         args.steps, out, starts="guarded", guard=guard, seed=0)
+                         args.steps, out, starts="guarded", guard=guard, seed=0, force=True)
         points += [{**r, "pursuer": "s_set + eq. 3.1 guard" if guard == "eq31" else "s_set (thesis)"} for r in rows]
     write_summary_csv(args.out / "pursuers.csv", points)
     plot_escape_probability(points, args.out / "pursuers.png",

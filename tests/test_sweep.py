@@ -19,6 +19,7 @@ from pe_jax_cli.sweep import add_parser
 from precompute.errors import PeJaxError
 from sims.stats import kaplan_meier, km_quantile
 from sims.sweep import SUMMARY_COLUMNS, parse_ratios, run_sweep, table_path
+from sims.sweep import executors as X
 from sims.sweep.tables import different_columns
 
 N, T = 128, 60
@@ -177,6 +178,19 @@ def test_changed_parameter_refused_without_force(base, tmp_path, counted):
     (out / "manifest.json").unlink()
     with pytest.raises(PeJaxError, match="no manifest"):
         _sweep(out, seed=1, ratios=(1.0,))
+
+
+def test_other_code_refused_without_force(base, tmp_path, counted, monkeypatch):
+    """Code with the same version string can give other numbers: a sweep resumed by other sources
+    (their fingerprint) refuses to reuse its finished points, as for any other parameter."""
+    out = tmp_path / "s"
+    shutil.copytree(base[0], out)
+    before = (out / "manifest.json").read_text()
+    assert json.loads(before)["params"]["source"] == X.source_fingerprint()
+    monkeypatch.setattr(X, "source_fingerprint", lambda: "0123456789abcdef")
+    with pytest.raises(PeJaxError, match="source: .* → '0123456789abcdef'.*--force"):
+        _sweep(out)
+    assert counted == [] and (out / "manifest.json").read_text() == before
 
 
 def test_escape_probability_non_increasing_in_ratio(base, tmp_path):

@@ -25,8 +25,9 @@ same bit for bit, and the executor is recorded in the manifest's invocations, no
 so a sweep started on one resumes on the other.
 
 Resuming: a rerun with the same parameters skips the finished points (their rows are read back from the
-manifest, bit for bit). Adding ratios or pairs keeps the finished points; any other change refuses to
-run without ``force`` and, with it, starts over. ``summary.csv``, the plots and the returned rows cover
+manifest, bit for bit). Adding ratios or pairs keeps the finished points; any other change, the code
+included (a fingerprint of the pe_jax and precompute sources), refuses to run without ``force`` and,
+with it, starts over. ``summary.csv``, the plots and the returned rows cover
 the requested points only; finished points outside the request stay in the manifest (and on disk), so
 asking for them again costs nothing.
 

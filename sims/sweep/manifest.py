@@ -22,7 +22,7 @@ MANIFEST_FORMAT = 1
 #: Parameters that identify a sweep: a finished point is reused only if all of them match.
 PARAM_KEYS = ("map", "map_sha256", "n", "steps", "dt", "seed", "ve", "scenario", "starts", "geodesic",
               "n_headings", "evader_headings", "turn_sigma", "waypoints", "method", "x64", "backend",
-              "pe_jax_version", "jax_version", "guard")
+              "pe_jax_version", "jax_version", "guard", "source")
 #: Parameters added after manifests were first written, with the value an older manifest meant.
 LATER_KEYS = {"guard": "none"}
 
@@ -31,10 +31,12 @@ OUTPUTS = ("summary.csv", "escape_probability.png", "escape_time.png", "survival
 
 
 def sweep_params(run: RunSpec, *, map_name: str, map_sha256: str, x64: bool, backend: str, pe_jax_version: str,
-                 jax_version: str) -> dict:
+                 jax_version: str, source: str) -> dict:
     """The manifest's ``params`` (:data:`PARAM_KEYS`, in that order) of a sweep of ``run``'s settings
     (its speed ratio and policy pair are the points', not the sweep's): ``starts`` is None with a
-    scenario, the waypoints are lists, the tensors are always built by the fixed-point method."""
+    scenario, the waypoints are lists, the tensors are always built by the fixed-point method.
+    ``source``: the fingerprint of the pe_jax and precompute sources (sims.sweep.executors
+    .source_fingerprint), since code with the same version string can give other numbers."""
     return {
         "map": map_name, "map_sha256": map_sha256, "n": run.n, "steps": run.steps, "dt": run.dt,
         "seed": run.seed, "ve": run.ve, "scenario": run.scenario,
@@ -42,7 +44,7 @@ def sweep_params(run: RunSpec, *, map_name: str, map_sha256: str, x64: bool, bac
         "geodesic": run.geodesic, "n_headings": run.n_headings, "evader_headings": run.evader_headings,
         "turn_sigma": run.turn_sigma, "waypoints": [list(w) for w in run.waypoints], "method": "fixedpoint",
         "x64": x64, "backend": backend, "pe_jax_version": pe_jax_version, "jax_version": jax_version,
-        "guard": run.guard,
+        "guard": run.guard, "source": source,
     }
 
 

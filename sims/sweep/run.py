@@ -114,7 +114,7 @@ def run_sweep(map_ref, ratios, pairs, n: int, steps: int, out_dir, *, dt: float 
                                  "(docs/cluster.md)")
             params = sweep_params(run, map_name=geom.spec.name, map_sha256=geom.spec.sha256, x64=job.x64,
                                   backend=env["backend"], pe_jax_version=pe_jax.__version__,
-                                  jax_version=jax.__version__)
+                                  jax_version=jax.__version__, source=job.source)
             manifest = open_manifest(out, params, force)
             out.mkdir(parents=True, exist_ok=True)
             manifest["ratios"] = [ratio_key(r) for r in ratios]
