@@ -103,8 +103,7 @@ def main() -> None:
     for flags in args.xla_flags or [os.environ.get("XLA_FLAGS", "")]:
         for stride in args.strides:
             case = dict(map=args.map, evader=args.evader, pursuer=args.pursuer, steps=args.steps, n=args.n,
-                        stride=stride, x64=args.x64,
-                        geodesic=args.geodesic, guard=args.guard)
+                        stride=stride, x64=args.x64, geodesic=args.geodesic, guard=args.guard)
             row = {**case, "xla_flags": flags, **measure(case, flags, args.repeats)}
             rows.append(row)
             print(f"stride {stride:3d}  XLA_FLAGS={flags!r:45s} trace+lower {row['trace_lower_s']:5.1f} s  "

@@ -37,9 +37,10 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 * 2**30))  # least
 # XLA's HLO passes as users get them, the code generation cheaper (tests/xla_flags.py): LLVM's
 # optimisation off cut a kernel's compile (adversary × S set, zigzag4, float64:
 # benchmarks/compile_costs.py) from 11.4 to 7.6 s; with the MLIR fusion emitters off as well, from
-# 10.4 to 4.9 s on a later day. At -O0 the code ran 5× slower, so the suite compiles at -O1. The
-# tests that run long programs (field builds) run them on smaller grids. PE_JAX_TEST_XLA_OPT=1 compiles as users do (tests/test_sharding.py and
-# tests/test_visibility.py then expect the bits that the cheaper code generation rounds alike).
+# 10.4 to 4.9 s on a later day. But code at -O0 ran 5× slower, so the suite now compiles at -O1. The
+# tests that run long programs (field builds) run them on smaller grids. PE_JAX_TEST_XLA_OPT=1
+# compiles as users do (tests/test_sharding.py and tests/test_visibility.py then expect the bits
+# that the cheaper code generation rounds alike).
 if os.environ.get("PE_JAX_TEST_XLA_OPT") != "1":
     from importlib.metadata import version
 
