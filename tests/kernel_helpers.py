@@ -76,6 +76,29 @@ def run_kernel(name, pursuer, E0, P0, z, dt, evader="random_walk", heading0=None
     return final
 
 
+#: XLA options for the short kernel runs (a few trajectories) whose cost is their compile: LLVM's
+#: optimisation off. The suite compiles everything else at -O1 (tests/xla_flags.py), where the
+#: programs' run time matters too; at -O0 a kernel compiles in about 60 % of the time and runs 5×
+#: slower (README, "Tests" under Measured).
+SHORT_RUN_OPTIONS = {"xla_backend_optimization_level": 0}
+_short_runs: dict = {}
+
+
+def simulate_short_run(cfg, prm, t, s0, z, w):
+    """K.simulate_batch_with_noise with its rollout compiled with :data:`SHORT_RUN_OPTIONS` (once per
+    configuration, shapes and x64 setting in a process; the start's program is the kernel's own)."""
+    import jax
+
+    s = K.start_batch(cfg, prm, t, s0)
+    args = (prm, t, s, z, w)
+    key = (cfg, bool(jax.config.jax_enable_x64), jax.tree_util.tree_structure(args),
+           tuple((np.shape(x), np.asarray(x).dtype if not hasattr(x, "dtype") else x.dtype)
+                 for x in jax.tree_util.tree_leaves(args)))
+    if key not in _short_runs:
+        _short_runs[key] = K.rollout_batch_with_noise.lower(cfg, *args).compile(compiler_options=SHORT_RUN_OPTIONS)
+    return _short_runs[key](*args)
+
+
 # ----------------------------------------------------------------------------------------------
 # policies against the reference (tests/test_policies.py): more of the kernel's knobs, the same
 # run of the reference, and a diagnosis of where a kernel and a reference trajectory part ways

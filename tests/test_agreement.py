@@ -28,7 +28,7 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
-from kernel_helpers import describe_disagreements, kernel_for, setup, spec_for, surveilled_starts
+from kernel_helpers import describe_disagreements, kernel_for, setup, simulate_short_run, spec_for, surveilled_starts
 
 import jax
 
@@ -93,7 +93,7 @@ def run_both(evader: str, pursuer: str, n: int, steps: int, guard: str = "none")
     g, omega, t = setup(name, spec.ratio)
     E0, P0, h0, z, w = _inputs(name, n, steps)
     cfg, prm = kernel_for(g, t, spec)
-    final, trace = jax.device_get(K.simulate_batch_with_noise(cfg, prm, t, K.initial_state(E0, P0, h0), z, w))
+    final, trace = jax.device_get(simulate_short_run(cfg, prm, t, K.initial_state(E0, P0, h0), z, w))
     ref = Reference(g, omega, spec)
     refs = [ref.run(E0[i], P0[i], float(h0[i]), z[i], w[i]) for i in range(n)]
     return g, final, trace, refs, ref
