@@ -92,8 +92,7 @@ def simulate_short_run(cfg, prm, t, s0, z, w):
     s = K.start_batch(cfg, prm, t, s0)
     args = (prm, t, s, z, w)
     key = (cfg, bool(jax.config.jax_enable_x64), jax.tree_util.tree_structure(args),
-           tuple((np.shape(x), np.asarray(x).dtype if not hasattr(x, "dtype") else x.dtype)
-                 for x in jax.tree_util.tree_leaves(args)))
+           tuple((np.shape(x), getattr(x, "dtype", type(x))) for x in jax.tree_util.tree_leaves(args)))
     if key not in _short_runs:
         _short_runs[key] = K.rollout_batch_with_noise.lower(cfg, *args).compile(compiler_options=SHORT_RUN_OPTIONS)
     return _short_runs[key](*args)
