@@ -11,7 +11,7 @@ every ``pe-jax simulate``. The kernel is two programs (pe_jax.kernel.simulate_ba
 accounting, which every evader, pursuer, horizon and stride on a map shares, and the rollout; both
 are measured, and the rollout's numbers are printed apart. Examples: the trace stride's copy of the step,
 ``compile_costs.py spike --evader waypoints --pursuer static --steps 60 --strides 0 6 7``; LLVM's
-optimisation, which the test suite turns off (tests/conftest.py),
+optimisation level (the test suite compiles at -O1: tests/xla_flags.py),
 ``compile_costs.py zigzag4 --evader adversary --x64 --xla-flags '' --xla-flags=--xla_backend_optimization_level=0``.
 """
 

@@ -304,7 +304,7 @@ def ray_distances(cfg: SimConfig, t: MapTensors, c, slots: Slots, tol, corners: 
     return G.distance_to_prevention_ray(c, direct, slots.v, slots.d, t, tol)
 
 
-def pursuer_ray_distances(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: "Reply"):
+def pursuer_ray_distances(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply):
     """:func:`ray_distances` of P_t (candidate 0 of ``ctx``) for ctx's slots, from the corners or the
     visibility ctx already holds for it. → (T,)"""
     at_P = lambda x: None if x is None else jax.tree_util.tree_map(lambda a: a[0], x)  # noqa: E731

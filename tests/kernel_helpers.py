@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import jax
 import numpy as np
 import shapely
 
@@ -81,21 +82,15 @@ def run_kernel(name, pursuer, E0, P0, z, dt, evader="random_walk", heading0=None
 #: programs' run time matters too; at -O0 a kernel compiles in about 60 % of the time and runs 5×
 #: slower (README, "Tests" under Measured).
 SHORT_RUN_OPTIONS = {"xla_backend_optimization_level": 0}
-_short_runs: dict = {}
+#: the kernel's rollout_batch_with_noise, jitted again with :data:`SHORT_RUN_OPTIONS` (jit's own cache
+#: keys it by configuration, shapes and x64, as the kernel's)
+_short_rollout = jax.jit(K.rollout_batch_with_noise.__wrapped__, static_argnums=0, compiler_options=SHORT_RUN_OPTIONS)
 
 
 def simulate_short_run(cfg, prm, t, s0, z, w):
-    """K.simulate_batch_with_noise with its rollout compiled with :data:`SHORT_RUN_OPTIONS` (once per
-    configuration, shapes and x64 setting in a process; the start's program is the kernel's own)."""
-    import jax
-
-    s = K.start_batch(cfg, prm, t, s0)
-    args = (prm, t, s, z, w)
-    key = (cfg, bool(jax.config.jax_enable_x64), jax.tree_util.tree_structure(args),
-           tuple((np.shape(x), getattr(x, "dtype", type(x))) for x in jax.tree_util.tree_leaves(args)))
-    if key not in _short_runs:
-        _short_runs[key] = K.rollout_batch_with_noise.lower(cfg, *args).compile(compiler_options=SHORT_RUN_OPTIONS)
-    return _short_runs[key](*args)
+    """K.simulate_batch_with_noise with its rollout compiled with :data:`SHORT_RUN_OPTIONS` (the
+    start's program is the kernel's own)."""
+    return _short_rollout(cfg, prm, t, K.start_batch(cfg, prm, t, s0), z, w)
 
 
 # ----------------------------------------------------------------------------------------------

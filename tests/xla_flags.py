@@ -2,8 +2,10 @@
 
 LLVM at -O1 and, on the jaxlib it was measured on, XLA's MLIR fusion emitters off: compilation
 and the programs' run time are most of the suite (README, "Tests" under Measured). At -O0 a kernel
-compiled about 1 s faster but ran 5× slower, and -O1 took 6 % fewer worker-seconds overall. ``PE_JAX_TEST_XLA_OPT=1``
-compiles as users do. The suite's subprocesses inherit the flags.
+compiled about 1 s faster but its code ran 5× slower; the cold suite took 1,037 worker-seconds at
+-O1 against 1,105 at -O0 (one pair of runs). The agreement tests' short runs still compile their
+rollout at -O0 (tests/kernel_helpers.simulate_short_run). ``PE_JAX_TEST_XLA_OPT=1`` compiles as
+users do. The suite's subprocesses inherit the flags.
 """
 
 import os
