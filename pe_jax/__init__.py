@@ -1,8 +1,11 @@
 """pe-jax: visibility-based pursuit-evasion in polygonal maps, batched with JAX.
 
 Importing the package does not import JAX; the kernel modules do. Before they do, the package sets
-one XLA CPU flag measured to speed the kernel up on the jaxlib it was measured with (see
-:data:`XLA_DEFAULTS`); set ``PE_JAX_NO_XLA_DEFAULTS=1`` to keep XLA's own defaults.
+XLA flags measured to speed the kernel up: one CPU flag per jaxlib it was measured with (see
+:data:`XLA_DEFAULTS`), and one CPU device per usable core (:data:`HOST_DEVICES_FLAG`), over which
+``simulate``, sweeps and ``bench`` shard their batches where the map tensors are small enough to copy
+(:data:`pe_jax.simulate.SHARD_REPLICA_BUDGET`). A flag the user set in ``XLA_FLAGS`` is left as it
+is; ``PE_JAX_NO_XLA_DEFAULTS=1`` keeps XLA's own defaults.
 """
 
 import os
@@ -17,6 +20,11 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 #: kernel's gathers inside lax.scan otherwise go to slow library calls; measured 1.8-2.2x faster on
 #: spike and zigzag4 (README, "Measured"). Unknown flags abort XLA, hence the version gate.
 XLA_DEFAULTS = {"0.10": "--xla_cpu_experimental_ynn_fusion_type="}
+#: One CPU device per usable core: XLA runs each device's share of a sharded batch in a thread of
+#: its own, and one device's program keeps two cores only partly busy (office58 on 2 cores, 4096 × 50
+#: steps, `pe-jax bench` paired: random walk 1.5-1.6x, adversary 1.06-1.08x, guarded random walk
+#: 1.04x; README, "Measured"). It changes nothing on other platforms.
+HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
 
 
 def _set_xla_defaults() -> None:
@@ -26,10 +34,12 @@ def _set_xla_defaults() -> None:
         minor = ".".join(version("jaxlib").split(".")[:2])
     except PackageNotFoundError:
         return
-    flag = XLA_DEFAULTS.get(minor)
-    current = os.environ.get("XLA_FLAGS", "")
-    if flag and flag.split("=")[0] not in current:
-        os.environ["XLA_FLAGS"] = f"{current} {flag}".strip()
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    flags = [XLA_DEFAULTS.get(minor), f"{HOST_DEVICES_FLAG}={cores}" if cores > 1 else None]
+    for flag in filter(None, flags):
+        current = os.environ.get("XLA_FLAGS", "")
+        if flag.split("=")[0] not in current:
+            os.environ["XLA_FLAGS"] = f"{current} {flag}".strip()
 
 
 _set_xla_defaults()

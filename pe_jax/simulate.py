@@ -309,11 +309,16 @@ def time_batch(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, E0, P0, ke
                one_if_first_over: float | None = None):
     """Time the kernel on one batch: the first call (compilation included), then the median of
     ``repeats`` more (only one where the first took over ``one_if_first_over`` s). E0, P0 (B, 2),
-    keys (B,). → (median run s, first call s, device tensors, float dtype); for benchmarks."""
+    keys (B,). → (median run s, first call s, device tensors, float dtype); for benchmarks. With
+    several devices a batch of a multiple of their count is sharded over them, as :func:`run` shards."""
     import time
 
     t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
     s0 = K.initial_state(np.asarray(E0).astype(dtype), np.asarray(P0).astype(dtype), np.zeros(len(E0), dtype))
+    shard = batch_shardings(tensors=t)
+    if shard is not None and len(E0) % len(shard[0].mesh.devices.flat) == 0:
+        t, prm = jax.device_put((t, prm), shard[1])
+        s0, keys = jax.device_put((s0, keys), shard[0])
     t0 = time.perf_counter()
     jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
     first = time.perf_counter() - t0
@@ -443,10 +448,27 @@ def _rollout_segments(cfg, prm, t, s0, keys, segments: int, on_segment=None):
     return s, trace, row0
 
 
-def batch_shardings(devices=None):
-    """(batch, replicated) NamedShardings over a 1-D mesh ('traj',) of ``devices`` (default
-    ``jax.devices()``), or None with fewer than two devices."""
-    devices = list(jax.devices() if devices is None else devices)
+#: Bytes of map tensors that sharding may copy to the other devices, all copies together: each
+#: device holds a replica (on a CPU, in the same memory). office58's unguarded tensors (about 85 MB)
+#: shard on 2 cores; its guarded ones (+164 MB of guard field: 1.04x for +343 MB peak RSS) and
+#: office128's (a 174 MB distance field) run on one device (README, "Measured").
+SHARD_REPLICA_BUDGET = 128 * 2**20
+
+
+def tensor_bytes(t) -> int:
+    """Bytes of the arrays of a pytree (the map tensors)."""
+    return int(sum(x.nbytes if hasattr(x, "nbytes") else np.asarray(x).nbytes for x in jax.tree_util.tree_leaves(t)))
+
+
+def batch_shardings(devices=None, tensors=None):
+    """(batch, replicated) NamedShardings over a 1-D mesh ('traj',) of ``devices``, or None with
+    fewer than two. Default: ``jax.devices()`` where the copies of ``tensors`` on all but one of them
+    fit :data:`SHARD_REPLICA_BUDGET`, else one device."""
+    if devices is None:
+        devices = jax.devices()
+        if tensors is not None and tensor_bytes(tensors) * (len(devices) - 1) > SHARD_REPLICA_BUDGET:
+            return None
+    devices = list(devices)
     if len(devices) < 2:
         return None
     mesh = Mesh(np.asarray(devices), ("traj",))
@@ -467,8 +489,8 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = CHUN
     index alone, so any split of [0, n) into parts gives, concatenated, the rows of the whole run.
     ``pad_to``: a batch shorter than this is padded to it (copies of its last trajectory, dropped
     afterwards), so every batch of a split run has one shape and compiles once. With several devices
-    (``devices``, default ``jax.devices()``) each batch is sharded over them along the trajectory axis
-    (a 1-D mesh; padded to a multiple of the device count); one device or many, the numbers are the same.
+    (``devices``; default :func:`batch_shardings`'s) each batch is sharded over them along the trajectory
+    axis (a 1-D mesh; padded to a multiple of the device count); one device or many, the numbers are the same.
     ``on_progress(done, total)`` counts trajectories of [lo, hi), after each chunk.
 
     ``segments``: run each chunk's time scan in about this many segments (:func:`segment_length`),
@@ -486,7 +508,7 @@ def run(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, chunk: int = CHUN
     kernel = kernel_setup(geom, tensors, spec)
     t, cfg, prm, dtype = kernel
     E0, P0, heading0 = run_starts(geom, spec, lo, hi, kernel=kernel)
-    shard = batch_shardings(devices)
+    shard = batch_shardings(devices, tensors=t)
     ndev = 1
     if shard is not None:
         ndev = len(shard[0].mesh.devices.flat)

@@ -189,6 +189,7 @@ def cmd_bench(args) -> int:
         "geodesic": args.geodesic, "headings": args.n_headings, "evader_headings": args.evader_headings,
         "tensors_s": tensors_s, "pe_jax_version": pe_jax.__version__,
         "dtype": str(dtype), "device": jax.devices()[0].device_kind,
+        "devices": len(t.edges.sharding.device_set),  # the batch was sharded over these (pe_jax.simulate)
         "updates_per_s": updates, "run_s": run_s, "compile_s": max(first - run_s, 0.0),
         "reference_updates_per_s": ref_updates, "ratio": updates / ref_updates,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from xla_flags import with_devices
 
 SCRIPT = r"""
 import json, sys
@@ -67,7 +68,7 @@ print(json.dumps({"devices": len(jax.devices()), "seen": seen, "differ": differ,
 
 
 def _sharded_vs_one(**case) -> dict:
-    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()  # the suite's too
+    flags = with_devices(os.environ.get("XLA_FLAGS", ""), 2)  # the suite's other flags too
     env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
     root = Path(__file__).resolve().parents[1]
     done = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(case)], capture_output=True, text=True, env=env,
