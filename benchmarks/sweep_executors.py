@@ -20,7 +20,8 @@ Reported (medians over repeats):
   end), per chunk task;
 - with ``--sharded``, a third row: the local executor in a fresh process that sees ``--workers`` CPU
   devices (``XLA_FLAGS=--xla_force_host_platform_device_count=N``), each batch sharded over them
-  (wall time includes that process' start and JAX import);
+  (wall time includes that process' start and JAX import); the other rows run one CPU device a
+  process (pe_jax's default would be one per core, sharded where the tensors are small);
 - ``noop_task_s``: the wall time per task of 64 tasks that do nothing but return a chunk-sized result
   (14 columns × 4096 rows), on a warm two-worker cluster: Dask's own cost per task.
 
@@ -100,6 +101,11 @@ def main() -> None:
 
     work = Path(tempfile.mkdtemp(prefix="pe-jax-bench-sweep-"))
     os.environ["PE_JAX_CACHE"] = str(work / "cache")  # before pe_jax reads it; the workers inherit it
+    # the local and Dask rows on one CPU device a process (pe_jax would make one per core and shard);
+    # the sharded row sets its own count. Set before JAX starts; the workers inherit it.
+    flag = "--xla_force_host_platform_device_count"
+    kept = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(flag + "=")]
+    os.environ["XLA_FLAGS"] = " ".join([*kept, f"{flag}=1"])
     src = snapshot(work) if args.snapshot else None
     import jax
 
