@@ -15,6 +15,21 @@ from precompute.geometry import ReflexVertex, grown_polygon, segments_inside
 from precompute.mapio import MapSpec
 
 
+#: Bytes of the (rows, R, R) temporary that :meth:`Geodesic.to_reflex` reduces at a time: at once,
+#: office256's 4,612 ray samples made a 2.4 GB temporary, Ω's whole peak (README, "Scale").
+MIN_PLUS_BLOCK_BYTES = 64 * 2**20
+
+
+def min_plus(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """min over k of A[i, k] + B[k, j], in blocks of rows (min and + are exact: the same values as
+    at once). (P, K), (K, J) → (P, J)"""
+    rows = max(1, MIN_PLUS_BLOCK_BYTES // max(1, A.shape[1] * B.shape[1] * A.itemsize))
+    out = np.empty((A.shape[0], B.shape[1]), dtype=np.result_type(A, B))
+    for i in range(0, A.shape[0], rows):
+        out[i : i + rows] = (A[i : i + rows, :, None] + B[None]).min(axis=1)
+    return out
+
+
 class Geodesic:
     """Geodesic distances in one map. Built once; every query is vectorised over its points."""
 
@@ -77,7 +92,7 @@ class Geodesic:
             direct = self.to_reflex_direct(pts)
         if direct.shape[1] == 0:
             return direct
-        return (direct[:, :, None] + self.D[None]).min(axis=1)
+        return min_plus(direct, self.D)
 
     # ------------------------------------------------------------------------------------------
     # point ↔ point

@@ -543,3 +543,20 @@ def test_threaded_segment_tests_are_the_single_threaded_ones(geometry, monkeypat
     threaded = PG.segments_inside(spec, a, b, grown)
     np.testing.assert_array_equal(threaded, one)
     assert 0 < one.sum() < len(one)
+
+
+def test_blocked_min_plus_is_the_min_plus_at_once(geometry, monkeypatch):
+    """precompute.geodesic.min_plus reduces a few rows at a time (Ω's peak on office256 was the whole
+    (P, R, R) temporary): the same values as at once, inf entries included (office58's to_reflex,
+    blocks of 3 rows)."""
+    from precompute import geodesic as PGd
+
+    g = geometry("office58")
+    rng = np.random.default_rng(6)
+    lo, hi = np.array(g.spec.polygon.bounds[:2]), np.array(g.spec.polygon.bounds[2:])
+    direct = g.geodesic.to_reflex_direct(rng.uniform(lo, hi, (50, 2)))
+    R = direct.shape[1]
+    monkeypatch.setattr(PGd, "MIN_PLUS_BLOCK_BYTES", 3 * R * R * 8)
+    at_once = (direct[:, :, None] + g.geodesic.D[None]).min(axis=1)
+    np.testing.assert_array_equal(PGd.min_plus(direct, g.geodesic.D), at_once)
+    assert np.isinf(direct).any() and np.isfinite(at_once).any()
