@@ -102,7 +102,8 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="pe-jax-bench-sweep-"))
     os.environ["PE_JAX_CACHE"] = str(work / "cache")  # before pe_jax reads it; the workers inherit it
     # the local and Dask rows on one CPU device a process (pe_jax would make one per core and shard);
-    # the sharded row sets its own count. Set before JAX starts; the workers inherit it.
+    # the sharded row sets its own count. Set before JAX starts (the workers inherit it), by hand:
+    # pe_jax.with_host_devices would import pe_jax from the working tree before the snapshot.
     flag = "--xla_force_host_platform_device_count"
     kept = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(flag + "=")]
     os.environ["XLA_FLAGS"] = " ".join([*kept, f"{flag}=1"])

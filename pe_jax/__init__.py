@@ -27,6 +27,13 @@ XLA_DEFAULTS = {"0.10": "--xla_cpu_experimental_ynn_fusion_type="}
 HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
 
 
+def with_host_devices(flags: str, n: int | None) -> str:
+    """XLA_FLAGS ``flags`` with the CPU device count set to n (None: left to pe_jax's default), any
+    count they held removed."""
+    kept = [f for f in flags.split() if not f.startswith(HOST_DEVICES_FLAG + "=")]
+    return " ".join(kept + ([f"{HOST_DEVICES_FLAG}={n}"] if n is not None else []))
+
+
 def _set_xla_defaults() -> None:
     if os.environ.get("PE_JAX_NO_XLA_DEFAULTS"):
         return

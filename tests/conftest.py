@@ -41,6 +41,7 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 * 2**30))  # least
 # tests that run long programs (field builds) run them on smaller grids. PE_JAX_TEST_XLA_OPT=1
 # compiles as users do (tests/test_sharding.py and tests/test_visibility.py then expect the bits
 # that the cheaper code generation rounds alike).
+import pe_jax  # noqa: E402 (imports no JAX; sets its XLA defaults, which the lines below amend)
 import xla_flags  # noqa: E402
 
 if os.environ.get("PE_JAX_TEST_XLA_OPT") != "1":
@@ -48,7 +49,8 @@ if os.environ.get("PE_JAX_TEST_XLA_OPT") != "1":
 
     _more = xla_flags.BY_JAXLIB.get(".".join(version("jaxlib").split(".")[:2]), "")
     os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), xla_flags.LLVM_O1, _more]).strip()
-os.environ["XLA_FLAGS"] = xla_flags.with_devices(os.environ.get("XLA_FLAGS", ""), 1)
+# one CPU device (pe_jax makes one per core): the two xdist workers already keep both cores busy
+os.environ["XLA_FLAGS"] = pe_jax.with_host_devices(os.environ.get("XLA_FLAGS", ""), 1)
 
 import helpers  # noqa: E402 (after the cache folder is set)
 

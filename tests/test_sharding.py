@@ -15,7 +15,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from xla_flags import with_devices
+
+from pe_jax import with_host_devices
 
 SCRIPT = r"""
 import json, sys
@@ -68,7 +69,7 @@ print(json.dumps({"devices": len(jax.devices()), "seen": seen, "differ": differ,
 
 
 def _sharded_vs_one(**case) -> dict:
-    flags = with_devices(os.environ.get("XLA_FLAGS", ""), 2)  # the suite's other flags too
+    flags = with_host_devices(os.environ.get("XLA_FLAGS", ""), 2)  # the suite's other flags too
     env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
     root = Path(__file__).resolve().parents[1]
     done = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(case)], capture_output=True, text=True, env=env,

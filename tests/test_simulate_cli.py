@@ -76,15 +76,17 @@ def test_float32_kernel_in_a_fresh_process(tmp_path):
 
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     # as users run it: pe_jax's one CPU device per core, not the suite's one device
-    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split() if not f.startswith(pe_jax.HOST_DEVICES_FLAG))
+    env["XLA_FLAGS"] = pe_jax.with_host_devices(env.get("XLA_FLAGS", ""), None)
     cmd = [sys.executable, "-m", "pe_jax_cli", "bench", "zigzag4", "--n", "32", "--steps", "10", "--repeats", "1",
            "--ref-steps", "2", "--json"]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr
     out = json.loads(done.stdout)
     assert out["dtype"] == "float32" and out["updates_per_s"] > 0
-    # zigzag4's tensors fit the replica budget, so the batch is sharded over every core's device
-    assert out["devices"] == len(os.sched_getaffinity(0))
+    # zigzag4's tensors fit the replica budget: the batch is sharded over every core's device (where
+    # its 32 trajectories split evenly)
+    cores = len(os.sched_getaffinity(0))
+    assert out["devices"] == (cores if 32 % cores == 0 else 1)
     from importlib.metadata import version
 
     flag = pe_jax.XLA_DEFAULTS.get(".".join(version("jaxlib").split(".")[:2]))

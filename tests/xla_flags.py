@@ -5,8 +5,8 @@ and the programs' run time are most of the suite (README, "Tests" under Measured
 compiled about 1 s faster but its code ran 5× slower; the cold suite took 1,037 worker-seconds at
 -O1 against 1,105 at -O0 (one pair of runs). The agreement tests' short runs still compile their
 rollout at -O0 (tests/kernel_helpers.simulate_short_run). ``PE_JAX_TEST_XLA_OPT=1`` compiles as
-users do. Either way the suite runs on one CPU device (:data:`ONE_DEVICE`; pe_jax would make one
-per core): its two xdist workers already keep both cores busy, and tests/test_sharding.py runs the
+users do. Either way the suite runs on one CPU device (conftest.py, with
+``pe_jax.with_host_devices``; pe_jax would make one per core): its two xdist workers already keep both cores busy, and tests/test_sharding.py runs the
 sharded path on two. The suite's subprocesses inherit the flags.
 """
 
@@ -14,7 +14,6 @@ import os
 
 LLVM_O1 = "--xla_backend_optimization_level=1"
 NO_FUSION_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
-ONE_DEVICE = "--xla_force_host_platform_device_count=1"
 #: jaxlib minor version → the extra flags measured on it (an unknown flag aborts XLA)
 BY_JAXLIB = {"0.10": NO_FUSION_EMITTERS}
 
@@ -22,9 +21,3 @@ BY_JAXLIB = {"0.10": NO_FUSION_EMITTERS}
 def compiled_with(flag: str) -> bool:
     """Whether this process's XLA_FLAGS hold ``flag`` (set by the suite, or by the user)."""
     return flag in os.environ.get("XLA_FLAGS", "").split()
-
-
-def with_devices(flags: str, n: int) -> str:
-    """``flags`` with the host platform's device count set to n (any count it held removed)."""
-    kept = [f for f in flags.split() if not f.startswith(ONE_DEVICE.split("=")[0] + "=")]
-    return " ".join([*kept, f"{ONE_DEVICE.split('=')[0]}={n}"])
