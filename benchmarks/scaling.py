@@ -151,15 +151,16 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
             for steps in (1, args.steps):  # the start's accounting (the exact guard at t = 0) apart
                 run_spec = RunSpec(vp=args.ratio, ve=1.0, steps=steps, n=args.n, evader=evader, guard=g)
                 # the slowest (the guarded adversary on the large floors): one repeat
-                timed[steps] = time_batch(geom, tensors, run_spec, E0, P0, keys, 3, one_if_first_over=30)[:2]
-            (one_s, _), (run_s, first_s) = timed[1], timed[args.steps]
+                timed[steps] = time_batch(geom, tensors, run_spec, E0, P0, keys, 3, one_if_first_over=30)[:3]
+            (one_s, _, _), (run_s, first_s, t_run) = timed[1], timed[args.steps]
             # one step of the whole batch; nan where the difference is within the noise (a short batch)
             step_s = (run_s - one_s) / (args.steps - 1) if run_s > 1.2 * one_s else float("nan")
             a_step = run_s / args.steps if np.isnan(step_s) else step_s  # (the mean, start included, if nan)
             row["kernel"][f"{evader}/{'guarded' if g == 'eq31' else 'thesis'}"] = {
                 "updates_per_s": args.n / step_s, "updates_per_s_with_start": args.n * args.steps / run_s,
                 "start_ms_per_trajectory": 1e3 * max(one_s - a_step, 0.0) / args.n,
-                "compile_s": max(first_s - run_s, 0.0)}
+                "compile_s": max(first_s - run_s, 0.0),
+                "devices": len(t_run.edges.sharding.device_set)}  # sharded over these (pe_jax.simulate)
             peaks[f"{evader}/{'guarded' if g == 'eq31' else 'thesis'}"] = _peak_rss_mb()
     row["peak_rss_mb"] = _peak_rss_mb()
     row["peak_rss_mb_after"] = peaks
