@@ -20,10 +20,9 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 #: kernel's gathers inside lax.scan otherwise go to slow library calls; measured 1.8-2.2x faster on
 #: spike and zigzag4 (README, "Measured"). Unknown flags abort XLA, hence the version gate.
 XLA_DEFAULTS = {"0.10": "--xla_cpu_experimental_ynn_fusion_type="}
-#: One CPU device per usable core: XLA runs each device's share of a sharded batch in a thread of
-#: its own, and one device's program keeps two cores only partly busy (office58 on 2 cores, 4096 × 50
-#: steps, `pe-jax bench` paired: random walk 1.5-1.6x, adversary 1.06-1.08x, guarded random walk
-#: 1.04x; README, "Measured"). It changes nothing on other platforms.
+#: One CPU device per usable core: a batch sharded over them ran faster than on one device (office58
+#: on 2 cores, 4096 × 50 steps, `pe-jax bench` paired: random walk 1.5-1.6x, adversary 1.06-1.08x,
+#: guarded random walk 1.04x; README, "Measured"). It changes nothing on other platforms.
 HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
 
 
