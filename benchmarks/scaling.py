@@ -10,7 +10,7 @@ map is measured in its own process, so that its peak RSS is its own:
 - every geometry stage (``build_geometry``, no cache) and the Ω fixed point at Vp/Ve = 1.5;
 - the tensor build (``build_tensors``) and the bytes of the tensors: without the distance field, the
   distance field (``field_values``: 5R columns per node) and the guard's extra tensors (its field,
-  2N columns per node, and ``region_edges``, ``reflex_region_dist``);
+  2N 16-bit codes per node, and ``region_edges``, ``reflex_region_dist``);
 - the distance field and the guard's field: their build rate in nodes/s, timed over chunks after
   the first (which compiles) for up to ``--field-budget`` seconds each. A field that finishes in
   the budget is measured whole; otherwise its time is the rate × its node count (``*_estimated``);
@@ -88,6 +88,7 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
     from pe_jax.spec import RunSpec
     from precompute.build import build_geometry
     from precompute.mapio import parse_map
+    from precompute.maptensors import GUARD_CODE_DTYPE
     from precompute.omega import compute_omega
     from precompute.starts import random_starts
     from precompute.tensors import build_tensors
@@ -118,7 +119,7 @@ def measure_one(name: str, reflex: int | None, args) -> dict:
         "tensors_without_fields": int(sum(np.asarray(a).nbytes for f, a in t._asdict().items()
                                           if f not in ("field_values", "guard_values"))),
         "field_values_f32": int(gx * gy * 5 * geom.num_reflex * f32),
-        "guard_values_f32": int(gx * gy * 2 * geom.num_regions * f32),
+        "guard_values": int(gx * gy * 2 * geom.num_regions * np.dtype(GUARD_CODE_DTYPE).itemsize),  # 16-bit codes
         "guard_other": int(guard_other),
         "field_nodes": int(t.field_node_inside.sum()),
     }
@@ -221,7 +222,7 @@ def series(rows) -> dict:
         "guard field s": [field_s(r, "guard_field") for r in rows],
         "tensors MB (no fields)": [r["bytes"]["tensors_without_fields"] / 1e6 for r in rows],
         "distance field MB": [r["bytes"]["field_values_f32"] / 1e6 for r in rows],
-        "guard MB": [(r["bytes"]["guard_values_f32"] + r["bytes"]["guard_other"]) / 1e6 for r in rows],
+        "guard MB": [(r["bytes"]["guard_values"] + r["bytes"]["guard_other"]) / 1e6 for r in rows],
         "µs/update random_walk": [1e6 / r["kernel"]["random_walk/thesis"]["updates_per_s"] for r in rows],
         "µs/update random_walk guarded": [1e6 / r["kernel"]["random_walk/guarded"]["updates_per_s"] for r in rows],
         "µs/update adversary": [1e6 / r["kernel"]["adversary/thesis"]["updates_per_s"] for r in rows],
@@ -246,7 +247,7 @@ def table(rows) -> str:
             f"{r['geometry_s']['total']:.1f} ({r['geometry_s']['MVG']:.1f}) | {r['omega_s']:.1f} | {r['tensors_s']:.1f} | "
             f"{est(r['field'])} | {est(r['guard_field'])} | "
             f"{b['tensors_without_fields'] / 1e6:.0f} / {b['field_values_f32'] / 1e6:.0f} / "
-            f"{(b['guard_values_f32'] + b['guard_other']) / 1e6:.0f} | "
+            f"{(b['guard_values'] + b['guard_other']) / 1e6:.0f} | "
             f"{k(r, 'random_walk', 'thesis')} ({k(r, 'random_walk', 'guarded')}) | "
             f"{k(r, 'adversary', 'thesis')} ({k(r, 'adversary', 'guarded')}) | "
             f"{r['kernel']['random_walk/guarded'].get('start_ms_per_trajectory', float('nan')):.2f} | "

@@ -32,7 +32,7 @@ import numpy as np
 from pe_jax import geometry as G
 from pe_jax import tensors as PT
 from pe_jax import visibility as VIS
-from precompute.maptensors import MapTensors
+from precompute.maptensors import GUARD_CODE_DTYPE, GUARD_CODE_INF, GUARD_CODE_MAX, MapTensors
 
 #: A visible corner keeps at least this weight, so a point on a cell side still uses its corners.
 MIN_WEIGHT = 1e-3
@@ -302,7 +302,30 @@ def _guard_node_values(x, t: MapTensors, tol):
 
 @jax.jit
 def _guard_chunk(xs, t: MapTensors, tol):
-    return jax.vmap(lambda x: _guard_node_values(x, t, tol))(xs)
+    return encode_guard(jax.vmap(lambda x: _guard_node_values(x, t, tol))(xs), t.guard_quantum)
+
+
+def encode_guard(values, quantum):
+    """The guard's field values (..., 2N) as codes of ``quantum``: d(·, R) (columns [0, N)) rounded
+    down and d(·, Prev(R)) ([N, 2N)) rounded up, so that a decoded gap d(E′, R)·vp/ve − d(c, Prev(R))
+    is never above the one from the values and the guard errs on its own side (up to the float
+    rounding of the quotient); inf → GUARD_CODE_INF. → (..., 2N) uint16"""
+    N = values.shape[-1] // 2
+    scaled = values / quantum
+    codes = jnp.concatenate([jnp.floor(scaled[..., :N]), jnp.ceil(scaled[..., N:])], axis=-1)
+    codes = jnp.where(jnp.isfinite(values), jnp.clip(codes, 0, GUARD_CODE_MAX), GUARD_CODE_INF)
+    return codes.astype(GUARD_CODE_DTYPE)
+
+
+def decode_guard(codes, quantum):
+    """Distances from :func:`encode_guard`'s codes, in ``quantum``'s float width. → codes' shape"""
+    return jnp.where(codes == GUARD_CODE_INF, jnp.inf, codes.astype(quantum.dtype) * quantum)
+
+
+def guard_error_bound(t: MapTensors) -> float:
+    """How far a guard column read from the field (:func:`interpolate` of the codes) can be from
+    the exact distance: :func:`error_bound` plus one code."""
+    return error_bound(t) + float(np.asarray(t.guard_quantum))
 
 
 #: Nodes per sub-batch of the culled guard field (an 8 × 8 square where the nodes are all in W, see
@@ -357,7 +380,7 @@ def _guard_sub_batch(xs, queries, vis, t: MapTensors, tol, reflex_prev):
 def _guard_chunk_from(xs, queries, vis, t: MapTensors, tol, reflex_prev, sub_batch: int = GUARD_SUB_BATCH):
     split = lambda a: a.reshape(-1, sub_batch, *a.shape[1:])  # noqa: E731
     out = jax.lax.map(lambda a: _guard_sub_batch(*a, t, tol, reflex_prev), (split(xs), split(queries), split(vis)))
-    return out.reshape(xs.shape[0], -1)
+    return encode_guard(out.reshape(xs.shape[0], -1), t.guard_quantum)
 
 
 @jax.jit
@@ -368,15 +391,16 @@ def _reflex_prevention_distances(t: MapTensors):
 
 def guard_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, culled: bool | None = None,
                 sub_batch: int = GUARD_SUB_BATCH, in_flight: int = 1):
-    """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes, a device array: exact
-    d(·, R) at [0, N) and d(·, Prev(R)) at N + R (docs/step.md "The eq. 3.1 guard"), inf at nodes
-    outside W; float64 with x64, else float32. They do not depend on the speeds: one per map and float width.
+    """The eq. 3.1 guard's field columns (GX, GY, 2N) at ``t``'s field nodes, a device array of
+    :func:`encode_guard`'s codes of the exact d(·, R) at [0, N) and d(·, Prev(R)) at N + R
+    (docs/step.md "The eq. 3.1 guard"), GUARD_CODE_INF at nodes outside W; computed in float64 with
+    x64, else float32. They do not depend on the speeds: one per map and float width.
     ``culled`` as in :func:`with_field`; the culled build takes its nodes ``sub_batch`` at a time
     (:func:`_guard_sub_batch`; ``chunk`` a multiple of it) and ``in_flight`` chunks at once (one by
     default: the guard's build sets the precompute's peak, :data:`CHUNKS_IN_FLIGHT`)."""
     gx, gy = t.field_node_inside.shape
     N = t.num_regions
-    values = jnp.full((gx, gy, 2 * N), jnp.inf, _field_dtype())
+    values = jnp.full((gx, gy, 2 * N), GUARD_CODE_INF, GUARD_CODE_DTYPE)
     R = t.num_reflex
     # the guard needs no distance field: not moved to the device (345 MB on office256)
     t = t._replace(field_values=np.zeros((0, 0, 5 * R)), field_admissible=np.zeros((0, 0, R), np.uint8))
@@ -440,11 +464,13 @@ def corners(x, t: MapTensors, tol) -> Corners:
     return Corners(i=ci, j=cj, w=jnp.where(seen, w + MIN_WEIGHT, 0.0))
 
 
-def interpolate(c: Corners, cols, t: MapTensors, values=None):
-    """Field values at columns ``cols`` (T,) for the point of ``c`` (from ``values``, default
-    ``t.field_values``; or ``t.guard_values``); inf if it sees no corner. → (T,)"""
-    values = t.field_values if values is None else values
-    vals = values[c.i[:, None], c.j[:, None], cols[None, :]]  # (4, T)
+def interpolate(c: Corners, cols, t: MapTensors, guard: bool = False):
+    """Field values at columns ``cols`` (T,) for the point of ``c`` (of ``t.field_values``, or of the
+    decoded ``t.guard_values`` with ``guard``); inf if it sees no corner. → (T,)"""
+    if guard:
+        vals = decode_guard(t.guard_values[c.i[:, None], c.j[:, None], cols[None, :]], t.guard_quantum)  # (4, T)
+    else:
+        vals = t.field_values[c.i[:, None], c.j[:, None], cols[None, :]]
     total = c.w.sum()
     num = jnp.where(c.w[:, None] > 0, c.w[:, None] * vals, 0.0).sum(0)
     return jnp.where(total > 0, num / jnp.where(total > 0, total, 1.0), jnp.inf)

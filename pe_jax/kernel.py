@@ -415,7 +415,7 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts) -> Reply:
 def guard_columns(corners: F.Corners, cols, t: MapTensors):
     """The guard's field columns ``cols`` (K,) interpolated at a point's ``corners``: d(·, R) at
     column R, d(·, Prev(R)) at N + R. → (K,)"""
-    return F.interpolate(corners, cols, t, t.guard_values)
+    return F.interpolate(corners, cols, t, guard=True)
 
 
 def region_distances(mode: str, t: MapTensors, X, seen, tol):
@@ -453,9 +453,10 @@ def guard_slacks(prm: SimParams, d_E, d_prev, escapable):
 
 
 def _window_values(x, m: int, t: MapTensors, lo: int, size: int):
-    """Columns [lo, lo + size) of the guard's field at the nodes of the cells within m cells of x's
-    cell (the window; a block clamped to the grid, so near its border a shifted window that still
-    holds them), and which of those nodes lie in W: (n, n, size), (n, n) bool with n = 2m + 2."""
+    """Columns [lo, lo + size) of the guard's field, as codes (the callers reduce them first: the
+    decoding is monotone), at the nodes of the cells within m cells of x's cell (the window; a block
+    clamped to the grid, so near its border a shifted window that still holds them), and which of
+    those nodes lie in W: (n, n, size) uint16, (n, n) bool with n = 2m + 2."""
     i, j = G.field_cell(x, t)
     gx, gy = t.field_node_inside.shape
     n = min(2 * m + 2, gx, gy)
@@ -476,8 +477,9 @@ def prevention_upper_bound(cfg: SimConfig, t: MapTensors, P, pts, cand_corners: 
     where no candidate has R escapable, +inf everywhere if a candidate lies outside the window or sees
     no corner (its value is then inf). → (N,)"""
     N = t.mvg.shape[0]
-    values, inside = _window_values(P, cfg.guard_window, t, N, N)
-    upper = jnp.where(inside[..., None], values, -jnp.inf).max(axis=(0, 1))
+    codes, inside = _window_values(P, cfg.guard_window, t, N, N)
+    upper = F.decode_guard(jnp.where(inside[..., None], codes, 0).max(axis=(0, 1)), t.guard_quantum)
+    upper = jnp.where(inside.any(), upper, -jnp.inf)
     bounded = _within_window(pts, P, cfg.guard_window, t) & (cand_corners.w.sum(-1) > 0).all()
     seen_by_all = jax.lax.reduce(words, jnp.full((), -1, words.dtype), jax.lax.bitwise_and, (0,))  # (W,)
     escapable_by_some = ~G.seen_rows(seen_by_all, N)
@@ -503,7 +505,7 @@ def field_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply
         every = jnp.arange(N)
         slack = guard_slacks(prm, d_E_at(every), d_prev_at(every), ~G.seen_rows(ctx.mvg_words, N))
         return slack, jnp.ones(slack.shape, bool)
-    lower = _window_values(Xs[0], cfg.guard_window, t, 0, N)[0].min(axis=(0, 1))
+    lower = F.decode_guard(_window_values(Xs[0], cfg.guard_window, t, 0, N)[0].min(axis=(0, 1)), t.guard_quantum)
     lower = jnp.where(_within_window(Xs, Xs[0], cfg.guard_window, t), lower, -jnp.inf)
     bound = lower * (prm.vp / prm.ve) - ctx.prev_upper
     bound = jnp.where(jnp.isnan(bound), -jnp.inf, bound)  # inf − inf: nothing known

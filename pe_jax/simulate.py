@@ -35,7 +35,8 @@ from precompute.build import MapGeometry, cache_dir  # cache_dir: one folder for
 from precompute.errors import PeJaxError
 from precompute.omega import compute_omega, default_spacing
 from precompute.starts import eq31_starts, random_starts
-from precompute.maptensors import FORMAT_VERSION, ArtifactError, MapTensors, load_tensors, save_tensors
+from precompute.maptensors import (FORMAT_VERSION, GUARD_CODE_DTYPE, GUARD_CODE_INF, ArtifactError, MapTensors,
+                                   load_tensors, save_tensors)
 from precompute.tensors import build_tensors
 from precompute.tolerances import kernel_tolerance
 
@@ -164,10 +165,10 @@ def _load_guard_values(path, shape):
         version = np.lib.format.read_magic(f)
         read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
         file_shape, fortran_order, dtype = read_header(f)
-        if tuple(file_shape) != tuple(shape) or fortran_order:
+        if tuple(file_shape) != tuple(shape) or fortran_order or dtype != GUARD_CODE_DTYPE:
             return None
         gx, gy, columns = shape
-        values = jnp.full(shape, jnp.inf, dtype)
+        values = jnp.full(shape, GUARD_CODE_INF, dtype)
         per = max(1, GUARD_READ_BYTES // (gy * columns * dtype.itemsize))  # grid columns per read
         for i0 in range(0, gx, per):
             n = min(per, gx - i0)

@@ -25,8 +25,15 @@ import numpy as np
 
 from precompute.errors import PeJaxError
 
-FORMAT_VERSION = 10  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values; 9: mvg_words;
-#                       10: mvg_block_* (the MVG's non-empty blocks)
+FORMAT_VERSION = 11  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values; 9: mvg_words;
+#                       10: mvg_block_* (the MVG's non-empty blocks); 11: guard_values as codes, guard_quantum
+
+#: The guard's field holds each distance as a 16-bit code (``guard_values``): d = code · guard_quantum,
+#: with GUARD_CODE_INF for inf (nodes outside W). office256's guard field is 0.9 GB instead of 1.8 in
+#: float32 (3.6 in float64); the codes round d(·, R) down and d(·, Prev(R)) up (README, "Scale").
+GUARD_CODE_DTYPE = np.uint16
+GUARD_CODE_INF = 65535
+GUARD_CODE_MAX = 65534
 
 
 class ArtifactError(PeJaxError):
@@ -82,8 +89,10 @@ class MapTensors(NamedTuple):
     field_values: np.ndarray  # (GX, GY, 5R) exact geodesic values at the nodes: d(·, v) [0, R),
     #   d(·, Ω(v, δ)) at R + 2v + δ, d(·, ρ(v, δ)) at 3R + 2v + δ; shape (0, 0, 5R) until pe_jax fills it
     field_admissible: np.ndarray  # (GX, GY, R) uint8 rounding directions at the nodes: bit 1 ccw, bit 2 cw
-    guard_values: np.ndarray  # (GX, GY, 2N) the eq. 3.1 guard's field: d(·, R) at [0, N), d(·, Prev(R)) at
-    #   N + R; shape (0, 0, 2N) unless a guarded run asked for it (pe_jax.fields.with_guard_field)
+    guard_values: np.ndarray  # (GX, GY, 2N) uint16 codes of the eq. 3.1 guard's field: d(·, R) at [0, N),
+    #   d(·, Prev(R)) at N + R (GUARD_CODE_*); shape (0, 0, 2N) unless a guarded run asked for it
+    #   (pe_jax.fields.with_guard_field)
+    guard_quantum: np.ndarray  # () the length of one guard code: every geodesic distance in W is ≤ GUARD_CODE_MAX of them
 
     @property
     def num_reflex(self) -> int:
@@ -107,7 +116,7 @@ class MapTensors(NamedTuple):
             "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R), "rvg_adjacent": (R, R), "ray_from_reflex": (R, R, 2), "max_threats": (),
             "edge_wedge": (None, 2, 2), "region_grid": (None, None, None), "region_grid_frame": (4,),
             "region_reflex": (N, R), "region_edges": (N, None, 2, 2), "reflex_region_dist": (R, N),
-            "guard_values": (None, None, 2 * N),
+            "guard_values": (None, None, 2 * N), "guard_quantum": (),
             "field_frame": (4,), "field_node_inside": (None, None), "field_cell_edges": (None, None, None),
             "field_values": (None, None, 5 * R), "field_admissible": (None, None, R),
         }
@@ -127,6 +136,8 @@ class MapTensors(NamedTuple):
         for name in ("field_values", "field_admissible", "guard_values"):
             if getattr(self, name).shape[:2] not in ((gx, gy), (0, 0)):
                 raise ArtifactError(f"MapTensors.{name} has shape {getattr(self, name).shape} for a {gx}×{gy} grid")
+        if self.has_guard_field and self.guard_values.dtype != GUARD_CODE_DTYPE:
+            raise ArtifactError(f"MapTensors.guard_values holds {self.guard_values.dtype}, expected {np.dtype(GUARD_CODE_DTYPE)} codes")
 
     def mvg_from_blocks(self) -> np.ndarray:
         """The (N, N) MVG that the mvg_block_* arrays hold."""

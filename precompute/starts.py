@@ -58,6 +58,7 @@ import numpy as np
 import shapely
 
 from precompute.errors import PeJaxError
+from precompute.geodesic import min_plus
 
 #: Points processed per block in the (points × regions × edges) and (points × reflex × regions) arrays.
 _CHUNK = 512
@@ -149,7 +150,8 @@ def _build_table(geom) -> _RegionTable:
         if len(wi):
             vis = _visible(boundary, xy[wi], _projections(xy[wi], ri, table))
             direct[wi[~vis], ri[~vis]] = np.inf
-        table.reflex_to_region = (geom.geodesic.D[:, :, None] + direct[None]).min(axis=1)
+        # in blocks of rows: at once, office256's (R, R, N) temporary was 1.8 GB, the tensor build's peak
+        table.reflex_to_region = min_plus(geom.geodesic.D, direct)
     return table
 
 

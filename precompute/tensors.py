@@ -9,7 +9,7 @@ import numpy as np
 import shapely
 
 from precompute.build import MapGeometry
-from precompute.maptensors import MapTensors
+from precompute.maptensors import GUARD_CODE_DTYPE, GUARD_CODE_MAX, MapTensors
 from precompute.omega import OmegaResult, state_ray_index
 from precompute.starts import distances_to_regions
 
@@ -73,9 +73,7 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
     if R:
         np.fill_diagonal(pred, np.arange(R))
     grid, frame = region_grid(geom)
-    # threats a point can see: the union over the regions of any grid cell bounds the union over a point's regions
-    cell_threats = (geom.threats[np.maximum(grid, 0)] & (grid >= 0)[..., None, None]).any(axis=2)
-    max_threats = int(cell_threats.reshape(*cell_threats.shape[:2], -1).sum(-1).max()) if R else 0
+    max_threats = most_threats_in_a_cell(geom.threats, grid) if R else 0
     field_frame, inside, cell_edges = field_grid(geom, field_nodes)
     t = MapTensors(
         edges=geom.edges.copy(),
@@ -113,10 +111,43 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
         field_cell_edges=cell_edges,
         field_values=np.zeros((0, 0, 5 * R)),
         field_admissible=np.zeros((0, 0, R), dtype=np.uint8),
-        guard_values=np.zeros((0, 0, 2 * N)),
+        guard_values=np.zeros((0, 0, 2 * N), GUARD_CODE_DTYPE),
+        guard_quantum=np.array(guard_quantum(geom)),
     )
     t.validate()
     return t
+
+
+#: Bytes of the (cells, C, R, 2) temporary that :func:`most_threats_in_a_cell` takes at a time: at
+#: once, office256's was 2.0 GB, the tensor build's whole peak (README, "Scale").
+THREAT_BLOCK_BYTES = 64 * 2**20
+
+
+def most_threats_in_a_cell(threats: np.ndarray, grid: np.ndarray) -> int:
+    """The most threats (v, δ) that the regions of one region-grid cell hold together: a point's
+    regions are among its cell's, so this bounds the threats any point can see (the kernel's threat
+    slots). ``threats`` (N, R, 2) bool, ``grid`` (GX, GY, C) region indices, −1 padded."""
+    cells = grid.reshape(-1, grid.shape[-1])
+    block = max(1, THREAT_BLOCK_BYTES // max(1, threats[0].size * cells.shape[1]))
+    most = 0
+    for s in range(0, len(cells), block):
+        g = cells[s : s + block]
+        union = (threats[np.maximum(g, 0)] & (g >= 0)[..., None, None]).any(axis=1)  # (cells, R, 2)
+        most = max(most, int(union.reshape(len(g), -1).sum(-1).max()))
+    return most
+
+
+def guard_quantum(geom: MapGeometry) -> float:
+    """The length of one code of the guard's field (MapTensors.guard_values): the longest geodesic
+    distance in W over GUARD_CODE_MAX, bounded from above without computing it. A shortest path is
+    straight, or it runs straight to a reflex vertex u, along the reflex graph to w and straight on,
+    so it is at most 2·diag + max D[u, w] with diag the bounding box's diagonal. The 1 % margin
+    covers the rounding of the distances the codes are made from."""
+    xmin, ymin, xmax, ymax = geom.spec.polygon.bounds
+    diag = float(np.hypot(xmax - xmin, ymax - ymin))
+    D = geom.geodesic.D
+    longest = 2 * diag + (float(D[np.isfinite(D)].max()) if D.size else 0.0)
+    return 1.01 * longest / GUARD_CODE_MAX
 
 
 def mvg_words(mvg: np.ndarray) -> np.ndarray:

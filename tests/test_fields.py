@@ -168,15 +168,16 @@ def _guard_field_and_exact(xs, t, tol):
     N = t.mvg.shape[0]
 
     def one(x):
-        return F.interpolate(F.corners(x, t, tol), jnp.arange(2 * N), t, t.guard_values), F._guard_node_values(x, t, tol)
+        return F.interpolate(F.corners(x, t, tol), jnp.arange(2 * N), t, guard=True), F._guard_node_values(x, t, tol)
 
     return jax.vmap(one)(xs)
 
 
 @pytest.mark.parametrize("name", ["l_shape", "spike"] + [pytest.param(n, marks=pytest.mark.slow) for n in ("zigzag4", "pillar5")])
 def test_guard_field_within_the_error_bound(name):
-    """d(·, R) and d(·, Prev(R)) from the guard's field columns are within √2·h of the exact kernel
-    values, and those agree with precompute's independent NumPy distances (precompute.starts)."""
+    """d(·, R) and d(·, Prev(R)) from the guard's field columns are within √2·h and one code of the
+    exact kernel values, and those agree with precompute's independent NumPy distances
+    (precompute.starts)."""
     from precompute.starts import distances_to_regions
 
     g, t, tol = field_tensors(name)
@@ -187,8 +188,8 @@ def test_guard_field_within_the_error_bound(name):
     reference = distances_to_regions(g, pts)
     np.testing.assert_allclose(exact[:, :N], reference, atol=1e-9 * g.spec.tol.scale)
     err = np.abs(field - exact)
-    bound = F.error_bound(t)
-    print(f"{name}: guard columns |field − exact| max {err.max():.4g} ({err.max() / bound:.1%} of √2·h = {bound:.4g})")
+    bound = F.guard_error_bound(t)
+    print(f"{name}: guard columns |field − exact| max {err.max():.4g} ({err.max() / bound:.1%} of √2·h + one code = {bound:.4g})")
     assert err.max() <= bound + 1e-9
 
 
@@ -246,7 +247,7 @@ def test_the_pruned_guard_compiles_to_top_k_not_a_sort():
     float32, the runs' width: the CPU backend has TopK for float32 only. The program depends on the
     guard field's shape, not its values: zeros stand in for it (its build took 13 s of the suite)."""
     g, t, tol = field_tensors(GENERATED)
-    t = t._replace(guard_values=jnp.zeros((*t.field_node_inside.shape, 2 * t.mvg.shape[0])))
+    t = t._replace(guard_values=jnp.zeros((*t.field_node_inside.shape, 2 * t.mvg.shape[0]), jnp.uint16))
     t = jax.tree_util.tree_map(lambda a: a.astype(np.float32) if a.dtype == np.float64 else a, t)
     spec = spec_for(GENERATED, 1, DT, evader="random_walk", guard="eq31", geodesic="field")
     prm = spec.kernel_params(g.spec.tol.scale, np.float32)

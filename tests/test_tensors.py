@@ -56,3 +56,28 @@ def test_round_trip_and_refusals(tmp_path, spike_tensors):
     np.savez(tmp_path / "foreign.npz", x=np.zeros(3))
     with pytest.raises(MT.ArtifactError, match="metadata"):
         MT.load_tensors(tmp_path / "foreign.npz")
+
+
+def test_max_threats_is_the_most_a_cell_holds(geometry, monkeypatch):
+    """max_threats, the threat slots' static size, is the most threats the regions of one region-grid
+    cell hold together: taken a few cells at a time, the same as over the whole (cells, C, R, 2) plane
+    at once (a plain loop over the cells, independent of the blocked one)."""
+    g = geometry("office58")
+    grid, _ = T.region_grid(g)
+    most = max(int(np.logical_or.reduce(g.threats[[r for r in cell if r >= 0]], axis=0).sum()) if (cell >= 0).any() else 0
+               for cell in grid.reshape(-1, grid.shape[-1]))
+    monkeypatch.setattr(T, "THREAT_BLOCK_BYTES", 1000)  # blocks of a cell or two
+    assert T.most_threats_in_a_cell(g.threats, grid) == most > 0
+
+
+def test_guard_quantum_bounds_every_geodesic_distance(geometry):
+    """One guard code is the map's longest geodesic distance over GUARD_CODE_MAX or more: between
+    random points of W no distance needs more codes than there are."""
+    import shapely
+
+    g = geometry("zigzag4")
+    xmin, ymin, xmax, ymax = g.spec.polygon.bounds
+    xy = np.random.default_rng(2).uniform((xmin, ymin), (xmax, ymax), (600, 2))
+    xy = xy[shapely.contains_xy(g.spec.polygon, xy[:, 0], xy[:, 1])]
+    longest = g.geodesic.distances(xy, xy).max()
+    assert longest <= MT.GUARD_CODE_MAX * T.guard_quantum(g) < 4 * longest

@@ -25,6 +25,7 @@ import pe_jax.tensors as PT
 import pe_jax.visibility as VIS
 from precompute import omega as O
 from precompute import tensors as T
+from precompute.maptensors import GUARD_CODE_INF
 from precompute.tolerances import kernel_tolerance
 
 GENERATED = str(Path(__file__).parent / "data" / "gen_office16.geojson")
@@ -130,9 +131,10 @@ def test_culled_fields_are_the_plain_ones(name):
     culled_guard, plain_guard = (np.asarray(F.guard_field(t, tol, culled=c)) for c in (True, False))
     if ROUNDS_ALIKE:
         np.testing.assert_array_equal(culled_guard, plain_guard)
-    else:  # the same infinities (where a wrong cull shows), the values to float32 rounding at the map's scale
-        np.testing.assert_array_equal(np.isinf(culled_guard), np.isinf(plain_guard))
-        finite = np.isfinite(plain_guard)
-        gap = np.abs(culled_guard[finite] - plain_guard[finite]).max(initial=0.0)
-        print(f"{name}: {(culled_guard != plain_guard).mean():.2%} of the guard values differ, by ≤ {gap:.2e}")
-        assert gap <= 16 * np.finfo(np.float32).eps * g.spec.tol.scale
+    else:  # the same infinities (where a wrong cull shows); values apart by float32 rounding at the map's
+        # scale, far below one code (F.encode_guard), so their codes are at most one apart
+        inf = culled_guard == GUARD_CODE_INF
+        np.testing.assert_array_equal(inf, plain_guard == GUARD_CODE_INF)
+        gap = np.abs(culled_guard[~inf].astype(np.int64) - plain_guard[~inf]).max(initial=0)
+        print(f"{name}: {(culled_guard != plain_guard).mean():.2%} of the guard codes differ, by ≤ {gap}")
+        assert 16 * np.finfo(np.float32).eps * g.spec.tol.scale < float(t.guard_quantum) and gap <= 1
