@@ -4,6 +4,7 @@
     .venv/bin/python benchmarks/precompute_shortcuts.py groups office128
     .venv/bin/python benchmarks/precompute_shortcuts.py first-builds zigzag4 tests/data/gen_office16.geojson office58
     .venv/bin/python benchmarks/precompute_shortcuts.py omega-peak office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py tensors-peak office256
     .venv/bin/python benchmarks/precompute_shortcuts.py cached-omega office128
     .venv/bin/python benchmarks/precompute_shortcuts.py mvg office256
     .venv/bin/python benchmarks/precompute_shortcuts.py threads office256
@@ -25,6 +26,11 @@ Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that 
   run pays, and why fields.CULL_FROM_TESTS is where it is.
 - ``omega-peak``: the peak RSS after the geometry (from the cache) and after leg_distances, the
   largest part of Ω.
+- ``tensors-peak``: build_tensors from the cached geometry and Ω at Vp/Ve = 1.5, under tracemalloc
+  (NumPy's allocations included): its traced peak and time, the peaks of the calls that made the
+  largest temporaries (precompute.starts.distances_to_regions, whose region table holds every reflex
+  vertex's distance to every region; the threat-slot count), and the guard field's quantum against
+  the field's √2·h.
 - ``cached-omega``: Ω at Vp/Ve = 1.5 and the tensor build from the cached geometry and from a freshly
   built one, and the segment tests (shapely ``covers``) against each one's grown W, with one thread
   and with the default threading: an unpickled geometry was 3× slower until
@@ -122,6 +128,45 @@ def omega_peak(name: str) -> None:
     t0 = time.perf_counter()
     leg_distances(geom)
     print(f"  after leg_distances ({time.perf_counter() - t0:.1f} s): {_peak_mb():,.0f} MB")
+
+
+def tensors_peak(name: str) -> None:
+    import functools
+    import tracemalloc
+
+    from precompute import tensors as T
+    from precompute.build import cached_geometry
+    from precompute.omega import compute_omega
+    from sims.maps import resolve_map
+
+    geom = cached_geometry(resolve_map(name))
+    omega = compute_omega(geom, 1.5)
+    calls, before = {}, [0]  # before: the build's peak up to the last reset of tracemalloc's peak
+
+    def traced(fn):
+        @functools.wraps(fn)
+        def call(*a, **k):
+            base, peak = tracemalloc.get_traced_memory()
+            before[0] = max(before[0], peak)
+            tracemalloc.reset_peak()
+            out = fn(*a, **k)
+            calls[fn.__name__] = (tracemalloc.get_traced_memory()[1] - base) / 2**20
+            return out
+        return call
+
+    for fn in ("distances_to_regions", "most_threats_in_a_cell"):  # the second is absent before commit cbabb07
+        if hasattr(T, fn):
+            setattr(T, fn, traced(getattr(T, fn)))
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    t = T.build_tensors(geom, omega)
+    took, peak = time.perf_counter() - t0, max(before[0], tracemalloc.get_traced_memory()[1]) / 2**20
+    tracemalloc.stop()
+    print(f"{name}: build_tensors {took:.1f} s, traced peak {peak:,.0f} MB; "
+          + ", ".join(f"{fn} +{mb:,.0f} MB" for fn, mb in calls.items()))
+    if hasattr(t, "guard_quantum"):
+        h = float(t.field_frame[2])
+        print(f"  guard quantum {float(t.guard_quantum):.4g} ({float(t.guard_quantum) / (np.sqrt(2) * h):.1%} of √2·h = {np.sqrt(2) * h:.4g})")
 
 
 def cached_omega(name: str) -> None:
@@ -363,7 +408,7 @@ def visible(name: str) -> None:
           f"max {n.max()} of {N}; row blocks: median {np.median(blocks):.0f}, max {blocks.max()} of {-(-N // b)}")
 
 
-SUBCOMMANDS = {"blocks": blocks, "groups": groups, "omega-peak": omega_peak, "cached-omega": cached_omega, "mvg": mvg,
+SUBCOMMANDS = {"blocks": blocks, "groups": groups, "omega-peak": omega_peak, "tensors-peak": tensors_peak, "cached-omega": cached_omega, "mvg": mvg,
                "threads": threads, "guard-build": guard_build, "guard-peak": guard_peak, "guard-sub-batches": guard_sub_batches,
                "frame-widths": frame_widths, "field-parts": field_parts, "visible": visible}
 

@@ -101,16 +101,14 @@ def main() -> None:
 
     work = Path(tempfile.mkdtemp(prefix="pe-jax-bench-sweep-"))
     os.environ["PE_JAX_CACHE"] = str(work / "cache")  # before pe_jax reads it; the workers inherit it
-    # the local and Dask rows on one CPU device a process (pe_jax would make one per core and shard);
-    # the sharded row sets its own count. Set before JAX starts (the workers inherit it), by hand:
-    # pe_jax.with_host_devices would import pe_jax from the working tree before the snapshot.
-    flag = "--xla_force_host_platform_device_count"
-    kept = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(flag + "=")]
-    os.environ["XLA_FLAGS"] = " ".join([*kept, f"{flag}=1"])
     src = snapshot(work) if args.snapshot else None
+    import pe_jax  # (from the snapshot; imports no JAX)
+
+    # the local and Dask rows on one CPU device a process (pe_jax would make one per core and shard);
+    # the sharded row sets its own count. Before JAX starts; the workers inherit it.
+    os.environ["XLA_FLAGS"] = pe_jax.with_host_devices(os.environ.get("XLA_FLAGS", ""), 1)
     import jax
 
-    import pe_jax
     from pe_jax.simulate import cached_tensors
     from sims.sweep import load_geometry, run_sweep, sweep_differences
     from sims.sweep.executors import source_fingerprint
@@ -130,7 +128,7 @@ def main() -> None:
         if kind == "sharded":  # a fresh process with N CPU devices: JAX fixes its devices when it starts
             code = (f"from sims.sweep import run_sweep\nrun_sweep({MAP!r}, {RATIOS!r}, [{PAIR!r}], {args.n}, "
                     f"{args.steps}, {str(out)!r}, chunk={args.chunk}, progress=False, plots=False)")
-            env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={args.workers}"}
+            env = {**os.environ, "XLA_FLAGS": pe_jax.with_host_devices(os.environ["XLA_FLAGS"], args.workers)}
             subprocess.run([sys.executable, "-c", code], env=env, check=True)
         else:
             extra = {"executor": "dask", "workers": args.workers} if kind == "dask" else {}

@@ -40,7 +40,9 @@ def _set_xla_defaults() -> None:
         minor = ".".join(version("jaxlib").split(".")[:2])
     except PackageNotFoundError:
         return
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    from precompute.machine import usable_cores
+
+    cores = usable_cores()
     flags = [XLA_DEFAULTS.get(minor), f"{HOST_DEVICES_FLAG}={cores}" if cores > 1 else None]
     for flag in filter(None, flags):
         current = os.environ.get("XLA_FLAGS", "")

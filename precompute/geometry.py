@@ -7,7 +7,6 @@ space lies on the left of every ring) and work in float64 with the tolerances of
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -16,6 +15,7 @@ import shapely
 from shapely.geometry import LineString, Polygon
 
 from precompute.errors import GeometryError
+from precompute.machine import usable_cores
 from precompute.mapio import MapSpec
 from precompute.tolerances import Tolerances
 
@@ -197,7 +197,7 @@ def segments_inside(spec: MapSpec, starts: np.ndarray, ends: np.ndarray, grown=N
     use, and shapely does not promise that one prepared geometry may be used by threads at once."""
     if grown is None:
         grown = grown_polygon(spec)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cores = usable_cores()
     segs = np.stack([starts, ends], axis=1)
     if len(segs) < THREADED_FROM or cores < 2:
         return shapely.covers(grown, shapely.linestrings(segs))

@@ -32,8 +32,8 @@ FORMAT_VERSION = 11  # 7: region_reflex (escape kinds); 8: region_edges, reflex_
 #: with GUARD_CODE_INF for inf (nodes outside W). office256's guard field is 0.9 GB instead of 1.8 in
 #: float32 (3.6 in float64); the codes round d(·, R) down and d(·, Prev(R)) up (README, "Scale").
 GUARD_CODE_DTYPE = np.uint16
-GUARD_CODE_INF = 65535
-GUARD_CODE_MAX = 65534
+GUARD_CODE_INF = int(np.iinfo(GUARD_CODE_DTYPE).max)
+GUARD_CODE_MAX = GUARD_CODE_INF - 1  # the largest code of a finite distance
 
 
 class ArtifactError(PeJaxError):

@@ -150,7 +150,7 @@ def _build_table(geom) -> _RegionTable:
         if len(wi):
             vis = _visible(boundary, xy[wi], _projections(xy[wi], ri, table))
             direct[wi[~vis], ri[~vis]] = np.inf
-        # in blocks of rows: at once, office256's (R, R, N) temporary was 1.8 GB, the tensor build's peak
+        # in blocks of rows: at once, office256's (R, R, N) temporary was 1.8 GB (README, "Scale")
         table.reflex_to_region = min_plus(geom.geodesic.D, direct)
     return table
 

@@ -118,9 +118,9 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
     return t
 
 
-#: Bytes of the (cells, C, R, 2) temporary that :func:`most_threats_in_a_cell` takes at a time: at
-#: once, office256's was 2.0 GB, the tensor build's whole peak (README, "Scale").
-THREAT_BLOCK_BYTES = 64 * 2**20
+#: Bytes of the (cells, C, R, 2) temporary that :func:`most_threats_in_a_cell` takes at a time (it
+#: makes two): at once, office256's was 1.1 GB each (README, "Scale").
+THREAT_BLOCK_BYTES = 16 * 2**20
 
 
 def most_threats_in_a_cell(threats: np.ndarray, grid: np.ndarray) -> int:

@@ -539,7 +539,7 @@ def test_threaded_segment_tests_are_the_single_threaded_ones(geometry, monkeypat
     monkeypatch.setattr(PG, "THREADED_FROM", 10**12)
     one = PG.segments_inside(spec, a, b, grown)
     monkeypatch.setattr(PG, "THREADED_FROM", 100)
-    monkeypatch.setattr(PG.os, "sched_getaffinity", lambda _pid: {0, 1, 2}, raising=False)  # three threads, whatever the machine
+    monkeypatch.setattr(PG, "usable_cores", lambda: 3)  # three threads, whatever the machine
     threaded = PG.segments_inside(spec, a, b, grown)
     np.testing.assert_array_equal(threaded, one)
     assert 0 < one.sum() < len(one)

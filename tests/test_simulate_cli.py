@@ -73,6 +73,7 @@ def test_float32_kernel_in_a_fresh_process(tmp_path):
     import sys
 
     import pe_jax
+    from precompute.machine import usable_cores
 
     env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
     # as users run it: pe_jax's one CPU device per core, not the suite's one device
@@ -85,7 +86,7 @@ def test_float32_kernel_in_a_fresh_process(tmp_path):
     assert out["dtype"] == "float32" and out["updates_per_s"] > 0
     # zigzag4's tensors fit the replica budget: the batch is sharded over every core's device (where
     # its 32 trajectories split evenly)
-    cores = len(os.sched_getaffinity(0))
+    cores = usable_cores()
     assert out["devices"] == (cores if 32 % cores == 0 else 1)
     from importlib.metadata import version
 

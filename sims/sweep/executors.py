@@ -48,6 +48,7 @@ import precompute
 from pe_jax.spec import RunSpec
 from precompute.build import cached_geometry
 from precompute.errors import PeJaxError
+from precompute.machine import usable_cores
 from sims.maps import bundled_map_path, bundled_maps, resolve_map
 from sims.sweep.plan import ratio_key
 
@@ -362,7 +363,7 @@ class DaskExecutor:
 
 def default_workers() -> int:
     """Worker processes of a LocalCluster without --workers: one per CPU core this process may use."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return usable_cores()
 
 
 def worker_environ() -> dict:
