@@ -45,18 +45,30 @@ CERT_MARGIN = 3.0
 #: An edge is culled only when an axis separates it from the hull by more than this many tolerances.
 CULL_MARGIN = 10.0
 #: The coarsest level's (tile, set) pairs go through in blocks of this many (against every wall), the
-#: flat lists in chunks of FLAT_CHUNK; a last, partial one is padded to a power of two of at least
-#: a sixteenth of that (few compiled shapes, little padding).
+#: flat lists in chunks of FLAT_CHUNK. Every shape a jitted test sees is one of few (:func:`_bucket`),
+#: since each new one compiles: a last, partial block is padded to the block over 1, 4 or 16, and the
+#: frames to FRAME_BUCKET·8^k. With a power of two for each, office256's first run compiled these
+#: tests 70 times, 24 s of its 192 (JAX_LOG_COMPILES=1; the README's "Scale").
 DENSE_BLOCK = 2048
 FLAT_CHUNK = 1 << 20
+FRAME_BUCKET = 4096
+
+
+def _bucket(n: int, smallest: int, factor: int) -> int:
+    """The least smallest·factor^k (k ≥ 0) that holds n: a padded length from few."""
+    size = smallest
+    while size < n:
+        size *= factor
+    return size
 
 
 def _blocks(n: int, block: int):
     """(start, length, padded length) of the blocks that cover n items (one empty block if n is 0,
-    so that callers get outputs of length 0 without a case of their own)."""
+    so that callers get outputs of length 0 without a case of their own); a partial block is padded
+    to block/16, block/4 or block."""
     for start in range(0, max(n, 1), block):
         m = min(block, n - start)
-        yield start, m, block if m == block else max(block // 16, 1 << max(m - 1, 0).bit_length())
+        yield start, m, min(_bucket(m, max(block // 16, 1), 4), block)
 
 
 def _frames(lo, hi, verts, tol):
@@ -138,8 +150,8 @@ def _pad(a, n):
 
 
 def _frames_padded(lo, hi, verts, tol, dtype, n=None):
-    """:func:`_frames_of`, the inputs padded to n rows (default: a power of two)."""
-    n = 1 << max(len(lo) - 1, 0).bit_length() if n is None else n
+    """:func:`_frames_of`, the inputs padded to n rows (default: :func:`_bucket`'s FRAME_BUCKET·8^k)."""
+    n = _bucket(len(lo), FRAME_BUCKET, 8) if n is None else n
     return _frames_of(jnp.asarray(_pad(lo, n), dtype), jnp.asarray(_pad(hi, n), dtype), jnp.asarray(_pad(verts, n), dtype), tol)
 
 
