@@ -322,8 +322,8 @@ def frame_widths(name: str) -> None:
     lo = np.asarray(t.reflex_xy)[rng.integers(0, t.num_reflex, frames_n)] + rng.uniform(-5, 5, (frames_n, 2))
     for width in (8, 4, 2):
         verts = lo[:, None, :] + rng.uniform(-20, 20, (frames_n, width, 2))
-        tiles = VIS._tiles_padded(lo, lo + 2.0, verts, dev.edges.dtype)
-        run = lambda: jax.block_until_ready(VIS._flat_tests(frame_ids, edge_ids, tiles, dev.edges, tol_))  # noqa: E731
+        frames = VIS._frames_padded(lo, lo + 2.0, verts, tol, dev.edges.dtype)
+        run = lambda: jax.block_until_ready(VIS._flat_tests(frame_ids, edge_ids, frames, dev.edges, tol_))  # noqa: E731
         run()
         t0 = time.perf_counter()
         for _ in range(3):

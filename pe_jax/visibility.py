@@ -108,28 +108,24 @@ def _edge_tests(f, a, b, tol):
     return sep & straddle, box & ~line_apart & ~beyond.any()
 
 
-def _frames_of(tiles, tol):
-    """:func:`_frames` for each (tile, set) pair of ``tiles`` = (lo, hi (P, 2), verts (P, V, 2)), inside
-    the tests' jit (one compiled program a shape, not two; the frames are made once a call)."""
-    return jax.vmap(lambda l, h, v: _frames(l, h, v, tol))(*tiles)
+@jax.jit
+def _frames_of(lo, hi, verts, tol):
+    """:func:`_frames` for each (tile, set) pair: lo, hi (P, 2), verts (P, V, 2)."""
+    return jax.vmap(lambda l, h, v: _frames(l, h, v, tol))(lo, hi, verts)
 
 
 @jax.jit
-def _dense_tests(tiles, edges, tol):
-    """Every frame of ``tiles`` (:func:`_frames_of`, P) against every edge (E, 2, 2) → certified (P,),
-    candidates (P, E)."""
+def _dense_tests(frames, edges, tol):
+    """Every frame (P) against every edge (E, 2, 2) → certified (P,), candidates (P, E)."""
     def one(f):
         cert, cand = jax.vmap(lambda e: _edge_tests(f, e[0], e[1], tol))(edges)
         return cert.any(), cand
-    return jax.vmap(one)(_frames_of(tiles, tol))
+    return jax.vmap(one)(frames)
 
 
 @jax.jit
-def _flat_tests(frame_ids, edge_ids, tiles, edges, tol):
-    """Frame ``frame_ids[k]`` of ``tiles`` (:func:`_frames_of`) against edge ``edge_ids[k]`` for each
-    triple k → certificate, candidate (F,)."""
-    frames = _frames_of(tiles, tol)
-
+def _flat_tests(frame_ids, edge_ids, frames, edges, tol):
+    """Frame ``frame_ids[k]`` against edge ``edge_ids[k]`` for each triple k → certificate, candidate (F,)."""
     def one(i, k):
         f = jax.tree_util.tree_map(lambda a: a[i], frames)
         return _edge_tests(f, edges[k, 0], edges[k, 1], tol)
@@ -153,11 +149,10 @@ def _pad(a, n):
     return np.concatenate([a, np.repeat(a[-1:] if len(a) else np.zeros((1,) + a.shape[1:], a.dtype), n - len(a), axis=0)])
 
 
-def _tiles_padded(lo, hi, verts, dtype, n=None):
-    """The tests' (lo, hi, verts) as device arrays, padded to n rows (default: :func:`_bucket`'s
-    FRAME_BUCKET·8^k)."""
+def _frames_padded(lo, hi, verts, tol, dtype, n=None):
+    """:func:`_frames_of`, the inputs padded to n rows (default: :func:`_bucket`'s FRAME_BUCKET·8^k)."""
     n = _bucket(len(lo), FRAME_BUCKET, 8) if n is None else n
-    return tuple(jnp.asarray(_pad(a, n), dtype) for a in (lo, hi, verts))
+    return _frames_of(jnp.asarray(_pad(lo, n), dtype), jnp.asarray(_pad(hi, n), dtype), jnp.asarray(_pad(verts, n), dtype), tol)
 
 
 #: The narrowest frame: points go at a segment's width, so that the distance field's sets (reflex
@@ -192,8 +187,8 @@ def _flat_by_width(tri_group, tri_edge, g_lo, g_hi, g_set, verts, width, edges, 
         groups = np.flatnonzero(g_width == w)
         pos[groups] = np.arange(len(groups))
         tri = np.flatnonzero(g_width[tri_group] == w)
-        tiles = _tiles_padded(g_lo[groups], g_hi[groups], verts[g_set[groups], :w], dtype)
-        cert[tri], cand[tri] = _run_flat(_flat_tests, (pos[tri_group[tri]], tri_edge[tri]), tiles, edges, tol)
+        frames = _frames_padded(g_lo[groups], g_hi[groups], verts[g_set[groups], :w], tol, dtype)
+        cert[tri], cand[tri] = _run_flat(_flat_tests, (pos[tri_group[tri]], tri_edge[tri]), frames, edges, tol)
     return cert, cand
 
 
@@ -258,8 +253,8 @@ def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, l
         of_width = np.flatnonzero(width[g_set] == w)
         for s, m, size in _blocks(len(of_width), DENSE_BLOCK):
             rows = of_width[s : s + m]
-            tiles = _tiles_padded(lo[g_tile[rows]], hi[g_tile[rows]], set_verts[g_set[rows], :w], dtype, size)
-            c, k = _dense_tests(tiles, t.edges, tol)
+            frames = _frames_padded(lo[g_tile[rows]], hi[g_tile[rows]], set_verts[g_set[rows], :w], tol, dtype, size)
+            c, k = _dense_tests(frames, t.edges, tol)
             cert[rows], cand[rows] = np.asarray(c)[:m], np.asarray(k)[:m]
     g_tile, g_set, cand = g_tile[~cert], g_set[~cert], cand[~cert]
     owner, g_edge = np.nonzero(cand)
