@@ -14,6 +14,8 @@
     .venv/bin/python benchmarks/precompute_shortcuts.py frame-widths office256
     .venv/bin/python benchmarks/precompute_shortcuts.py field-parts office256
     .venv/bin/python benchmarks/precompute_shortcuts.py visible office58 office128 office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py field-breakdown office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py compiles office256
 
 Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that commit's code.
 
@@ -50,6 +52,15 @@ Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that 
   pairs, frames 8, 4 and 2 vertices wide (visibility._compact_sets).
 - ``field-parts``: both culled fields on that sample, chunk by chunk: the time a node of the query
   points, of their visibility (pe_jax.visibility) and of the values, the second of two passes.
+- ``field-breakdown``: both culled fields built whole (from the cached geometry and Ω at Vp/Ve =
+  1.5), each split by part: the query points, pe_jax.visibility's tile tests (the coarsest level
+  against every wall, the flat lists of the finer levels), its node tests, its NumPy bookkeeping, the
+  values, and the CPU time over the wall time of each build (2.0: both cores busy). Compiling included.
+  The distance field's parts overlap (two chunks in flight, in threads): they add up to more than its
+  wall time.
+- ``compiles``: the user's first guarded run (``pe-jax simulate NAME --vp 1.5 --ve 1 --guard eq31 --n 16
+  --steps 1``, an empty cache, in a subprocess with ``JAX_LOG_COMPILES=1``): its wall time, and how
+  many programs XLA compiled, for how long, by function.
 - ``visible``: on 2,000 random field nodes (500 for the regions), how many reflex vertices each sees
   and how many regions it has a straight leg to (and in how many of the MVG's row blocks).
 """
@@ -408,9 +419,73 @@ def visible(name: str) -> None:
           f"max {n.max()} of {N}; row blocks: median {np.median(blocks):.0f}, max {blocks.max()} of {-(-N // b)}")
 
 
+def field_breakdown(name: str) -> None:
+    import collections
+
+    import jax
+
+    from pe_jax import fields as F
+    from pe_jax import visibility as VIS
+
+    _, t, tol = _tensors(name)
+    spent = collections.Counter()
+
+    def timed(mod, fn):
+        real = getattr(mod, fn)
+
+        def call(*a, **k):
+            t0 = time.perf_counter()
+            out = jax.block_until_ready(real(*a, **k))
+            spent[fn] += time.perf_counter() - t0
+            return out
+        setattr(mod, fn, call)
+
+    for fn in ("_frames_of", "_dense_tests", "_flat_tests", "_flat_blocks", "visible"):
+        timed(VIS, fn)
+    for fn in ("_queries_chunk", "_values_chunk_from", "_guard_queries_chunk", "_guard_chunk_from"):
+        timed(F, fn)
+    k = int(np.asarray(t.field_node_inside).sum())
+    for field, build in (("distance field", lambda: F.with_field(t, tol)), ("guard field", lambda: F.guard_field(t, tol))):
+        spent.clear()
+        cpu0, t0 = time.process_time(), time.perf_counter()
+        jax.block_until_ready(build())
+        wall = time.perf_counter() - t0
+        tests = spent["_frames_of"] + spent["_dense_tests"] + spent["_flat_tests"]
+        numpy_part = spent["visible"] - tests - spent["_flat_blocks"]
+        queries = spent["_queries_chunk"] + spent["_guard_queries_chunk"]
+        values = spent["_values_chunk_from"] + spent["_guard_chunk_from"]
+        rest = wall - queries - spent["visible"] - values
+        print(f"{name}, {field} on {k:,} nodes: {wall:.1f} s (CPU / wall {(time.process_time() - cpu0) / wall:.2f}): "
+              f"queries {queries:.1f}, visibility {spent['visible']:.1f} (tile tests {tests:.1f}: frames {spent['_frames_of']:.1f}, "
+              f"coarsest {spent['_dense_tests']:.1f}, finer {spent['_flat_tests']:.1f}; node tests {spent['_flat_blocks']:.1f}; NumPy {numpy_part:.1f}), "
+              f"values {values:.1f}" + (f", the rest {rest:.1f}" if rest >= 0 else f" (summed over the {F.CHUNKS_IN_FLIGHT} chunks in flight)"), flush=True)
+
+
+def compiles(name: str) -> None:
+    import re
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
+        env = {**os.environ, "PE_JAX_CACHE": cache, "JAX_LOG_COMPILES": "1"}
+        cmd = [sys.executable, "-m", "pe_jax_cli", "simulate", name, "--vp", "1.5", "--ve", "1", "--guard", "eq31",
+               "--n", "16", "--steps", "1", "-o", os.path.join(out, "run")]
+        t0 = time.perf_counter()
+        log = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True).stderr
+        wall = time.perf_counter() - t0
+    count, secs = {}, {}
+    for fn, s in re.findall(r"Finished XLA compilation of jit\((\w+)\) in ([\d.]+) sec", log):
+        count[fn] = count.get(fn, 0) + 1
+        secs[fn] = secs.get(fn, 0.0) + float(s)
+    lowering = sum(float(s) for s in re.findall(r"Finished (?:tracing|jaxpr to MLIR module conversion)\S* .*? in ([\d.]+) sec", log))
+    top = sorted(secs, key=secs.get, reverse=True)[:8]
+    print(f"{name}, a user's first guarded run: {wall:.1f} s; {sum(count.values())} programs compiled, XLA {sum(secs.values()):.1f} s, "
+          f"tracing and lowering {lowering:.1f} s; " + ", ".join(f"{fn} {count[fn]} × {secs[fn]:.1f} s" for fn in top))
+
+
 SUBCOMMANDS = {"blocks": blocks, "groups": groups, "omega-peak": omega_peak, "tensors-peak": tensors_peak, "cached-omega": cached_omega, "mvg": mvg,
                "threads": threads, "guard-build": guard_build, "guard-peak": guard_peak, "guard-sub-batches": guard_sub_batches,
-               "frame-widths": frame_widths, "field-parts": field_parts, "visible": visible}
+               "frame-widths": frame_widths, "field-parts": field_parts, "visible": visible,
+               "field-breakdown": field_breakdown, "compiles": compiles}
 
 
 def main() -> None:

@@ -47,11 +47,12 @@ CULL_MARGIN = 10.0
 #: The coarsest level's (tile, set) pairs go through in blocks of this many (against every wall), the
 #: flat lists in chunks of FLAT_CHUNK. Every shape a jitted test sees is one of few (:func:`_bucket`),
 #: since each new one compiles: a last, partial block is padded to the block over 1, 4 or 16, and the
-#: frames to FRAME_BUCKET·8^k. With a power of two for each, office256's first run compiled these
+#: frames to FRAME_BUCKET·FRAME_GROWTH^k. With a power of two for each, office256's first run compiled these
 #: tests 70 times, 24 s of its 192 (JAX_LOG_COMPILES=1; the README's "Scale").
 DENSE_BLOCK = 2048
 FLAT_CHUNK = 1 << 20
 FRAME_BUCKET = 4096
+FRAME_GROWTH = 8
 
 
 def _bucket(n: int, smallest: int, factor: int) -> int:
@@ -150,8 +151,8 @@ def _pad(a, n):
 
 
 def _frames_padded(lo, hi, verts, tol, dtype, n=None):
-    """:func:`_frames_of`, the inputs padded to n rows (default: :func:`_bucket`'s FRAME_BUCKET·8^k)."""
-    n = _bucket(len(lo), FRAME_BUCKET, 8) if n is None else n
+    """:func:`_frames_of`, the inputs padded to n rows (default: :func:`_bucket`'s FRAME_BUCKET·FRAME_GROWTH^k)."""
+    n = _bucket(len(lo), FRAME_BUCKET, FRAME_GROWTH) if n is None else n
     return _frames_of(jnp.asarray(_pad(lo, n), dtype), jnp.asarray(_pad(hi, n), dtype), jnp.asarray(_pad(verts, n), dtype), tol)
 
 
