@@ -47,8 +47,9 @@ CULL_MARGIN = 10.0
 #: The coarsest level's (tile, set) pairs go through in blocks of this many (against every wall), the
 #: flat lists in chunks of FLAT_CHUNK. Every shape a jitted test sees is one of few (:func:`_bucket`),
 #: since each new one compiles: a last, partial block is padded to the block over 1, 4 or 16, and the
-#: frames to FRAME_BUCKET·FRAME_GROWTH^k. With a power of two for each, office256's first run compiled these
-#: tests 70 times, 24 s of its 192 (JAX_LOG_COMPILES=1; the README's "Scale").
+#: frames to FRAME_BUCKET·FRAME_GROWTH^k. With a power of two for each, office256's first run compiled
+#: these tests 70 times, now 37: about 7 s less compiling, given back in padding (its wall time did not
+#: move beyond the noise; benchmarks/precompute_shortcuts.py compiles, the README's "Scale").
 DENSE_BLOCK = 2048
 FLAT_CHUNK = 1 << 20
 FRAME_BUCKET = 4096

@@ -138,3 +138,15 @@ def test_culled_fields_are_the_plain_ones(name):
         gap = np.abs(culled_guard[~inf].astype(np.int64) - plain_guard[~inf]).max(initial=0)
         print(f"{name}: {(culled_guard != plain_guard).mean():.2%} of the guard codes differ, by ≤ {gap}")
         assert 16 * np.finfo(np.float32).eps * g.spec.tol.scale < float(t.guard_quantum) and gap <= 1
+
+
+def test_blocks_cover_every_item_in_few_padded_lengths():
+    """_blocks covers 0..n in order, each block padded to at least its length and to one of block/16,
+    block/4, block (few compiled shapes); _bucket's lengths are smallest·factor^k."""
+    block = 1 << 10
+    for n in (0, 1, 63, 64, 65, 255, 256, 257, 1023, 1024, 1025, 5000):
+        spans = list(VIS._blocks(n, block))
+        assert [s for s, _, _ in spans] == list(range(0, max(n, 1), block))
+        assert sum(m for _, m, _ in spans) == n
+        assert all(m <= size and size in (block // 16, block // 4, block) for _, m, size in spans)
+    assert [VIS._bucket(n, 4096, 8) for n in (0, 4096, 4097, 32768, 32769)] == [4096, 4096, 32768, 32768, 262144]
