@@ -15,8 +15,9 @@ from precompute.geometry import ReflexVertex, grown_polygon, segments_inside
 from precompute.mapio import MapSpec
 
 
-#: Bytes of the (rows, R, R) temporary that :meth:`Geodesic.to_reflex` reduces at a time: at once,
-#: office256's 4,612 ray samples made a 2.4 GB temporary, Ω's whole peak (README, "Scale").
+#: Bytes of the (rows, K, J) temporary that :func:`min_plus` reduces at a time. At once, office256's
+#: Geodesic.to_reflex of 4,612 ray samples made a 2.4 GB temporary (Ω's whole peak), and the start
+#: table's reflex-to-region distances (precompute.starts) one of 1.8 GB (README, "Scale").
 MIN_PLUS_BLOCK_BYTES = 64 * 2**20
 
 
