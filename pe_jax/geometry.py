@@ -133,13 +133,18 @@ def inside_halfplanes(p, hp, tol):
     return (hp[..., 0] * p[0] + hp[..., 1] * p[1] <= hp[..., 2] + tol).all(-1)
 
 
-def regions_of(p, t: MapTensors, tol):
-    """Regions containing p (closed): (C,) int32 region ids and (C,) bool validity."""
+def region_cell(p, t: MapTensors):
+    """Indices (ix, iy) of the region-grid cell holding p (clipped to the grid)."""
     x0, y0, cw, ch = t.region_grid_frame
     gx, gy = t.region_grid.shape[0], t.region_grid.shape[1]
     ix = jnp.clip(jnp.floor((p[0] - x0) / cw).astype(jnp.int32), 0, gx - 1)
     iy = jnp.clip(jnp.floor((p[1] - y0) / ch).astype(jnp.int32), 0, gy - 1)
-    ids = t.region_grid[ix, iy]  # (C,)
+    return ix, iy
+
+
+def regions_of(p, t: MapTensors, tol):
+    """Regions containing p (closed): (C,) int32 region ids and (C,) bool validity."""
+    ids = t.region_grid[region_cell(p, t)]  # (C,)
     inside = inside_halfplanes(p, t.region_halfplanes[jnp.maximum(ids, 0)], tol)  # (C,)
     return ids, inside & (ids >= 0)
 

@@ -237,7 +237,9 @@ def candidates(cfg: SimConfig, prm: SimParams, t: MapTensors, P):
 @partial(jax.tree_util.register_dataclass, data_fields=["v", "d", "valid"], meta_fields=[])
 @dataclass(frozen=True)
 class Slots:
-    """The threat table of the pursuer's regions gathered into T slots in flattened (2v + δ) order."""
+    """The threat table of the pursuer's regions gathered into T slots in flattened (2v + δ) order:
+    ascending among the valid slots, which need not come first (invalid slots hold some threat of the
+    cell that the pursuer's own regions lack, or padding)."""
 
     v: jax.Array  # (T,) reflex vertex
     d: jax.Array  # (T,) direction 0 ccw, 1 cw
@@ -245,10 +247,16 @@ class Slots:
 
 
 def threat_slots(cfg: SimConfig, t: MapTensors, P, tol) -> Slots:
+    """P's threat slots: the threats of P's region-grid cell (MapTensors.region_grid_threats), valid
+    where a region holding P has them. Gathering the cell's list costs C·T lookups; compacting the
+    (2R,) union of P's regions' threats with jnp.nonzero cost a random-walk step on office58 13 %
+    (README, "Measured")."""
     ids, ok = G.regions_of(P, t, tol)
-    table = (t.threats[jnp.maximum(ids, 0)] & ok[:, None, None]).any(axis=0).reshape(-1)  # (2R,)
-    (idx,) = jnp.nonzero(table, size=cfg.max_threats, fill_value=0)
-    return Slots(v=idx // 2, d=idx % 2, valid=jnp.arange(cfg.max_threats) < table.sum())
+    listed = t.region_grid_threats[G.region_cell(P, t)]  # (T,), −1 padded
+    idx = jnp.maximum(listed, 0)
+    v, d = idx // 2, idx % 2
+    held = (t.threats[jnp.maximum(ids, 0)[:, None], v[None], d[None]] & ok[:, None]).any(axis=0)
+    return Slots(v=v, d=d, valid=held & (listed >= 0))
 
 
 @partial(jax.tree_util.register_dataclass, data_fields=["dist", "adm"], meta_fields=[])

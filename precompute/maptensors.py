@@ -25,8 +25,9 @@ import numpy as np
 
 from precompute.errors import PeJaxError
 
-FORMAT_VERSION = 11  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values; 9: mvg_words;
-#                       10: mvg_block_* (the MVG's non-empty blocks); 11: guard_values as codes, guard_quantum
+FORMAT_VERSION = 12  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values; 9: mvg_words;
+#                       10: mvg_block_* (the MVG's non-empty blocks); 11: guard_values as codes, guard_quantum;
+#                       12: region_grid_threats
 
 #: The guard's field holds each distance as a 16-bit code (``guard_values``): d = code · guard_quantum,
 #: with GUARD_CODE_INF for inf (nodes outside W). office256's guard field is 0.9 GB instead of 1.8 in
@@ -80,6 +81,7 @@ class MapTensors(NamedTuple):
     #                         previous vertex; free space near w is the ccw sweep from the first to the second
     region_grid: np.ndarray  # (GX, GY, C) int32 regions overlapping each grid cell, −1 padded
     region_grid_frame: np.ndarray  # (4,) x0, y0, cell width, cell height
+    region_grid_threats: np.ndarray  # (GX, GY, T) int16: each cell's threats 2v + δ, ascending, −1 padded (tensors.region_grid_threat_slots)
     region_reflex: np.ndarray  # (N, R) bool: reflex vertex v touches region j (its rays or edges bound j)
     reflex_region_dist: np.ndarray  # (R, N) geodesic d(v, R) from each reflex vertex to each closed region
     # the distance field (pe_jax/fields.py): a square grid of nodes with spacing h over W's bounding box
@@ -115,6 +117,7 @@ class MapTensors(NamedTuple):
             "omega_segments": (R, 2, None, 2, 2), "omega_segment_valid": (R, 2, None),
             "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R), "rvg_adjacent": (R, R), "ray_from_reflex": (R, R, 2), "max_threats": (),
             "edge_wedge": (None, 2, 2), "region_grid": (None, None, None), "region_grid_frame": (4,),
+            "region_grid_threats": (None, None, int(self.max_threats)),
             "region_reflex": (N, R), "region_edges": (N, None, 2, 2), "reflex_region_dist": (R, N),
             "guard_values": (None, None, 2 * N), "guard_quantum": (),
             "field_frame": (4,), "field_node_inside": (None, None), "field_cell_edges": (None, None, None),
@@ -130,6 +133,9 @@ class MapTensors(NamedTuple):
             raise ArtifactError("MapTensors.mvg_block_order is not an order of the regions")
         if not np.array_equal(self.mvg_from_blocks(), self.mvg):
             raise ArtifactError("MapTensors.mvg_block_* do not hold the MVG")
+        if self.region_grid_threats.shape[:2] != self.region_grid.shape[:2]:
+            raise ArtifactError(f"MapTensors.region_grid_threats has shape {self.region_grid_threats.shape} for a "
+                                f"{self.region_grid.shape[0]}×{self.region_grid.shape[1]} region grid")
         gx, gy = self.field_node_inside.shape
         if self.field_cell_edges.shape[:2] != (gx - 1, gy - 1):
             raise ArtifactError(f"MapTensors.field_cell_edges has shape {self.field_cell_edges.shape} for a {gx}×{gy} grid")

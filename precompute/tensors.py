@@ -73,7 +73,7 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
     if R:
         np.fill_diagonal(pred, np.arange(R))
     grid, frame = region_grid(geom)
-    max_threats = most_threats_in_a_cell(geom.threats, grid) if R else 0
+    grid_threats = region_grid_threat_slots(geom.threats, grid)
     field_frame, inside, cell_edges = field_grid(geom, field_nodes)
     t = MapTensors(
         edges=geom.edges.copy(),
@@ -97,12 +97,13 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
         omega_segment_valid=seg_valid,
         omega_from_reflex=from_reflex,
         ray_from_reflex=ray_from_reflex,
-        max_threats=np.array(max(max_threats, 1), dtype=np.int32),
+        max_threats=np.array(grid_threats.shape[-1], dtype=np.int32),
         reflex_pred=pred.astype(np.int32),
         rvg_adjacent=rvg_matrix(geom),
         edge_wedge=edge_wedges(geom.edges),
         region_grid=grid,
         region_grid_frame=frame,
+        region_grid_threats=grid_threats,
         region_reflex=region_reflex(geom),
         reflex_region_dist=(distances_to_regions(geom, np.array([v.xy for v in geom.reflex]).reshape(R, 2))
                             if R else np.zeros((0, N))),
@@ -118,23 +119,35 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
     return t
 
 
-#: Bytes of the (cells, C, R, 2) temporary that :func:`most_threats_in_a_cell` takes at a time (it
+#: Bytes of the (cells, C, R, 2) temporary that :func:`region_grid_threat_slots` takes at a time (it
 #: makes two): at once, office256's was 1.1 GB each (README, "Scale").
 THREAT_BLOCK_BYTES = 16 * 2**20
 
 
-def most_threats_in_a_cell(threats: np.ndarray, grid: np.ndarray) -> int:
-    """The most threats (v, δ) that the regions of one region-grid cell hold together: a point's
-    regions are among its cell's, so this bounds the threats any point can see (the kernel's threat
-    slots). ``threats`` (N, R, 2) bool, ``grid`` (GX, GY, C) region indices, −1 padded."""
-    cells = grid.reshape(-1, grid.shape[-1])
-    block = max(1, THREAT_BLOCK_BYTES // max(1, threats[0].size * cells.shape[1]))
-    most = 0
+def region_grid_threat_slots(threats: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Per region-grid cell, the threats (v, δ) that the regions of the cell hold together, as
+    flattened indices 2v + δ in ascending order, padded with −1: (GX, GY, T) int16 with T the most any cell holds (at least 1), the kernel's static number of
+    threat slots. A point's regions are among its cell's, so its threats are a subset of its cell's
+    list in the same order: the kernel gathers the list and masks it by the point's own regions
+    instead of compacting 2R flags per step. ``threats`` (N, R, 2) bool, ``grid`` (GX, GY, C) region
+    indices, −1 padded."""
+    gx, gy, C = grid.shape
+    R = threats.shape[1]
+    if 2 * R > np.iinfo(np.int16).max:
+        raise ValueError(f"{R} reflex vertices: the threat slots' int16 indices hold at most {np.iinfo(np.int16).max // 2}")
+    cells = grid.reshape(-1, C)
+    block = max(1, THREAT_BLOCK_BYTES // max(1, threats[0].size * C))
+    unions = []
     for s in range(0, len(cells), block):
         g = cells[s : s + block]
         union = (threats[np.maximum(g, 0)] & (g >= 0)[..., None, None]).any(axis=1)  # (cells, R, 2)
-        most = max(most, int(union.reshape(len(g), -1).sum(-1).max()))
-    return most
+        unions.append(union.reshape(len(g), -1))
+    union = np.concatenate(unions) if unions else np.zeros((0, 2 * R), bool)
+    counts = union.sum(axis=1)
+    T = max(1, int(counts.max(initial=0)))
+    # a stable sort puts each cell's threats first, in ascending order
+    order = np.argsort(~union, axis=1, kind="stable")[:, :T]
+    return np.where(np.arange(T) < counts[:, None], order, -1).astype(np.int16).reshape(gx, gy, T)
 
 
 def guard_quantum(geom: MapGeometry) -> float:

@@ -232,3 +232,25 @@ def test_min_plus_does_not_materialise_the_plane_per_point():
     compiled = f.lower(jnp.zeros((B, K_rows), jnp.float32), jnp.zeros((K_rows, N_cols), jnp.float32)).compile()
     temp, plane = compiled.memory_analysis().temp_size_in_bytes, B * K_rows * N_cols * 4
     assert temp < plane / 8, (temp, plane)
+
+
+@pytest.mark.parametrize("name", ["zigzag4", "office58"])
+def test_threat_slots_are_the_threats_of_the_pursuers_regions(name):
+    """The valid threat slots of P are the threats (v, δ) of the regions holding P, in ascending
+    2v + δ: at random points and at every region vertex (where several regions hold P)."""
+    g, _, t = setup(name)
+    spec = spec_for(name, steps=1)
+    cfg, prm = kernel_for(g, t, spec)
+    corners = np.asarray(t.region_edges)[:, :, 0][np.asarray(t.region_valid)]
+    pts = np.concatenate([random_points(g, 500, np.random.default_rng(3)), corners])
+    slots, (ids, ok) = jax.jit(jax.vmap(lambda p: (K.threat_slots(cfg, t, p, prm.tol), G.regions_of(p, t, prm.tol))))(pts)
+    threats = np.asarray(t.threats).reshape(len(t.threats), -1)
+    several = 0
+    for k in range(len(pts)):
+        held = np.asarray(ids[k])[np.asarray(ok[k])]
+        several += len(held) > 1
+        want = np.flatnonzero(threats[held].any(axis=0))
+        valid = np.asarray(slots.valid[k])
+        got = (2 * np.asarray(slots.v[k]) + np.asarray(slots.d[k]))[valid]
+        assert got.tolist() == want.tolist(), (k, pts[k])
+    assert several > 0

@@ -58,16 +58,22 @@ def test_round_trip_and_refusals(tmp_path, spike_tensors):
         MT.load_tensors(tmp_path / "foreign.npz")
 
 
-def test_max_threats_is_the_most_a_cell_holds(geometry, monkeypatch):
-    """max_threats, the threat slots' static size, is the most threats the regions of one region-grid
-    cell hold together: taken a few cells at a time, the same as over the whole (cells, C, R, 2) plane
-    at once (a plain loop over the cells, independent of the blocked one)."""
+def test_region_grid_threats_are_each_cells_threats_in_order(geometry, monkeypatch):
+    """Each region-grid cell's threat list holds the threats its regions hold together, ascending in
+    2v + δ and padded with −1, and max_threats (the threat slots' static size) is the most a
+    cell holds: taken a few cells at a time, against a plain loop over the cells."""
     g = geometry("office58")
     grid, _ = T.region_grid(g)
-    most = max(int(np.logical_or.reduce(g.threats[[r for r in cell if r >= 0]], axis=0).sum()) if (cell >= 0).any() else 0
-               for cell in grid.reshape(-1, grid.shape[-1]))
     monkeypatch.setattr(T, "THREAT_BLOCK_BYTES", 1000)  # blocks of a cell or two
-    assert T.most_threats_in_a_cell(g.threats, grid) == most > 0
+    slots = T.region_grid_threat_slots(g.threats, grid)
+    assert slots.dtype == np.int16 and slots.shape[:2] == grid.shape[:2]
+    most = 0
+    for cell, listed in zip(grid.reshape(-1, grid.shape[-1]), slots.reshape(-1, slots.shape[-1])):
+        regions = [r for r in cell if r >= 0]
+        held = np.flatnonzero(np.logical_or.reduce(g.threats[regions], axis=0)) if regions else np.zeros(0, int)
+        most = max(most, len(held))
+        assert listed.tolist() == held.tolist() + [-1] * (len(listed) - len(held))
+    assert slots.shape[-1] == most > 0
 
 
 def test_guard_quantum_bounds_every_geodesic_distance(geometry):
