@@ -24,6 +24,10 @@ from precompute.starts import random_starts
 from sims.maps import resolve_map
 
 
+#: (P_t, E_{t+1}) pairs judged at a time
+CHUNK = 4096
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("map", nargs="?", default="office58")
@@ -48,8 +52,11 @@ def main() -> None:
         ctx = K.reply_context(cfg, prm, t, P_t)
         return K.field_guard_slacks(cfg, prm, t, ctx, E_next[None])[1].all()
 
-    ok = np.asarray(jax.jit(jax.vmap(certified))(jnp.asarray(P[:, :-1].reshape(-1, 2)),
-                                                  jnp.asarray(E[:, 1:].reshape(-1, 2)))).reshape(args.n, args.steps)
+    # in chunks of pairs: all of them at once, office128's 102,400 took 31 GB
+    judge = jax.jit(jax.vmap(certified))
+    pairs_P, pairs_E = P[:, :-1].reshape(-1, 2), E[:, 1:].reshape(-1, 2)
+    ok = np.concatenate([np.asarray(judge(jnp.asarray(pairs_P[s : s + CHUNK]), jnp.asarray(pairs_E[s : s + CHUNK])))
+                         for s in range(0, len(pairs_P), CHUNK)]).reshape(args.n, args.steps)
     print(f"{args.map} ({t.mvg.shape[0]} regions), {args.evader} vs the guarded S set, Vp/Ve = {args.vp}, "
           f"{K.GUARD_REGIONS} regions judged: {(~ok).sum()} of {ok.size} trajectory-steps not certified; "
           f"steps of the batch with any: {(~ok).any(axis=0).sum()} of {args.steps}")

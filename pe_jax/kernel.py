@@ -29,7 +29,7 @@ from pe_jax import fields as F
 from pe_jax import geometry as G
 from pe_jax.spec import ESCAPE_KINDS, GEODESIC_MODES, GUARDS, S_EMPTY_CAUSES, RunSpec
 from precompute.errors import PeJaxError
-from precompute.maptensors import MapTensors
+from precompute.maptensors import GUARD_CODE_INF, MapTensors
 from precompute.tolerances import kernel_tolerance
 
 #: Blocked movers stop this many tolerances short of the wall (so they stay strictly inside W).
@@ -465,11 +465,32 @@ def _window_values(x, m: int, t: MapTensors, lo: int, size: int):
     decoding is monotone), at the nodes of the cells within m cells of x's cell (the window; a block
     clamped to the grid, so near its border a shifted window that still holds them), and which of
     those nodes lie in W: (n, n, size) uint16, (n, n) bool with n = 2m + 2."""
+    i0, j0, n = _window_origin(x, m, t)
+    block = jax.lax.dynamic_slice(t.guard_values, (i0, j0, jnp.asarray(lo, i0.dtype)), (n, n, size))
+    return block, jax.lax.dynamic_slice(t.field_node_inside, (i0, j0), (n, n))
+
+
+def _window_origin(x, m: int, t: MapTensors):
+    """The first node (i0, j0) of x's window and its side n: the cells within m of x's cell, the
+    block clamped to the grid. Clamped here, not by dynamic_slice: it reads a negative start from the
+    end of the axis (allow_negative_indices), which put the window of a point in the grid's first m
+    cells at the far side of the grid, outside W (README, "Scale"). → i0, j0, n"""
     i, j = G.field_cell(x, t)
     gx, gy = t.field_node_inside.shape
     n = min(2 * m + 2, gx, gy)
-    block = jax.lax.dynamic_slice(t.guard_values, (i - m, j - m, jnp.asarray(lo, i.dtype)), (n, n, size))
-    return block, jax.lax.dynamic_slice(t.field_node_inside, (i - m, j - m), (n, n))
+    return jnp.clip(i - m, 0, gx - n), jnp.clip(j - m, 0, gy - n), n
+
+
+def _corners_in_window(x, m: int, t: MapTensors, corners: F.Corners):
+    """Which nodes of x's window (:func:`_window_values`: the same clamped block) are a visible corner
+    of some point of ``corners`` (K, 4): every field value at those points is a convex combination of
+    them alone. Bounding over these instead of every node of the window keeps out the nodes across a
+    wall, whose distances can be tens of metres longer (README, "Scale"). → (n, n) bool"""
+    i0, j0, n = _window_origin(x, m, t)
+    di, dj = corners.i - i0, corners.j - j0
+    inside = (di >= 0) & (di < n) & (dj >= 0) & (dj < n)
+    used = (corners.w > 0) & inside
+    return jnp.zeros((n, n), bool).at[jnp.clip(di, 0, n - 1), jnp.clip(dj, 0, n - 1)].max(used)
 
 
 def _within_window(xs, x, m: int, t: MapTensors):
@@ -481,13 +502,14 @@ def _within_window(xs, x, m: int, t: MapTensors):
 
 def prevention_upper_bound(cfg: SimConfig, t: MapTensors, P, pts, cand_corners: F.Corners, words):
     """An upper bound of d(c, Prev(R)) over the candidates ``pts`` (C, 2) that have R escapable
-    (``words`` (C, W): their packed MVG rows): the largest value at the W nodes of P's window; −inf
-    where no candidate has R escapable, +inf everywhere if a candidate lies outside the window or sees
-    no corner (its value is then inf). → (N,)"""
+    (``words`` (C, W): their packed MVG rows): the largest value at the nodes of P's window that are a
+    visible corner of some candidate; −inf where no candidate has R escapable, +inf everywhere if a
+    candidate lies outside the window or sees no corner (its value is then inf). → (N,)"""
     N = t.mvg.shape[0]
-    codes, inside = _window_values(P, cfg.guard_window, t, N, N)
-    upper = F.decode_guard(jnp.where(inside[..., None], codes, 0).max(axis=(0, 1)), t.guard_quantum)
-    upper = jnp.where(inside.any(), upper, -jnp.inf)
+    codes, _ = _window_values(P, cfg.guard_window, t, N, N)
+    used = _corners_in_window(P, cfg.guard_window, t, cand_corners)
+    upper = F.decode_guard(jnp.where(used[..., None], codes, 0).max(axis=(0, 1)), t.guard_quantum)
+    upper = jnp.where(used.any(), upper, -jnp.inf)
     bounded = _within_window(pts, P, cfg.guard_window, t) & (cand_corners.w.sum(-1) > 0).all()
     seen_by_all = jax.lax.reduce(words, jnp.full((), -1, words.dtype), jax.lax.bitwise_and, (0,))  # (W,)
     escapable_by_some = ~G.seen_rows(seen_by_all, N)
@@ -513,7 +535,9 @@ def field_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply
         every = jnp.arange(N)
         slack = guard_slacks(prm, d_E_at(every), d_prev_at(every), ~G.seen_rows(ctx.mvg_words, N))
         return slack, jnp.ones(slack.shape, bool)
-    lower = F.decode_guard(_window_values(Xs[0], cfg.guard_window, t, 0, N)[0].min(axis=(0, 1)), t.guard_quantum)
+    codes, _ = _window_values(Xs[0], cfg.guard_window, t, 0, N)
+    used = _corners_in_window(Xs[0], cfg.guard_window, t, corners_X)
+    lower = F.decode_guard(jnp.where(used[..., None], codes, GUARD_CODE_INF).min(axis=(0, 1)), t.guard_quantum)
     lower = jnp.where(_within_window(Xs, Xs[0], cfg.guard_window, t), lower, -jnp.inf)
     bound = lower * (prm.vp / prm.ve) - ctx.prev_upper
     bound = jnp.where(jnp.isnan(bound), -jnp.inf, bound)  # inf − inf: nothing known

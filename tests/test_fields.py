@@ -259,3 +259,31 @@ def test_the_pruned_guard_compiles_to_top_k_not_a_sort():
 
     hlo = jax.jit(jax.vmap(one)).lower(jnp.asarray(E), jnp.asarray(P)).compile().as_text()
     assert "TopK" in hlo and " sort(" not in hlo
+
+
+@pytest.mark.parametrize("m", [1, 2, 3])
+def test_the_guard_window_is_the_block_around_the_point_near_every_border(m):
+    """The window of a point (kernel._window_values) is the (2m + 2)² nodes around its cell, clamped
+    to the grid, in the grid's first and last cells too: lax.dynamic_slice reads a negative start
+    from the end of the axis, which once put the window of a point in the first m cells at the far
+    side of the grid, outside W (the guard then read +inf there and emptied the S set). The
+    corners_in_window mask marks the window's nodes that are a visible corner of the given points."""
+    g, _, t = setup("zigzag4")
+    gx, gy = t.field_node_inside.shape
+    N = t.mvg.shape[0]
+    codes = np.random.default_rng(0).integers(0, 60_000, (gx, gy, 2 * N)).astype(np.uint16)
+    t = t._replace(guard_values=jnp.asarray(codes))
+    x0, y0, h = (float(v) for v in np.asarray(t.field_frame)[:3])
+    n = 2 * m + 2
+    for i in (0, 1, m, m + 1, gx - 3, gx - 2):
+        for j in (0, 1, m, gy - 2):
+            x = jnp.array([x0 + h * (i + 0.5), y0 + h * (j + 0.5)])
+            block, inside = K._window_values(x, m, t, N, N)
+            i0, j0 = min(max(i - m, 0), gx - n), min(max(j - m, 0), gy - n)
+            np.testing.assert_array_equal(np.asarray(block), codes[i0 : i0 + n, j0 : j0 + n, N:])
+            np.testing.assert_array_equal(np.asarray(inside), np.asarray(t.field_node_inside)[i0 : i0 + n, j0 : j0 + n])
+            corners = F.Corners(i=jnp.array([[i, i + 1, i, i + 1]]), j=jnp.array([[j, j, j + 1, j + 1]]),
+                                w=jnp.array([[1.0, 0.0, 1.0, 1.0]]))
+            want = np.zeros((n, n), bool)
+            want[[i - i0, i - i0, i + 1 - i0], [j - j0, j + 1 - j0, j + 1 - j0]] = True
+            np.testing.assert_array_equal(np.asarray(K._corners_in_window(x, m, t, corners)), want)
