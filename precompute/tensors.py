@@ -126,28 +126,33 @@ THREAT_BLOCK_BYTES = 16 * 2**20
 
 def region_grid_threat_slots(threats: np.ndarray, grid: np.ndarray) -> np.ndarray:
     """Per region-grid cell, the threats (v, δ) that the regions of the cell hold together, as
-    flattened indices 2v + δ in ascending order, padded with −1: (GX, GY, T) int16 with T the most any cell holds (at least 1), the kernel's static number of
-    threat slots. A point's regions are among its cell's, so its threats are a subset of its cell's
-    list in the same order: the kernel gathers the list and masks it by the point's own regions
-    instead of compacting 2R flags per step. ``threats`` (N, R, 2) bool, ``grid`` (GX, GY, C) region
-    indices, −1 padded."""
+    flattened indices 2v + δ in ascending order, −1 padded: (GX, GY, T) int16, T the most any cell
+    holds (at least 1), the kernel's static number of threat slots. A point's regions are among its
+    cell's, so its threats are a subset of its cell's list in the same order: the kernel gathers the
+    list and masks it by the point's own regions instead of compacting 2R flags per step.
+    ``threats`` (N, R, 2) bool, ``grid`` (GX, GY, C) region indices, −1 padded."""
     gx, gy, C = grid.shape
     R = threats.shape[1]
     if 2 * R > np.iinfo(np.int16).max:
         raise ValueError(f"{R} reflex vertices: the threat slots' int16 indices hold at most {np.iinfo(np.int16).max // 2}")
     cells = grid.reshape(-1, C)
     block = max(1, THREAT_BLOCK_BYTES // max(1, threats[0].size * C))
-    unions = []
+    lists = []
     for s in range(0, len(cells), block):
         g = cells[s : s + block]
-        union = (threats[np.maximum(g, 0)] & (g >= 0)[..., None, None]).any(axis=1)  # (cells, R, 2)
-        unions.append(union.reshape(len(g), -1))
-    union = np.concatenate(unions) if unions else np.zeros((0, 2 * R), bool)
-    counts = union.sum(axis=1)
-    T = max(1, int(counts.max(initial=0)))
-    # a stable sort puts each cell's threats first, in ascending order
-    order = np.argsort(~union, axis=1, kind="stable")[:, :T]
-    return np.where(np.arange(T) < counts[:, None], order, -1).astype(np.int16).reshape(gx, gy, T)
+        union = (threats[np.maximum(g, 0)] & (g >= 0)[..., None, None]).any(axis=1).reshape(len(g), -1)  # (cells, 2R)
+        counts = union.sum(axis=1)
+        width = int(counts.max(initial=0))
+        # a stable sort puts each cell's threats first, in ascending order
+        first = np.argsort(~union, axis=1, kind="stable")[:, :width]
+        lists.append(np.where(np.arange(width) < counts[:, None], first, -1).astype(np.int16))
+    T = max([1] + [lst.shape[1] for lst in lists])
+    slots = np.full((len(cells), T), -1, np.int16)
+    s = 0
+    for lst in lists:
+        slots[s : s + len(lst), : lst.shape[1]] = lst
+        s += len(lst)
+    return slots.reshape(gx, gy, T)
 
 
 def guard_quantum(geom: MapGeometry) -> float:
