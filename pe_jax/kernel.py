@@ -487,10 +487,12 @@ def _corners_in_window(x, m: int, t: MapTensors, corners: F.Corners):
     them alone. Bounding over these instead of every node of the window keeps out the nodes across a
     wall, whose distances can be tens of metres longer (README, "Scale"). → (n, n) bool"""
     i0, j0, n = _window_origin(x, m, t)
-    di, dj = corners.i - i0, corners.j - j0
-    inside = (di >= 0) & (di < n) & (dj >= 0) & (dj < n)
-    used = (corners.w > 0) & inside
-    return jnp.zeros((n, n), bool).at[jnp.clip(di, 0, n - 1), jnp.clip(dj, 0, n - 1)].max(used)
+    seen = (corners.w > 0).reshape(-1, 1, 1)
+    rows = (corners.i - i0).reshape(-1, 1, 1) == jnp.arange(n)[None, :, None]
+    cols = (corners.j - j0).reshape(-1, 1, 1) == jnp.arange(n)[None, None, :]
+    # compared with every node, not scattered: a scatter of the 4K corners cost the guarded random
+    # walk on office58 15 % of its step (README, "Escape kinds")
+    return (seen & rows & cols).any(axis=0)
 
 
 def _within_window(xs, x, m: int, t: MapTensors):
