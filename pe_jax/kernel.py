@@ -249,8 +249,8 @@ class Slots:
 def threat_slots(cfg: SimConfig, t: MapTensors, P, tol) -> Slots:
     """P's threat slots: the threats of P's region-grid cell (MapTensors.region_grid_threats), valid
     where a region holding P has them. Gathering the cell's list costs C·T lookups; compacting the
-    (2R,) union of P's regions' threats with jnp.nonzero cost a random-walk step on office58 13 %
-    (README, "Measured")."""
+    (2R,) union of P's regions' threats with jnp.nonzero instead cost office58's random walk 8 % of
+    its updates/s (README, "Scale")."""
     ids, ok = G.regions_of(P, t, tol)
     listed = t.region_grid_threats[G.region_cell(P, t)]  # (T,), −1 padded
     idx = jnp.maximum(listed, 0)
