@@ -463,18 +463,17 @@ def guard_slacks(prm: SimParams, d_E, d_prev, escapable):
 def _window_values(x, m: int, t: MapTensors, lo: int, size: int):
     """Columns [lo, lo + size) of the guard's field, as codes (the callers reduce them first: the
     decoding is monotone), at the nodes of the cells within m cells of x's cell (the window; a block
-    clamped to the grid, so near its border a shifted window that still holds them), and which of
-    those nodes lie in W: (n, n, size) uint16, (n, n) bool with n = 2m + 2."""
+    clamped to the grid, so near its border a shifted window that still holds them): (n, n, size)
+    uint16 with n = 2m + 2 (the callers use the nodes :func:`_corners_in_window` marks)."""
     i0, j0, n = _window_origin(x, m, t)
-    block = jax.lax.dynamic_slice(t.guard_values, (i0, j0, jnp.asarray(lo, i0.dtype)), (n, n, size))
-    return block, jax.lax.dynamic_slice(t.field_node_inside, (i0, j0), (n, n))
+    return jax.lax.dynamic_slice(t.guard_values, (i0, j0, jnp.asarray(lo, i0.dtype)), (n, n, size))
 
 
 def _window_origin(x, m: int, t: MapTensors):
     """The first node (i0, j0) of x's window and its side n: the cells within m of x's cell, the
     block clamped to the grid. Clamped here, not by dynamic_slice: it reads a negative start from the
     end of the axis (allow_negative_indices), which put the window of a point in the grid's first m
-    cells at the far side of the grid, outside W (README, "Scale"). → i0, j0, n"""
+    cells at the far side of the grid, outside W (README, "Escape kinds"). → i0, j0, n"""
     i, j = G.field_cell(x, t)
     gx, gy = t.field_node_inside.shape
     n = min(2 * m + 2, gx, gy)
@@ -485,13 +484,13 @@ def _corners_in_window(x, m: int, t: MapTensors, corners: F.Corners):
     """Which nodes of x's window (:func:`_window_values`: the same clamped block) are a visible corner
     of some point of ``corners`` (K, 4): every field value at those points is a convex combination of
     them alone. Bounding over these instead of every node of the window keeps out the nodes across a
-    wall, whose distances can be tens of metres longer (README, "Scale"). → (n, n) bool"""
+    wall, whose distances can be tens of metres longer (README, "Escape kinds"). → (n, n) bool"""
     i0, j0, n = _window_origin(x, m, t)
     seen = (corners.w > 0).reshape(-1, 1, 1)
     rows = (corners.i - i0).reshape(-1, 1, 1) == jnp.arange(n)[None, :, None]
     cols = (corners.j - j0).reshape(-1, 1, 1) == jnp.arange(n)[None, None, :]
-    # compared with every node, not scattered: a scatter of the 4K corners cost the guarded random
-    # walk on office58 15 % of its step (README, "Escape kinds")
+    # compared with every node, not scattered: a scatter of the 4K corners was slower (README,
+    # "Escape kinds")
     return (seen & rows & cols).any(axis=0)
 
 
@@ -508,7 +507,7 @@ def prevention_upper_bound(cfg: SimConfig, t: MapTensors, P, pts, cand_corners: 
     visible corner of some candidate; −inf where no candidate has R escapable, +inf everywhere if a
     candidate lies outside the window or sees no corner (its value is then inf). → (N,)"""
     N = t.mvg.shape[0]
-    codes, _ = _window_values(P, cfg.guard_window, t, N, N)
+    codes = _window_values(P, cfg.guard_window, t, N, N)
     used = _corners_in_window(P, cfg.guard_window, t, cand_corners)
     upper = F.decode_guard(jnp.where(used[..., None], codes, 0).max(axis=(0, 1)), t.guard_quantum)
     upper = jnp.where(used.any(), upper, -jnp.inf)
@@ -537,7 +536,7 @@ def field_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply
         every = jnp.arange(N)
         slack = guard_slacks(prm, d_E_at(every), d_prev_at(every), ~G.seen_rows(ctx.mvg_words, N))
         return slack, jnp.ones(slack.shape, bool)
-    codes, _ = _window_values(Xs[0], cfg.guard_window, t, 0, N)
+    codes = _window_values(Xs[0], cfg.guard_window, t, 0, N)
     used = _corners_in_window(Xs[0], cfg.guard_window, t, corners_X)
     lower = F.decode_guard(jnp.where(used[..., None], codes, GUARD_CODE_INF).min(axis=(0, 1)), t.guard_quantum)
     lower = jnp.where(_within_window(Xs, Xs[0], cfg.guard_window, t), lower, -jnp.inf)

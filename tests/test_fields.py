@@ -278,10 +278,9 @@ def test_the_guard_window_is_the_block_around_the_point_near_every_border(m):
     for i in (0, 1, m, m + 1, gx - 3, gx - 2):
         for j in (0, 1, m, gy - 2):
             x = jnp.array([x0 + h * (i + 0.5), y0 + h * (j + 0.5)])
-            block, inside = K._window_values(x, m, t, N, N)
+            block = K._window_values(x, m, t, N, N)
             i0, j0 = min(max(i - m, 0), gx - n), min(max(j - m, 0), gy - n)
             np.testing.assert_array_equal(np.asarray(block), codes[i0 : i0 + n, j0 : j0 + n, N:])
-            np.testing.assert_array_equal(np.asarray(inside), np.asarray(t.field_node_inside)[i0 : i0 + n, j0 : j0 + n])
             corners = F.Corners(i=jnp.array([[i, i + 1, i, i + 1]]), j=jnp.array([[j, j, j + 1, j + 1]]),
                                 w=jnp.array([[1.0, 0.0, 1.0, 1.0]]))
             want = np.zeros((n, n), bool)
