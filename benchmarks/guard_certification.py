@@ -52,11 +52,10 @@ def main() -> None:
         ctx = K.reply_context(cfg, prm, t, P_t)
         return K.field_guard_slacks(cfg, prm, t, ctx, E_next[None])[1].all()
 
-    # in chunks of pairs: all of them at once, office128's 102,400 took 31 GB
-    judge = jax.jit(jax.vmap(certified))
-    pairs_P, pairs_E = P[:, :-1].reshape(-1, 2), E[:, 1:].reshape(-1, 2)
-    ok = np.concatenate([np.asarray(judge(jnp.asarray(pairs_P[s : s + CHUNK]), jnp.asarray(pairs_E[s : s + CHUNK])))
-                         for s in range(0, len(pairs_P), CHUNK)]).reshape(args.n, args.steps)
+    # CHUNK pairs at a time: all of them at once, office128's 102,400 took 31 GB
+    judge = jax.jit(lambda Ps, Es: jax.lax.map(lambda pe: certified(*pe), (Ps, Es), batch_size=CHUNK))
+    ok = np.asarray(judge(jnp.asarray(P[:, :-1].reshape(-1, 2)), jnp.asarray(E[:, 1:].reshape(-1, 2))))
+    ok = ok.reshape(args.n, args.steps)
     print(f"{args.map} ({t.mvg.shape[0]} regions), {args.evader} vs the guarded S set, Vp/Ve = {args.vp}, "
           f"{K.GUARD_REGIONS} regions judged: {(~ok).sum()} of {ok.size} trajectory-steps not certified; "
           f"steps of the batch with any: {(~ok).any(axis=0).sum()} of {args.steps}")

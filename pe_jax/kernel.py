@@ -1085,7 +1085,7 @@ def config_for(t: MapTensors, spec: RunSpec, prm: SimParams | None = None) -> Si
     if spec.guard == "eq31" and spec.geodesic == "field" and not np.asarray(t.guard_values).shape[0]:
         raise PeJaxError("the guard in the field mode needs the guard's field: pe_jax.fields.guard_field(tensors, tol)")
     return SimConfig(steps=spec.steps, n_headings=spec.n_headings, evader=spec.evader, pursuer=spec.pursuer,
-                     max_threats=int(np.asarray(t.max_threats)), trace_stride=spec.trace_stride,
+                     max_threats=int(t.max_threats), trace_stride=spec.trace_stride,
                      evader_headings=spec.evader_headings, geodesic=spec.geodesic, guard=spec.guard,
                      start_guard=spec.guard == "eq31" or spec.starts == "guarded", local_moves=local,
                      guard_window=window)

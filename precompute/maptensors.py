@@ -74,7 +74,6 @@ class MapTensors(NamedTuple):
     omega_segment_valid: np.ndarray  # (R, 2, S) bool
     omega_from_reflex: np.ndarray  # (R_u, R, 2) d(u, Ω(v, δ)) for every reflex vertex u (inf if empty)
     ray_from_reflex: np.ndarray  # (R_u, R, 2) d(u, ρ(v, δ)) to the whole prevention ray
-    max_threats: np.ndarray  # () int32: most threats any point's regions can have (a static size)
     rvg_adjacent: np.ndarray  # (R, R) bool, the RVG (after forbidden edges) for the rvg_tour evader
     reflex_pred: np.ndarray  # (R, R) int32: the vertex before v on the shortest path u → v (v itself if u = v)
     edge_wedge: np.ndarray  # (E, 2, 2) at each edge's start vertex w: unit directions to the next and the
@@ -104,6 +103,12 @@ class MapTensors(NamedTuple):
     def num_regions(self) -> int:
         return int(self.mvg.shape[0])
 
+    @property
+    def max_threats(self) -> int:
+        """The most threats any point's regions can have: the kernel's static number of threat slots
+        (the width of region_grid_threats)."""
+        return int(self.region_grid_threats.shape[-1])
+
     def validate(self) -> None:
         """Shape and dtype checks at the hand-over to the kernel; raises ArtifactError."""
         R, N = self.num_reflex, self.num_regions
@@ -115,9 +120,9 @@ class MapTensors(NamedTuple):
             "reflex_e_b": (R, 2), "reflex_sweep": (R,), "reflex_dist": (R, R),
             "prevention_ray": (R, 2, 2, 2), "omega_samples": (R, 2, None, 2), "omega_mask": (R, 2, None),
             "omega_segments": (R, 2, None, 2, 2), "omega_segment_valid": (R, 2, None),
-            "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R), "rvg_adjacent": (R, R), "ray_from_reflex": (R, R, 2), "max_threats": (),
+            "omega_from_reflex": (R, R, 2), "edges": (None, 2, 2), "reflex_pred": (R, R), "rvg_adjacent": (R, R), "ray_from_reflex": (R, R, 2),
             "edge_wedge": (None, 2, 2), "region_grid": (None, None, None), "region_grid_frame": (4,),
-            "region_grid_threats": (None, None, int(self.max_threats)),
+            "region_grid_threats": (None, None, None),
             "region_reflex": (N, R), "region_edges": (N, None, 2, 2), "reflex_region_dist": (R, N),
             "guard_values": (None, None, 2 * N), "guard_quantum": (),
             "field_frame": (4,), "field_node_inside": (None, None), "field_cell_edges": (None, None, None),

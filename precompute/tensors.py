@@ -97,7 +97,6 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
         omega_segment_valid=seg_valid,
         omega_from_reflex=from_reflex,
         ray_from_reflex=ray_from_reflex,
-        max_threats=np.array(grid_threats.shape[-1], dtype=np.int32),
         reflex_pred=pred.astype(np.int32),
         rvg_adjacent=rvg_matrix(geom),
         edge_wedge=edge_wedges(geom.edges),
