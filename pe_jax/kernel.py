@@ -30,10 +30,8 @@ from pe_jax import geometry as G
 from pe_jax.spec import ESCAPE_KINDS, GEODESIC_MODES, GUARDS, S_EMPTY_CAUSES, RunSpec
 from precompute.errors import PeJaxError
 from precompute.maptensors import GUARD_CODE_INF, MapTensors
-from precompute.tolerances import kernel_tolerance
+from precompute.tolerances import kernel_tolerance, wall_backoff
 
-#: Blocked movers stop this many tolerances short of the wall (so they stay strictly inside W).
-WALL_MARGIN = 1000.0
 #: The guarded adversary's region dashes: towards this many escapable regions of least t_e − t_pe.
 REGION_DASHES = 4
 #: The field mode's guard minimum is taken over this many regions of least lower bound: exact where
@@ -108,7 +106,7 @@ def pursuer_policy(name: str):
     return _register(PURSUER_POLICIES, name)
 
 
-@partial(jax.tree_util.register_dataclass, data_fields=["vp", "ve", "dt", "turn_sigma", "tol", "waypoints"],
+@partial(jax.tree_util.register_dataclass, data_fields=["vp", "ve", "dt", "turn_sigma", "tol", "backoff", "waypoints"],
          meta_fields=[])
 @dataclass(frozen=True)
 class SimParams:
@@ -119,6 +117,7 @@ class SimParams:
     dt: jax.Array  # () time step
     turn_sigma: jax.Array  # () random-walk heading noise per step, radians
     tol: jax.Array  # () geometric tolerance, a length
+    backoff: jax.Array  # () how far short of a wall a blocked mover stops, a length
     waypoints: jax.Array  # (M, 2) the waypoints evader's route (M ≥ 1)
 
 
@@ -196,15 +195,15 @@ def initial_state(E0, P0, heading0) -> TrajState:
 # moving
 
 
-def move(cfg: SimConfig, p, u, length, t: MapTensors, tol):
-    """Move from p along unit u by ``length``, stopping short of a wall. → (new point, blocked)"""
+def move(cfg: SimConfig, prm: SimParams, p, u, length, t: MapTensors):
+    """Move from p along unit u by ``length``, stopping ``prm.backoff`` short of a wall. → (new point, blocked)"""
     if cfg.local_moves:
         edges, _, valid = G.local_edges(p, t)
-        free = G.free_length_among(p, u, length, edges, valid, tol)
+        free = G.free_length_among(p, u, length, edges, valid, prm.tol)
     else:
-        free = G.free_length(p, u, length, t, tol)
+        free = G.free_length(p, u, length, t, prm.tol)
     blocked = free < length
-    step = jnp.where(blocked, jnp.maximum(free - WALL_MARGIN * tol, 0.0), length)
+    step = jnp.where(blocked, jnp.maximum(free - prm.backoff, 0.0), length)
     return p + step * u, blocked
 
 
@@ -226,7 +225,7 @@ def headings(n: int, dtype):
 
 def candidates(cfg: SimConfig, prm: SimParams, t: MapTensors, P):
     """P itself and the move along each of K evenly spaced headings. → (C, 2)"""
-    moved, _ = jax.vmap(lambda d: move(cfg, P, d, prm.vp * prm.dt, t, prm.tol))(headings(cfg.n_headings, P.dtype))
+    moved, _ = jax.vmap(lambda d: move(cfg, prm, P, d, prm.vp * prm.dt, t))(headings(cfg.n_headings, P.dtype))
     return jnp.concatenate([P[None], moved], axis=0)
 
 
@@ -674,7 +673,7 @@ def dash(cfg: SimConfig, prm: SimParams, t: MapTensors, E, v, d, direct, hop_dir
     incident = near(edges[:, 0]) | near(edges[:, 1])
     u = rounding_normal(t, v, d)
     free = G.free_length_among(E, u, L, edges, valid & ~incident, prm.tol)
-    rounded = E + jnp.where(free < L, jnp.maximum(free - WALL_MARGIN * prm.tol, 0.0), L) * u
+    rounded = E + jnp.where(free < L, jnp.maximum(free - prm.backoff, 0.0), L) * u
     return jnp.where(on_v, rounded, towards_vertex(E, v, direct, hop_direct, t, L, prm.tol))
 
 
@@ -715,7 +714,7 @@ def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, 
     direct, hop = _reflex_direct_from(s.E, t, prm.tol)
     slots = ctx.slots  # P_t's threat slots
     dashes = jax.vmap(lambda v, d: dash(cfg, prm, t, s.E, v, d, direct, hop))(slots.v, slots.d)  # (T, 2)
-    moved, _ = jax.vmap(lambda u: move(cfg, s.E, u, L, t, prm.tol))(headings(cfg.evader_headings, s.E.dtype))
+    moved, _ = jax.vmap(lambda u: move(cfg, prm, s.E, u, L, t))(headings(cfg.evader_headings, s.E.dtype))
     options = jnp.concatenate([s.E[None], moved, dashes], axis=0)  # (O, 2): E first
     dash_first = 1 + cfg.evader_headings
     if cfg.guard == "eq31":
@@ -781,7 +780,7 @@ def random_walk(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, z, 
     """The heading turns by turn_sigma·z; a blocked move turns it around."""
     heading = s.heading + prm.turn_sigma * z
     u = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
-    E_new, blocked = move(cfg, s.E, u, prm.ve * prm.dt, t, prm.tol)
+    E_new, blocked = move(cfg, prm, s.E, u, prm.ve * prm.dt, t)
     return E_new, jnp.where(blocked, heading + jnp.pi, heading), s.goal
 
 
@@ -1057,8 +1056,8 @@ def rollout_batch_with_noise(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: 
 
 def make_params(spec: RunSpec, scale: float, dtype=None) -> SimParams:
     """SimParams of a run for a map of this scale (prefer :meth:`RunSpec.kernel_params`): floats of
-    ``dtype`` (default: JAX's default float) and the tolerance of that float width
-    (:func:`precompute.tolerances.kernel_tolerance`)."""
+    ``dtype`` (default: JAX's default float) and the tolerance and wall back-off of that float width
+    (:func:`precompute.tolerances.kernel_tolerance`, :func:`~precompute.tolerances.wall_backoff`)."""
     dt_ = jnp.zeros((), dtype).dtype if dtype is not None else jnp.zeros(()).dtype
     f = lambda x: jnp.asarray(x, dt_)  # noqa: E731
     wp = np.zeros((1, 2)) if not spec.waypoints else np.asarray(spec.waypoints, dtype=np.float64).reshape(-1, 2)
@@ -1067,7 +1066,8 @@ def make_params(spec: RunSpec, scale: float, dtype=None) -> SimParams:
         if not (np.isfinite(v) and v > 0):
             raise PeJaxError(f"{name} must be a positive number, got {v}")
     return SimParams(vp=f(spec.vp), ve=f(spec.ve), dt=f(spec.dt), turn_sigma=f(spec.turn_sigma),
-                     tol=f(kernel_tolerance(scale, x64=dt_ == jnp.float64)), waypoints=f(wp))
+                     tol=f(kernel_tolerance(scale, x64=dt_ == jnp.float64)),
+                     backoff=f(wall_backoff(scale, x64=dt_ == jnp.float64)), waypoints=f(wp))
 
 
 def config_for(t: MapTensors, spec: RunSpec, prm: SimParams | None = None) -> SimConfig:

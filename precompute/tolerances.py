@@ -58,8 +58,23 @@ class Tolerances:
 REL_KERNEL_F64 = 1e-9
 REL_KERNEL_F32 = 2e-5
 
+#: How far short of a wall a blocked mover stops (docs/step.md "Free length"), relative to the scale,
+#: per float width: a few kernel tolerances off the wall, so that the stopped point is strictly
+#: inside W for every later test, and small against a step. float64: 1000 tolerances; float32: 5.
+#: (Until 2026-12-22 float32 also used 1000 of its tolerances, 2 % of the map's scale: more than any
+#: step, so a blocked move did not move at all, and a pursuer within one step of a wall could not
+#: step up to it. README, "A third surprise".)
+REL_BACKOFF_F64 = 1e-6
+REL_BACKOFF_F32 = 1e-4
+
 
 def kernel_tolerance(scale: float, x64: bool = True) -> float:
     """The simulation's tolerance (a length) for a map of this scale: the kernel in float64 and the
     reference use ``x64=True``; the kernel in float32 ``x64=False``."""
     return (REL_KERNEL_F64 if x64 else REL_KERNEL_F32) * float(scale)
+
+
+def wall_backoff(scale: float, x64: bool = True) -> float:
+    """How far short of a wall a blocked mover stops (a length) for a map of this scale, per float
+    width as :func:`kernel_tolerance`."""
+    return (REL_BACKOFF_F64 if x64 else REL_BACKOFF_F32) * float(scale)

@@ -42,7 +42,7 @@ Planning evaders (docs/step.md "Evader policies that plan") and traces:
   normal of one edge points to the outside of the other incident edge, which free_length's |h| ≤ tol
   rule counts as blocking, so the evader would sit on v for ever. The normal is at π/2 from an
   incident edge, always inside the interior wedge (sweep > π), so those two edges cannot block it;
-  every other edge blocks as in free_length, and a blocked rounding step backs off 1000·tol as ``move``;
+  every other edge blocks as in free_length, and a blocked rounding step backs off ``backoff`` as ``move``;
 * ties of t_e − t_pe (most urgent threat) are within ``tol / min(ve, vp)`` (a time): the lowest
   flattened index whose t_e − t_pe is at most the least + that tolerance; symmetric maps (the spike
   scenario) give ties that are exact only up to rounding;
@@ -102,14 +102,12 @@ from precompute.build import MapGeometry
 from precompute.geometry import cross
 from precompute.omega import OmegaResult
 from precompute.threats import DIR_CCW, DIR_CW
-from precompute.tolerances import kernel_tolerance
+from precompute.tolerances import kernel_tolerance, wall_backoff
 
 #: Angle tolerance (radians) of the sector classification, the same as ReflexVertex.sector_of's.
 ANGLE_TOL = 1e-9
 #: An edge is parallel to the ray when |cross(u, e)| ≤ PARALLEL · |e|.
 PARALLEL = 1e-12
-#: A blocked mover stops this many tol short of the obstacle.
-BACKOFF = 1000.0
 #: G: the adversary's region-dash options with the guard (docs/step.md "The eq. 3.1 guard").
 REGION_DASHES = 4
 
@@ -203,6 +201,7 @@ class Reference:
         self.omega = omega
         self.spec = spec
         self.tol = kernel_tolerance(geom.spec.tol.scale, x64=True)
+        self.backoff = wall_backoff(geom.spec.tol.scale, x64=True)  # blocked movers stop this far short
         self.ratio = spec.vp / spec.ve
         if spec.guard not in GUARDS:
             raise ValueError(f"unknown guard {spec.guard!r} (known: {', '.join(GUARDS)})")
@@ -305,9 +304,9 @@ class Reference:
 
     def _move_lengths(self, free, length):
         """Move lengths for free lengths ``free`` and a wanted ``length``: blocked movers stop
-        1000·tol short of the obstacle. → (lengths, blocked)"""
+        ``backoff`` short of the obstacle. → (lengths, blocked)"""
         blocked = free < length
-        return np.where(blocked, np.maximum(free - BACKOFF * self.tol, 0.0), length), blocked
+        return np.where(blocked, np.maximum(free - self.backoff, 0.0), length), blocked
 
     def candidates(self, P) -> np.ndarray:
         """c_0 = P, then one move of length ≤ vp·dt along each of the K headings φ_k = 2πk/K. → (K+1, 2)"""

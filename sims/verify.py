@@ -45,7 +45,7 @@ import pe_jax
 from pe_jax.spec import ESCAPE_KINDS, S_EMPTY_CAUSES, RunSpec, default
 from precompute.build import MapGeometry, cached_geometry
 from precompute.errors import PeJaxError
-from precompute.omega import critical_ratio
+from precompute.omega import compute_omega, critical_ratio
 from precompute.tolerances import kernel_tolerance
 from sims.maps import resolve_map
 from sims.stats import wilson_interval
@@ -62,6 +62,13 @@ REFINE_HEADINGS = (16, 32, 64)
 #: configuration compiles once), and of the single-trajectory reruns.
 BATCH = 1024
 RERUN_BATCH = 64
+
+
+def exact_batch(m: int) -> int:
+    """The batch of an exact-geodesic rerun of m trajectories: the least power of two ≥ m, at most
+    RERUN_BATCH. An exact step costs N·E segment tests a trajectory, so padding 2 reruns to 64 cost
+    32× their work (office128's two exact reruns did not finish in 30 minutes that way)."""
+    return min(RERUN_BATCH, 1 << max(0, int(m) - 1).bit_length())
 #: What verify writes into its directory (plus PICTURE_GLOB).
 OUTPUTS = ("report.md", "verify.json", "escapes.csv")
 PICTURE_GLOB = "counterexample-*.png"
@@ -237,7 +244,9 @@ def field_error_bound(tensors, ratio: float) -> float:
 def diagnose(row: dict, bound: float) -> str:
     """What a counterexample row is, as far as ground truth tells: the evader left W (a kernel move
     fault, not the method), the kernel's escape is not one in exact geometry, there is no escape
-    region, or the slack is within the field's error bound; "" if none of these."""
+    region, the exact last steps (:func:`exact_last_steps`, where the row has them) say where the
+    kernel and exact geometry part, or the slack is within the field's error bound; "" if none of
+    these."""
     if row["evader_outside_w"]:
         by = row.get("outside_by")
         return "evader outside W" + (f" by {by:.2g}" if by else "") + " (the kernel moved it through a wall)"
@@ -245,9 +254,57 @@ def diagnose(row: dict, bound: float) -> str:
         return "surveillance holds in exact geometry (a float artefact of the kernel's region test)"
     if row["region"] < 0:
         return "no escape region"
+    ex = row.get("exact_steps")
+    if ex:
+        moves = (f"; the kernel's candidates differ from exact geometry's by up to {ex['candidates_differ_by']:.2g}"
+                 if ex["candidates_differ_by"] > ex["tol"] else "")
+        if ex["score_before"] < -ex["tol"]:
+            return f"not in S in exact geometry the step before (exact slack {ex['score_before']:.3g}){moves}"
+        if not ex["s_empty_at_escape"]:
+            return (f"exact geometry's S set is not empty at the escape step (best score "
+                    f"{ex['best_score_at_escape']:.3g}): the kernel's step lost the evader{moves}")
+        return (f"in S in exact geometry the step before (slack {ex['score_before']:.3g}) and its S set empty at "
+                f"the escape step: a counterexample of the discrete step{moves}")
     if row["slack_before"] < bound:
         return f"slack below the field's error bound {bound:.3g}"
     return ""
+
+
+def exact_last_steps(geom: MapGeometry, tensors, spec: RunSpec, index: int, omega=None) -> dict | None:
+    """The last two steps of escaped trajectory ``index`` judged in exact geometry
+    (:class:`sims.reference.Reference`, float64, exact geodesics) from the kernel's own states (a
+    rerun with a trace every step): the exact score of the point the kernel moved to the step before
+    the escape (``score_before``), whether exact geometry's S set (S_g with the guard) from there is
+    empty at the escape step (``s_empty_at_escape``, ``best_score_at_escape``: the largest score of
+    a candidate with region_ok), and how far the kernel's candidates at that step are from exact
+    geometry's (``candidates_differ_by``: a move the kernel made shorter or longer). A few S-set
+    evaluations instead of an exact rerun of the whole trajectory. None if it did not escape after
+    step 1."""
+    import jax
+
+    import pe_jax.kernel as K
+    from pe_jax.simulate import kernel_setup, run
+    from sims.reference import Reference
+
+    traces: dict = {}
+    res = run(geom, tensors, spec.replace(trace_stride=1), lo=int(index), hi=int(index) + 1, traces=traces)
+    s = int(res["escape_step"][0])
+    if s < 2:
+        return None
+    E = np.stack([traces["E_x"][0], traces["E_y"][0]], -1).astype(np.float64)  # row k: the state after step k
+    P = np.stack([traces["P_x"][0], traces["P_y"][0]], -1).astype(np.float64)
+    ref = Reference(geom, omega if omega is not None else compute_omega(geom, spec.ratio), spec.replace(geodesic="exact"))
+    before = ref.s_set(E[s - 1], P[s - 2])
+    chosen = int(np.linalg.norm(before.candidates - P[s - 1], axis=1).argmin())
+    at = ref.s_set(E[s], P[s - 1])
+    t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
+    kernel_cands = np.asarray(jax.jit(lambda p: K.candidates(cfg, prm, t, p))(P[s - 1].astype(dtype)))
+    return {"step": s, "score_before": float(before.score[chosen]),
+            "moved_to_differs_by": float(np.linalg.norm(before.candidates[chosen] - P[s - 1])),
+            "s_empty_at_escape": bool(at.s_empty),
+            "best_score_at_escape": float(np.max(np.where(at.region_ok, at.score, -np.inf))),
+            "candidates_differ_by": float(np.abs(at.candidates - kernel_cands).max()),
+            "tol": float(prm.tol)}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -394,7 +451,8 @@ def refine_trajectories(geom: MapGeometry, tensors, spec: RunSpec, plan: VerifyP
     if len(ex):
         vs = spec.replace(geodesic="exact")
         rep.run(f"Vp/Ve = {spec.ratio:g}, {spec.evader}: {len(ex)} counterexamples with exact geodesics", len(ex))
-        res = rerun(geom, tensors, vs, ex, tuple(s[np.isin(idx, ex)] for s in starts), reporter=rep)
+        res = rerun(geom, tensors, vs, ex, tuple(s[np.isin(idx, ex)] for s in starts), batch=exact_batch(len(ex)),
+                    reporter=rep)
         for k, i in enumerate(ex):
             found[int(i)]["exact"] = _outcome(geom, res, k, vs)
     return found
@@ -440,7 +498,8 @@ def _exact_check(geom: MapGeometry, tensors, spec: RunSpec, plan: VerifyPlan, re
         return {"rerun": 0, "still_escape": 0, "counterexamples": 0, "indices": []}
     vs = spec.replace(geodesic="exact")
     rep.run(f"Vp/Ve = {spec.ratio:g}, {spec.evader}: {len(idx)} escapes at Δt = {spec.dt:g} with exact geodesics", len(idx))
-    ex = rerun(geom, tensors, vs, idx, tuple(np.asarray(s)[idx] for s in starts), reporter=rep)
+    ex = rerun(geom, tensors, vs, idx, tuple(np.asarray(s)[idx] for s in starts), batch=exact_batch(len(idx)),
+               reporter=rep)
     return {"rerun": len(idx), "still_escape": int(ex["escaped"].sum()),
             "counterexamples": int(counterexample_mask(ex).sum()), "indices": idx.tolist(),
             "escaped": np.asarray(ex["escaped"], dtype=bool).tolist()}
@@ -664,6 +723,13 @@ def verify_map(map_ref: str, out_dir: str | Path, plan: VerifyPlan | None = None
             checks = {k: truth[k] for k in ("evader_outside_w", "exact_surveillance")}
             rows = escape_rows(spec_map.name, ratio, evader, spec, res, truth)
             bound = bounds[f"{ratio:g}"]
+            judged = [r for r in rows if r["counterexample"] and not (r["evader_outside_w"] or r["exact_surveillance"])]
+            if judged:
+                rep.note(f"Vp/Ve = {ratio:g}, {evader}: the last steps of {min(len(judged), plan.sample)} "
+                         "counterexamples in exact geometry")
+                omega = compute_omega(geom, ratio)
+                for r in judged[: plan.sample]:
+                    r["exact_steps"] = exact_last_steps(geom, tensors, spec, r["index"], omega)
             for r in rows:
                 r["diagnosis"] = diagnose(r, bound) if r["counterexample"] else ""
             ce_idx = [r["index"] for r in rows if r["counterexample"]]

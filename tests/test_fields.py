@@ -214,7 +214,7 @@ def _pruned_and_full(name: str, n: int):
 
     def one(E, P):
         ctx = K.reply_context(cfg, prm, t, P)
-        moved, _ = jax.vmap(lambda u: K.move(cfg, E, u, prm.ve * prm.dt, t, prm.tol))(K.headings(cfg.evader_headings, E.dtype))
+        moved, _ = jax.vmap(lambda u: K.move(cfg, prm, E, u, prm.ve * prm.dt, t))(K.headings(cfg.evader_headings, E.dtype))
         Xs = jnp.concatenate([E[None], moved])
         pruned, exact = K.field_guard_slacks(cfg, prm, t, ctx, Xs)
         return pruned, exact, K.field_guard_slacks(cfg, prm, t, ctx, Xs, pruned=False)[0]

@@ -229,6 +229,40 @@ def test_rerun_equals_the_runs_rows(verified, geometry):
         np.testing.assert_array_equal(again[c], v[idx], err_msg=c)
 
 
+def test_exact_last_steps_judge_the_kernels_states(geometry):
+    """exact_last_steps on escapes of the static pursuer (l_shape, random starts): the point moved to
+    is P itself (candidate 0), the kernel's candidates at the escape step are the reference's within
+    the back-off, and exact geometry's S set at the escape step agrees with the kernel's there."""
+    from pe_jax.simulate import cached_tensors, run
+    from pe_jax.spec import RunSpec
+    from precompute.tolerances import wall_backoff
+
+    geom = geometry("l_shape")
+    tensors, _ = cached_tensors(geom, 1.5, 1.0)
+    spec = RunSpec(vp=1.5, ve=1.0, steps=100, n=64, pursuer="static", evader="random_walk")
+    res = run(geom, tensors, spec)
+    (escaped,) = np.nonzero(np.asarray(res["escaped"]) & (np.asarray(res["escape_step"]) >= 2))
+    assert len(escaped) >= 3
+    for i in escaped[:3]:
+        ex = V.exact_last_steps(geom, tensors, spec, int(i))
+        assert ex["step"] == res["escape_step"][i]
+        assert ex["moved_to_differs_by"] <= ex["tol"]
+        assert ex["candidates_differ_by"] <= wall_backoff(geom.spec.tol.scale, x64=False) + 4 * ex["tol"]
+        assert ex["s_empty_at_escape"] == (ex["best_score_at_escape"] < -1e-9 * geom.spec.tol.scale)
+
+
+def test_diagnosis_from_the_exact_last_steps():
+    row = {"evader_outside_w": False, "exact_surveillance": False, "region": 2, "slack_before": 0.05}
+    steps = {"tol": 1e-3, "candidates_differ_by": 0.0, "score_before": 0.02, "s_empty_at_escape": True,
+             "best_score_at_escape": -0.01}
+    assert "a counterexample of the discrete step" in V.diagnose({**row, "exact_steps": steps}, 0.2)
+    lost = {**steps, "s_empty_at_escape": False, "best_score_at_escape": 0.03, "candidates_differ_by": 0.05}
+    text = V.diagnose({**row, "exact_steps": lost}, 0.2)
+    assert "not empty at the escape step" in text and "candidates differ" in text
+    assert V.diagnose({**row, "exact_steps": {**steps, "score_before": -0.01}}, 0.2).startswith("not in S")
+    assert V.diagnose(row, 0.2).startswith("slack below the field's error bound")
+
+
 def test_reproduce_target_registered(tmp_path, monkeypatch, verified):
     """The reproduce target, on l_shape only with the module's plan (compiled already)."""
     assert "verify" in R.REPRODUCTIONS
