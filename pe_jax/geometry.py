@@ -53,8 +53,8 @@ def _edge_blocks(p, q, d, ld, u, a, b, wedge, tol):
 
     The segment leaves W by crossing the edge properly (both pairs of end points strictly apart),
     by passing through the vertex a in a direction that leaves its wedge, or by leaving p, when p
-    lies on the boundary, into the obstacle: out of a's wedge when p is a, or to the right of the
-    edge (W is on the left) when p is inside it. Without the last test a chord from a wall point
+    lies on the boundary, into the obstacle: out of a's wedge when p is a, or, when p is inside the
+    edge, to q more than tol to the right of the edge's line (W is on the left). Without the last test a chord from a wall point
     through an obstacle, which crosses no edge properly, would count as clear. The end q needs no
     such test: a segment that reaches q from inside an obstacle entered it earlier, at p or by one
     of the other tests."""
@@ -70,10 +70,13 @@ def _edge_blocks(p, q, d, ld, u, a, b, wedge, tol):
     ang_tol = tol / jnp.maximum(le, tol)
     out_u = ~_in_wedge(u, wedge, ang_tol)
     passes_out = on_seg & (out_u | ~_in_wedge(-u, wedge, ang_tol))
-    # p on the boundary: at a, or in the edge's interior with the segment leaving to its right
+    # p on the boundary: at a, or in the edge's interior with q beyond tol on the edge's right. (Not
+    # the direction of u: from a p within tol of the wall, a short segment that leans towards it
+    # stays within tol of W; in float32 a field node 0.7 mm off a wall lost sight of the wall's end
+    # 9 mm away that way, and read 0.59 for 0.009.)
     at_a = ((p - a) ** 2).sum(-1) <= tol * tol
     in_edge = (jnp.abs(s3) <= tol) & (((p - a) * e).sum(-1) > tol * le) & (((b - p) * e).sum(-1) > tol * le)
-    leaves_p = (at_a & out_u) | (in_edge & (cross(e, u) < -ang_tol * le))
+    leaves_p = (at_a & out_u) | (in_edge & (s4 < -tol))
     return proper | passes_out | leaves_p
 
 

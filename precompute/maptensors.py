@@ -25,9 +25,10 @@ import numpy as np
 
 from precompute.errors import PeJaxError
 
-FORMAT_VERSION = 12  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values; 9: mvg_words;
+FORMAT_VERSION = 13  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values; 9: mvg_words;
 #                       10: mvg_block_* (the MVG's non-empty blocks); 11: guard_values as codes, guard_quantum;
-#                       12: region_grid_threats
+#                       12: region_grid_threats; 13: the same arrays, fields rebuilt after the segment test's
+#                       fix for points within tol of a wall (pe_jax.geometry._edge_blocks)
 
 #: The guard's field holds each distance as a 16-bit code (``guard_values``): d = code · guard_quantum,
 #: with GUARD_CODE_INF for inf (nodes outside W). office256's guard field is 0.9 GB instead of 1.8 in
