@@ -63,18 +63,19 @@ REFINE_HEADINGS = (16, 32, 64)
 BATCH = 1024
 RERUN_BATCH = 64
 
-
-def exact_batch(m: int) -> int:
-    """The batch of an exact-geodesic rerun of m trajectories: the least power of two ≥ m, at most
-    RERUN_BATCH. An exact step costs N·E segment tests a trajectory, so padding 2 reruns to 64 cost
-    32× their work (office128's two exact reruns did not finish in 30 minutes that way)."""
-    return min(RERUN_BATCH, 1 << max(0, int(m) - 1).bit_length())
 #: What verify writes into its directory (plus PICTURE_GLOB).
 OUTPUTS = ("report.md", "verify.json", "escapes.csv")
 PICTURE_GLOB = "counterexample-*.png"
 ESCAPE_CSV_COLUMNS = ("map", "ratio", "evader", "seed", "index", "escape_step", "escape_time", "kind", "cause",
                       "region", "in_s_before", "slack_before", "counterexample", "evader_outside_w",
                       "exact_surveillance", "outside_by", "E_x", "E_y", "P_x", "P_y")
+
+
+def exact_batch(m: int) -> int:
+    """The batch of an exact-geodesic rerun of m trajectories: the least power of two ≥ m, at most
+    RERUN_BATCH. An exact step costs N·E segment tests a trajectory, so padding 2 reruns to 64 cost
+    32× their work (office128's two exact reruns did not finish in 30 minutes that way)."""
+    return min(RERUN_BATCH, 1 << max(0, int(m) - 1).bit_length())
 
 
 @dataclass(frozen=True)

@@ -263,6 +263,10 @@ def test_diagnosis_from_the_exact_last_steps():
     assert V.diagnose(row, 0.2).startswith("slack below the field's error bound")
 
 
+def test_exact_reruns_pad_to_a_power_of_two():
+    assert [V.exact_batch(m) for m in (0, 1, 2, 3, 5, 64, 100)] == [1, 1, 2, 4, 8, V.RERUN_BATCH, V.RERUN_BATCH]
+
+
 def test_reproduce_target_registered(tmp_path, monkeypatch, verified):
     """The reproduce target, on l_shape only with the module's plan (compiled already)."""
     assert "verify" in R.REPRODUCTIONS
