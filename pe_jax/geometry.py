@@ -54,10 +54,10 @@ def _edge_blocks(p, q, d, ld, u, a, b, wedge, tol):
     The segment leaves W by crossing the edge properly (both pairs of end points strictly apart),
     by passing through the vertex a in a direction that leaves its wedge, or by leaving p, when p
     lies on the boundary, into the obstacle: out of a's wedge when p is a, or, when p is inside the
-    edge, to q more than tol to the right of the edge's line (W is on the left). Without the last test a chord from a wall point
-    through an obstacle, which crosses no edge properly, would count as clear. The end q needs no
-    such test: a segment that reaches q from inside an obstacle entered it earlier, at p or by one
-    of the other tests."""
+    edge, to a q more than tol to the right of the edge's line (W is on the left). Without the last
+    test a chord from a wall point through an obstacle, which crosses no edge properly, would count
+    as clear. The end q needs no such test: a segment that reaches q from inside an obstacle entered
+    it earlier, at p or by one of the other tests."""
     e = b - a
     le = jnp.sqrt((e * e).sum(-1))
     s1, s2 = cross(d, a - p) / ld, cross(d, b - p) / ld  # signed distances of the edge ends from line pq

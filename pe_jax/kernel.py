@@ -106,8 +106,8 @@ def pursuer_policy(name: str):
     return _register(PURSUER_POLICIES, name)
 
 
-@partial(jax.tree_util.register_dataclass, data_fields=["vp", "ve", "dt", "turn_sigma", "tol", "backoff", "waypoints"],
-         meta_fields=[])
+@partial(jax.tree_util.register_dataclass,
+         data_fields=["vp", "ve", "dt", "turn_sigma", "tol", "backoff", "waypoints"], meta_fields=[])
 @dataclass(frozen=True)
 class SimParams:
     """Numeric parameters (a pytree; vmap over it to sweep speeds)."""
@@ -1065,9 +1065,9 @@ def make_params(spec: RunSpec, scale: float, dtype=None) -> SimParams:
         v = getattr(spec, name)
         if not (np.isfinite(v) and v > 0):
             raise PeJaxError(f"{name} must be a positive number, got {v}")
+    x64 = dt_ == jnp.float64
     return SimParams(vp=f(spec.vp), ve=f(spec.ve), dt=f(spec.dt), turn_sigma=f(spec.turn_sigma),
-                     tol=f(kernel_tolerance(scale, x64=dt_ == jnp.float64)),
-                     backoff=f(wall_backoff(scale, x64=dt_ == jnp.float64)), waypoints=f(wp))
+                     tol=f(kernel_tolerance(scale, x64=x64)), backoff=f(wall_backoff(scale, x64=x64)), waypoints=f(wp))
 
 
 def config_for(t: MapTensors, spec: RunSpec, prm: SimParams | None = None) -> SimConfig:

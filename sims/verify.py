@@ -294,7 +294,8 @@ def exact_last_steps(geom: MapGeometry, tensors, spec: RunSpec, index: int, omeg
         return None
     E = np.stack([traces["E_x"][0], traces["E_y"][0]], -1).astype(np.float64)  # row k: the state after step k
     P = np.stack([traces["P_x"][0], traces["P_y"][0]], -1).astype(np.float64)
-    ref = Reference(geom, omega if omega is not None else compute_omega(geom, spec.ratio), spec.replace(geodesic="exact"))
+    omega = compute_omega(geom, spec.ratio) if omega is None else omega
+    ref = Reference(geom, omega, spec.replace(geodesic="exact"))
     before = ref.s_set(E[s - 1], P[s - 2])
     chosen = int(np.linalg.norm(before.candidates - P[s - 1], axis=1).argmin())
     at = ref.s_set(E[s], P[s - 1])
