@@ -202,9 +202,13 @@ def move(cfg: SimConfig, prm: SimParams, p, u, length, t: MapTensors):
         free = G.free_length_among(p, u, length, edges, valid, prm.tol)
     else:
         free = G.free_length(p, u, length, t, prm.tol)
-    blocked = free < length
-    step = jnp.where(blocked, jnp.maximum(free - prm.backoff, 0.0), length)
-    return p + step * u, blocked
+    return p + stopped_length(prm, free, length) * u, free < length
+
+
+def stopped_length(prm: SimParams, free, length):
+    """How far a mover wanting ``length`` with ``free`` room goes: all of it if unblocked, else
+    ``prm.backoff`` short of the wall (docs/step.md "Free length")."""
+    return jnp.where(free < length, jnp.maximum(free - prm.backoff, 0.0), length)
 
 
 def _unit(gap):
@@ -673,7 +677,7 @@ def dash(cfg: SimConfig, prm: SimParams, t: MapTensors, E, v, d, direct, hop_dir
     incident = near(edges[:, 0]) | near(edges[:, 1])
     u = rounding_normal(t, v, d)
     free = G.free_length_among(E, u, L, edges, valid & ~incident, prm.tol)
-    rounded = E + jnp.where(free < L, jnp.maximum(free - prm.backoff, 0.0), L) * u
+    rounded = E + stopped_length(prm, free, L) * u
     return jnp.where(on_v, rounded, towards_vertex(E, v, direct, hop_direct, t, L, prm.tol))
 
 

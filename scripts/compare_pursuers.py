@@ -88,20 +88,15 @@ def starts_digest(res: dict) -> str:
 
 
 def outside_counts(mspec, res: dict) -> tuple[int, int]:
-    """(escapes whose final evader position E_n lies outside W by more than the kernel's tolerance,
-    escapes with no escape region): an evader that left the map is counted as escaped by the kernel
-    (no region contains E_n, so no region of E_n is seen), which is an artifact of the evader's move,
-    not an escape. Within the tolerance is float rounding: a float32 point on a wall is up to an ulp
-    off it (as verify's ground truth, sims.verify.escape_checks)."""
-    import jax
-    import shapely
-
-    from precompute.tolerances import kernel_tolerance
+    """(escapes whose final evader position E_n lies outside W beyond the kernel's tolerance, as
+    verify's ground truth counts them (sims.verify.outside_w), escapes with no escape region): an
+    evader that left the map is counted as escaped by the kernel (no region contains E_n, so no
+    region of E_n is seen), which is an artifact of the evader's move, not an escape."""
+    from sims.verify import outside_w
 
     esc = np.nonzero(np.asarray(res["escaped"], dtype=bool))[0]
-    E = shapely.points(np.stack([np.asarray(res["E_x"])[esc], np.asarray(res["E_y"])[esc]], -1).astype(np.float64))
-    tol = kernel_tolerance(mspec.tol.scale, x64=jax.config.jax_enable_x64)
-    out = (shapely.distance(mspec.polygon, E) > tol).sum() if len(esc) else 0
+    E = np.stack([np.asarray(res["E_x"])[esc], np.asarray(res["E_y"])[esc]], -1)
+    out = outside_w(mspec, E, x64=np.asarray(res["E_x"]).dtype == np.float64)[1].sum() if len(esc) else 0
     return int(out), int((np.asarray(res["escape_region"])[esc] < 0).sum())
 
 

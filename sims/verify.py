@@ -205,12 +205,17 @@ def _ground_truth(geom: MapGeometry, results: dict) -> dict[str, np.ndarray]:
     if len(idx):
         E = np.stack([results["E_x"][idx], results["E_y"][idx]], -1).astype(np.float64)
         P = np.stack([results["P_x"][idx], results["P_y"][idx]], -1).astype(np.float64)
-        x64 = np.asarray(results["E_x"]).dtype == np.float64
-        tol = kernel_tolerance(geom.spec.tol.scale, x64=x64)
-        by[idx] = shapely.distance(geom.spec.polygon, shapely.points(E))
-        outside[idx] = by[idx] > tol
+        by[idx], outside[idx] = outside_w(geom.spec, E, x64=np.asarray(results["E_x"]).dtype == np.float64)
         holds[idx] = geom.surveillance_holds_many(E, P)
     return {"evader_outside_w": outside, "exact_surveillance": holds, "outside_by": by}
+
+
+def outside_w(mspec, pts, x64: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's distance outside W (0 inside) and whether it exceeds the kernel's tolerance of
+    that float width: within it is rounding (a float32 point on a wall is up to an ulp off it).
+    (m, 2) → (m,), (m,) bool"""
+    by = shapely.distance(mspec.polygon, shapely.points(np.asarray(pts, dtype=np.float64)))
+    return by, by > kernel_tolerance(mspec.tol.scale, x64=x64)
 
 
 def escape_rows(map_name: str, ratio: float, evader: str, spec: RunSpec, results: dict,
@@ -300,7 +305,7 @@ def exact_last_steps(geom: MapGeometry, tensors, spec: RunSpec, index: int, omeg
     chosen = int(np.linalg.norm(before.candidates - P[s - 1], axis=1).argmin())
     at = ref.s_set(E[s], P[s - 1])
     t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
-    kernel_cands = np.asarray(jax.jit(lambda p: K.candidates(cfg, prm, t, p))(P[s - 1].astype(dtype)))
+    kernel_cands = np.asarray(jax.jit(K.candidates, static_argnums=0)(cfg, prm, t, P[s - 1].astype(dtype)))
     return {"step": s, "score_before": float(before.score[chosen]),
             "moved_to_differs_by": float(np.linalg.norm(before.candidates[chosen] - P[s - 1])),
             "s_empty_at_escape": bool(at.s_empty),

@@ -86,6 +86,7 @@ def test_float32_candidates_near_walls_are_the_references(name):
     for i, k in np.argwhere(apart):
         leg = shapely.LineString([pts[i], want[i, k]])
         assert shapely.distance(leg, vertices).min() <= 2 * tol32, (pts[i], k, got[i, k], want[i, k])
+    print(f"{name}: {apart.sum()} of {apart.size} candidates apart from the reference's (vertex grazes)")
     assert apart.mean() < 0.01
     moved = np.linalg.norm(got - pts[:, None], axis=-1)[:, 1:]
     partway = (moved > 2 * wall_backoff(g.spec.tol.scale, x64=False)) & (moved < L - 4 * tol32)

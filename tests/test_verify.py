@@ -248,7 +248,9 @@ def test_exact_last_steps_judge_the_kernels_states(geometry):
         assert ex["step"] == res["escape_step"][i]
         assert ex["moved_to_differs_by"] <= ex["tol"]
         assert ex["candidates_differ_by"] <= wall_backoff(geom.spec.tol.scale, x64=False) + 4 * ex["tol"]
-        assert ex["s_empty_at_escape"] == (ex["best_score_at_escape"] < -1e-9 * geom.spec.tol.scale)
+        traces: dict = {}
+        run(geom, tensors, spec.replace(trace_stride=1), lo=int(i), hi=int(i) + 1, traces=traces)
+        assert ex["s_empty_at_escape"] == bool(traces["s_empty"][0][ex["step"]])  # the kernel's S set there
 
 
 def test_diagnosis_from_the_exact_last_steps():
