@@ -448,8 +448,9 @@ class Corners:
     w: jax.Array
 
 
-def corners(x, t: MapTensors, tol) -> Corners:
-    """The visible corners of x's cell with their bilinear weights."""
+def corners(x, t: MapTensors, tol, local=None) -> Corners:
+    """The visible corners of x's cell with their bilinear weights. ``local``: the G.local_edges of a
+    point whose cell's margin holds x's cell (default: x's own)."""
     x0, y0, h = t.field_frame[0], t.field_frame[1], t.field_frame[2]
     i, j = G.field_cell(x, t)
     ax = jnp.clip((x[0] - x0) / h - i, 0.0, 1.0)
@@ -458,7 +459,7 @@ def corners(x, t: MapTensors, tol) -> Corners:
     cj = j + jnp.array([0, 0, 1, 1])
     w = jnp.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay])
     nodes = jnp.stack([x0 + h * ci, y0 + h * cj], axis=-1)
-    edges, wedges, valid = G.local_edges(x, t)
+    edges, wedges, valid = G.local_edges(x, t) if local is None else local
     seen = jax.vmap(lambda c: G.segment_clear_among(x, c, edges, wedges, valid, tol))(nodes)
     seen = seen & t.field_node_inside[ci, cj]
     return Corners(i=ci, j=cj, w=jnp.where(seen, w + MIN_WEIGHT, 0.0))

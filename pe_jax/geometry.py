@@ -160,6 +160,17 @@ def mvg_words_of(ids, ok, t: MapTensors):
     return jax.lax.reduce(rows, jnp.zeros((), rows.dtype), jax.lax.bitwise_or, (rows.ndim - 2,))
 
 
+def membership_words(ids, ok, W: int):
+    """The valid regions ``ids`` (…, C) as packed words (…, W), bit b of word w ↔ region 32·w + b,
+    built by comparisons, not gathers: ANDed with :func:`mvg_words_of` words it tests MVG adjacency."""
+    ids = ids.astype(jnp.int32)
+    word = jnp.where(ok, ids >> 5, -1)  # (…, C)
+    bit = jnp.left_shift(jnp.ones((), jnp.int32), ids & 31)
+    hits = word[..., None] == jnp.arange(W, dtype=jnp.int32)  # (…, C, W)
+    return jax.lax.reduce(jnp.where(hits, bit[..., None], jnp.zeros((), jnp.int32)), jnp.zeros((), jnp.int32),
+                          jax.lax.bitwise_or, (hits.ndim - 2,))
+
+
 def word_bits(words, regions):
     """Whether each region of ``regions`` (K…) is set in packed words (…, W). → (…, K…) bool"""
     return ((words[..., regions >> 5] >> (regions & 31)) & 1) == 1
@@ -333,6 +344,21 @@ def straight_legs(p, seen, t: MapTensors, tol, clear=None, x0=None):
 
 # Rows per block of min_plus' loop (measured on office128's fields: 8, 16 and 32 gave the same time).
 MIN_PLUS_BLOCK = 16
+
+
+def first_true(mask):
+    """The lowest index where ``mask`` (K,) holds, 0 if nowhere (jnp.argmax's choice), by a min over
+    indices: XLA's CPU backend runs argmax and argmin as variadic (value, index) reductions, which
+    were measured slower on the kernel's short axes (README, "Scale"). → () int32"""
+    K = mask.shape[-1]
+    first = jnp.min(jnp.where(mask, jnp.arange(K, dtype=jnp.int32), K), axis=-1)
+    return jnp.where(first == K, 0, first)
+
+
+def first_argmin(x):
+    """jnp.argmin(x) for x (K,) without NaN (the lowest index of the least value), by
+    :func:`first_true`. → () int32"""
+    return first_true(x == x.min(axis=-1, keepdims=True))
 
 
 def min_plus(v, M, with_argmin: bool = False):

@@ -339,7 +339,7 @@ def min_slacks(prm: SimParams, view: EvaderView, d_omega, slots: Slots):
 
 def _lowest_within(x, tol):
     """The lowest index i with x[i] ≤ min(x) + tol (ties within tol: mirror images tie up to rounding)."""
-    return jnp.argmax(x <= x.min() + tol)
+    return G.first_true(x <= x.min() + tol)
 
 
 def time_tol(prm: SimParams):
@@ -394,10 +394,10 @@ class Reply:
 
 def reply_context(cfg: SimConfig, prm: SimParams, t: MapTensors, P) -> Reply:
     """The context of the pursuer at P_t: its C candidates (:func:`candidates`) judged later."""
-    return context_for(cfg, prm, t, P, candidates(cfg, prm, t, P))
+    return context_for(cfg, prm, t, P, candidates(cfg, prm, t, P), near_P=cfg.local_moves)
 
 
-def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts) -> Reply:
+def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts, near_P: bool = False) -> Reply:
     """What judging the points ``pts`` (C, 2) as pursuer positions needs from the pursuer at P (its
     threat slots) without the evader's next position."""
     slots = threat_slots(cfg, t, P, prm.tol)
@@ -405,7 +405,8 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts) -> Reply:
     # distances, its guard distances and, for P_t, the prevention rays' (pursuer_ray_distances)
     corners = direct = None
     if cfg.geodesic == "field":
-        corners = jax.vmap(lambda c: F.corners(c, t, prm.tol))(pts)
+        local = G.local_edges(P, t) if near_P else None
+        corners = jax.vmap(lambda c: F.corners(c, t, prm.tol, local))(pts)
     else:
         direct = jax.vmap(lambda c: G.reflex_direct(c, t, prm.tol))(pts)
     d_omega = jax.vmap(lambda c, cn, dr: omega_distances(cfg, t, c, slots, prm.tol, cn, dr))(pts, corners, direct)
@@ -472,6 +473,16 @@ def _window_values(x, m: int, t: MapTensors, lo: int, size: int):
     return jax.lax.dynamic_slice(t.guard_values, (i0, j0, jnp.asarray(lo, i0.dtype)), (n, n, size))
 
 
+def _window_reduce(codes, used, empty, op):
+    """op (jnp.minimum or jnp.maximum) over the ``used`` (n, n) nodes of ``codes`` (n, n, K), ``empty``
+    where none is. → (K,)"""
+    acc = jnp.full(codes.shape[-1:], empty, codes.dtype)
+    for a in range(codes.shape[0]):
+        for b in range(codes.shape[1]):
+            acc = jnp.where(used[a, b], op(acc, codes[a, b]), acc)
+    return acc
+
+
 def _window_origin(x, m: int, t: MapTensors):
     """The first node (i0, j0) of x's window and its side n: the cells within m of x's cell, the
     block clamped to the grid. Clamped here, not by dynamic_slice: it reads a negative start from the
@@ -489,9 +500,16 @@ def _corners_in_window(x, m: int, t: MapTensors, corners: F.Corners):
     them alone. Bounding over these instead of every node of the window keeps out the nodes across a
     wall, whose distances can be tens of metres longer (README, "Escape kinds"). → (n, n) bool"""
     i0, j0, n = _window_origin(x, m, t)
+    di, dj = corners.i - i0, corners.j - j0
+    if n * n <= 31:  # one bit per node, ORed over the corners: measured faster than the comparisons
+        marked = (corners.w > 0) & (di >= 0) & (di < n) & (dj >= 0) & (dj < n)
+        at = jnp.where(marked, di * n + dj, 0).astype(jnp.int32)
+        bits = jnp.where(marked, jnp.left_shift(jnp.ones((), jnp.int32), at), jnp.zeros((), jnp.int32))
+        mask = jax.lax.reduce(bits.reshape(-1), jnp.zeros((), jnp.int32), jax.lax.bitwise_or, (0,))
+        return ((mask >> jnp.arange(n * n, dtype=jnp.int32)) & 1).reshape(n, n) == 1
     seen = (corners.w > 0).reshape(-1, 1, 1)
-    rows = (corners.i - i0).reshape(-1, 1, 1) == jnp.arange(n)[None, :, None]
-    cols = (corners.j - j0).reshape(-1, 1, 1) == jnp.arange(n)[None, None, :]
+    rows = di.reshape(-1, 1, 1) == jnp.arange(n)[None, :, None]
+    cols = dj.reshape(-1, 1, 1) == jnp.arange(n)[None, None, :]
     # compared with every node, not scattered: a scatter of the 4K corners was slower (README,
     # "Escape kinds")
     return (seen & rows & cols).any(axis=0)
@@ -512,7 +530,7 @@ def prevention_upper_bound(cfg: SimConfig, t: MapTensors, P, pts, cand_corners: 
     N = t.mvg.shape[0]
     codes = _window_values(P, cfg.guard_window, t, N, N)
     used = _corners_in_window(P, cfg.guard_window, t, cand_corners)
-    upper = F.decode_guard(jnp.where(used[..., None], codes, 0).max(axis=(0, 1)), t.guard_quantum)
+    upper = F.decode_guard(_window_reduce(codes, used, 0, jnp.maximum), t.guard_quantum)
     upper = jnp.where(used.any(), upper, -jnp.inf)
     bounded = _within_window(pts, P, cfg.guard_window, t) & (cand_corners.w.sum(-1) > 0).all()
     seen_by_all = jax.lax.reduce(words, jnp.full((), -1, words.dtype), jax.lax.bitwise_and, (0,))  # (W,)
@@ -541,7 +559,7 @@ def field_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply
         return slack, jnp.ones(slack.shape, bool)
     codes = _window_values(Xs[0], cfg.guard_window, t, 0, N)
     used = _corners_in_window(Xs[0], cfg.guard_window, t, corners_X)
-    lower = F.decode_guard(jnp.where(used[..., None], codes, GUARD_CODE_INF).min(axis=(0, 1)), t.guard_quantum)
+    lower = F.decode_guard(_window_reduce(codes, used, GUARD_CODE_INF, jnp.minimum), t.guard_quantum)
     lower = jnp.where(_within_window(Xs, Xs[0], cfg.guard_window, t), lower, -jnp.inf)
     bound = lower * (prm.vp / prm.ve) - ctx.prev_upper
     bound = jnp.where(jnp.isnan(bound), -jnp.inf, bound)  # inf − inf: nothing known
@@ -589,7 +607,10 @@ def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, p
     slack without the guard; min(it, guard slack) with it), eq. 5.1's min slack (O, C) and the
     evader_view of each point of Xs (fields (O, T))."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, prm.tol))(Xs)  # (O, Cr)
-    region_ok = (G.word_bits(ctx.mvg_words, jnp.maximum(ids, 0)) & ok[None]).any(axis=-1).T
+    # some region of the candidate MVG-adjacent to some region of X: the candidates' words ANDed with
+    # X's regions' own bits (comparisons; testing C·Cr bits of the words by gathers cost more)
+    mine = G.membership_words(ids, ok, ctx.mvg_words.shape[-1])  # (O, W)
+    region_ok = ((ctx.mvg_words[None] & mine[:, None]) != 0).any(axis=-1)
     corners = jax.vmap(lambda X: F.corners(X, t, prm.tol))(Xs) if cfg.geodesic == "field" else None
     view = jax.vmap(lambda X, cn: evader_view(cfg, t, X, ctx.slots, prm.tol, cn))(Xs, corners)
     slack = min_slacks(prm, view, ctx.d_omega, ctx.slots)
@@ -653,7 +674,7 @@ def _reflex_direct_from(E, t: MapTensors, tol):
 def towards_vertex(E, v, direct, hop_direct, t: MapTensors, length, tol):
     """docs/step.md's geodesic step from E towards reflex vertex v (one leg)."""
     visible = jnp.isfinite(direct[v]) | (jnp.sqrt(((E - t.reflex_xy[v]) ** 2).sum()) <= tol)
-    u = jnp.argmin(hop_direct + t.reflex_dist[:, v])
+    u = G.first_argmin(hop_direct + t.reflex_dist[:, v])
     return straight_towards(E, jnp.where(visible, t.reflex_xy[v], t.reflex_xy[u]), length)
 
 
@@ -728,7 +749,7 @@ def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, 
     region_ok, slack, _, views = judged
     view_E = jax.tree_util.tree_map(lambda a: a[0], views)
     urgent, t_e, t_pe = most_urgent(cfg, prm, t, s.E, s.P, slots, view_E, pursuer_ray_distances(cfg, prm, t, ctx))
-    slot_of = jnp.argmax((2 * slots.v + slots.d) == urgent)
+    slot_of = G.first_true((2 * slots.v + slots.d) == urgent)
     option_ok = jnp.concatenate([jnp.ones(dash_first, bool), slots.valid & view_E.adm]
                                 + ([region_ok_opts] if cfg.guard == "eq31" else []))
     feasible = t_e < t_pe - time_tol(prm)  # the most urgent threat's dash escapes
@@ -750,7 +771,7 @@ def towards_region(prm: SimParams, t: MapTensors, E, r, hop_direct, seen):
     valid = t.region_valid[r]
     centre = jnp.where(valid[:, None], t.region_edges[r, :, 0], 0.0).sum(0) / valid.sum()
     via = hop_direct + t.reflex_region_dist[:, r]  # (R,)
-    w = jnp.argmin(via)
+    w = G.first_argmin(via)
     clear = seen[r] | G.segment_clear(E, x0, t, prm.tol)
     straight = clear & (jnp.sqrt(((x0 - E) ** 2).sum()) <= via[w] + prm.tol)
     f = jnp.where(straight, x0, t.reflex_xy[w])

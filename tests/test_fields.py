@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
 from kernel_helpers import (random_points, run_kernel_traced, setup, spec_for, surveilled_starts,
                             trajectory_inputs)
 
@@ -19,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 import pe_jax.fields as F
+import pe_jax.geometry as G
 import pe_jax.kernel as K
 import pe_jax.tensors as PT
 from precompute import tensors as T
@@ -267,7 +269,8 @@ def test_the_guard_window_is_the_block_around_the_point_near_every_border(m):
     to the grid, in the grid's first and last cells too: lax.dynamic_slice reads a negative start
     from the end of the axis, which once put the window of a point in the first m cells at the far
     side of the grid, outside W (the guard then read +inf there and emptied the S set). The
-    corners_in_window mask marks the window's nodes that are a visible corner of the given points."""
+    corners_in_window mask marks the window's nodes that are a visible corner of the given points (a
+    corner outside the window marks none), and _window_reduce takes the min and max over them."""
     g, _, t = setup("zigzag4")
     gx, gy = t.field_node_inside.shape
     N = t.mvg.shape[0]
@@ -281,8 +284,52 @@ def test_the_guard_window_is_the_block_around_the_point_near_every_border(m):
             block = K._window_values(x, m, t, N, N)
             i0, j0 = min(max(i - m, 0), gx - n), min(max(j - m, 0), gy - n)
             np.testing.assert_array_equal(np.asarray(block), codes[i0 : i0 + n, j0 : j0 + n, N:])
-            corners = F.Corners(i=jnp.array([[i, i + 1, i, i + 1]]), j=jnp.array([[j, j, j + 1, j + 1]]),
-                                w=jnp.array([[1.0, 0.0, 1.0, 1.0]]))
+            # the second point's one visible corner lies outside the window: it marks nothing
+            far_i, far_j = (i0 + n) % gx, (j0 + n) % gy
+            corners = F.Corners(i=jnp.array([[i, i + 1, i, i + 1], [far_i, i, i, i]]),
+                                j=jnp.array([[j, j, j + 1, j + 1], [far_j, j, j, j]]),
+                                w=jnp.array([[1.0, 0.0, 1.0, 1.0], [1.0, 0.0, 0.0, 0.0]]))
             want = np.zeros((n, n), bool)
             want[[i - i0, i - i0, i + 1 - i0], [j - j0, j + 1 - j0, j + 1 - j0]] = True
-            np.testing.assert_array_equal(np.asarray(K._corners_in_window(x, m, t, corners)), want)
+            used = K._corners_in_window(x, m, t, corners)
+            np.testing.assert_array_equal(np.asarray(used), want)
+            window = codes[i0 : i0 + n, j0 : j0 + n, N:]
+            np.testing.assert_array_equal(np.asarray(K._window_reduce(block, used, 65535, jnp.minimum)),
+                                          window[want].min(axis=0))
+            np.testing.assert_array_equal(np.asarray(K._window_reduce(block, used, 0, jnp.maximum)),
+                                          window[want].max(axis=0))
+
+
+@pytest.mark.parametrize("name", FAST)
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_candidates_see_the_corners_they_see_with_the_pursuers_local_edges(name, dtype):
+    """The pursuer's candidates lie within one step of P, so with local moves their cells lie in the
+    3 × 3 cells around P's, which P's local edges cover (the cell's margin is one cell):
+    kernel.context_for tests their corners against P's edges, not each candidate's own. The
+    corners and weights are the same, at random points and at points within a step of a wall."""
+    g, t, tol = field_tensors(name)
+    t = PT.to_device(t, dtype=dtype)
+    vp = spec_for(name, 1).vp
+    dt = min(DT, 0.9 * float(np.asarray(t.field_frame)[3]) / vp)  # a step within the margin: local moves
+    spec = spec_for(name, 1, dt, geodesic="field")
+    prm = spec.kernel_params(g.spec.tol.scale, dtype)
+    cfg = spec.kernel_config(t, prm)
+    assert cfg.local_moves
+    rng = np.random.default_rng(5)
+    pts = random_points(g, 4000, rng)
+    near = shapely.distance(g.spec.polygon.boundary, shapely.points(pts)) < float(prm.vp * prm.dt)
+    pts = np.concatenate([pts[:300], pts[near][:300]]).astype(dtype)
+    assert near.sum() >= 50
+
+    @jax.jit
+    def both(P):
+        cands = K.candidates(cfg, prm, t, P)
+        own = jax.vmap(lambda c: F.corners(c, t, prm.tol))(cands)
+        shared = jax.vmap(lambda c: F.corners(c, t, prm.tol, G.local_edges(P, t)))(cands)
+        return own, shared
+
+    own, shared = jax.vmap(both)(jnp.asarray(pts))
+    for a, b in zip(jax.tree_util.tree_leaves(own), jax.tree_util.tree_leaves(shared)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    if name != "l_shape":  # its walls lie on grid lines: no cell is cut by a wall, no corner hidden
+        assert (np.asarray(own.w) == 0).any(), "not vacuous: some corners are hidden or outside W"

@@ -254,3 +254,34 @@ def test_threat_slots_are_the_threats_of_the_pursuers_regions(name):
         got = (2 * np.asarray(slots.v[k]) + np.asarray(slots.d[k]))[valid]
         assert got.tolist() == want.tolist(), (k, pts[k])
     assert several > 0
+
+
+def test_membership_words_test_mvg_adjacency_as_the_bits_of_the_words_do():
+    """kernel.judge_parts' region test: the candidates' MVG words ANDed with the point's own region
+    bits (geometry.membership_words) is word_bits over the point's regions, at region ids in every
+    word, invalid slots included."""
+    rng = np.random.default_rng(11)
+    N, C, O = 301, 33, 64
+    W = -(-N // 32)
+    words = jnp.asarray(rng.integers(-2**31, 2**31 - 1, (C, W), dtype=np.int64).astype(np.int32))
+    ids = rng.integers(0, N, (O, 7)).astype(np.int32)
+    ok = rng.random((O, 7)) < 0.4
+    ids[ok.sum(1) == 0, 0] = -1  # a point in no region
+    mine = G.membership_words(jnp.asarray(ids), jnp.asarray(ok & (ids >= 0)), W)
+    got = ((words[None] & mine[:, None]) != 0).any(axis=-1)
+    want = (G.word_bits(words, jnp.maximum(jnp.asarray(ids), 0)) & jnp.asarray(ok & (ids >= 0))[None]).any(axis=-1).T
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    assert np.asarray(got).any() and not np.asarray(got).all()
+
+
+def test_first_true_and_first_argmin_are_argmax_and_argmin():
+    """geometry.first_true / first_argmin (min over indices) choose as jnp.argmax / argmin: the lowest
+    index, among ties and infinities, 0 where nothing holds."""
+    rng = np.random.default_rng(12)
+    x = np.round(rng.uniform(0, 4, (500, 37)))  # ties
+    x[::7] = np.inf
+    x[1::7, :5] = np.inf
+    mask = rng.random((500, 37)) < 0.05
+    mask[::9] = False
+    np.testing.assert_array_equal(np.asarray(jax.vmap(G.first_argmin)(jnp.asarray(x))), x.argmin(axis=1))
+    np.testing.assert_array_equal(np.asarray(jax.vmap(G.first_true)(jnp.asarray(mask))), mask.argmax(axis=1))
