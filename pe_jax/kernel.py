@@ -543,8 +543,9 @@ def field_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply
     """:func:`guard_slacks` of the evader positions Xs (O, 2) against ctx's candidates in the field
     mode, and whether each is the exact minimum over all regions. ``pruned`` (the step's judges):
     from O·C·GUARD_REGIONS gaps instead of O·C·N, equal to the minimum where the lower bound
-    certifies it, else a lower bound of it (the comment above); it needs the options within
-    cfg.guard_window cells of Xs[0] and the candidates within as many of P (else the bound is −inf).
+    certifies it, else a lower bound of it (the comment above); it needs the candidates within
+    cfg.guard_window cells of P and, where the options have more corners than the window has nodes,
+    the options within as many of Xs[0] (else the bound is −inf).
     Not ``pruned``: all N regions, for any points. ``corners_X``: the field corners of Xs (computed if
     not given). → slack (O, C), exact (O, C) bool"""
     N = t.mvg.shape[0]
@@ -557,10 +558,19 @@ def field_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply
         every = jnp.arange(N)
         slack = guard_slacks(prm, d_E_at(every), d_prev_at(every), ~G.seen_rows(ctx.mvg_words, N))
         return slack, jnp.ones(slack.shape, bool)
-    codes = _window_values(Xs[0], cfg.guard_window, t, 0, N)
-    used = _corners_in_window(Xs[0], cfg.guard_window, t, corners_X)
-    lower = F.decode_guard(_window_reduce(codes, used, GUARD_CODE_INF, jnp.minimum), t.guard_quantum)
-    lower = jnp.where(_within_window(Xs, Xs[0], cfg.guard_window, t), lower, -jnp.inf)
+    _, _, n = _window_origin(Xs[0], cfg.guard_window, t)
+    if corners_X.w.size < n * n:
+        # fewer corners than window nodes (the random walk's one option): the min over the visible
+        # corners' own rows, the same nodes the window's mask marks, and a bound wherever the options
+        # lie (measured 0.90 of the guarded random walk's step: README, "Scale")
+        rows = t.guard_values[corners_X.i.reshape(-1), corners_X.j.reshape(-1), :N]  # (4·O, N)
+        lower = F.decode_guard(jnp.where(corners_X.w.reshape(-1, 1) > 0, rows, GUARD_CODE_INF).min(axis=0),
+                               t.guard_quantum)
+    else:
+        codes = _window_values(Xs[0], cfg.guard_window, t, 0, N)
+        used = _corners_in_window(Xs[0], cfg.guard_window, t, corners_X)
+        lower = F.decode_guard(_window_reduce(codes, used, GUARD_CODE_INF, jnp.minimum), t.guard_quantum)
+        lower = jnp.where(_within_window(Xs, Xs[0], cfg.guard_window, t), lower, -jnp.inf)
     bound = lower * (prm.vp / prm.ve) - ctx.prev_upper
     bound = jnp.where(jnp.isnan(bound), -jnp.inf, bound)  # inf − inf: nothing known
     # every region left out has a bound ≥ the largest chosen one; the outputs are used whole, since

@@ -205,9 +205,10 @@ def guard_tensors(name: str):
     return g, t._replace(guard_values=jnp.asarray(F.guard_field(t, tol))), tol
 
 
-def _pruned_and_full(name: str, n: int):
+def _pruned_and_full(name: str, n: int, one_option: bool = False):
     """The step's pruned guard slacks, their exact flags and the slacks over all regions, for n
-    surveilled (E, P) pairs with E's adversary options (E and its moves, as the adversary's)."""
+    surveilled (E, P) pairs with E's adversary options (E and its moves, as the adversary's), or
+    with ``one_option`` E alone (the random walk's judge, whose bound reads its corners' rows)."""
     g, t, tol = guard_tensors(name)
     spec = spec_for(name, 1, DT, evader="adversary", guard="eq31", geodesic="field")
     prm = spec.kernel_params(g.spec.tol.scale, np.float64)
@@ -217,7 +218,7 @@ def _pruned_and_full(name: str, n: int):
     def one(E, P):
         ctx = K.reply_context(cfg, prm, t, P)
         moved, _ = jax.vmap(lambda u: K.move(cfg, prm, E, u, prm.ve * prm.dt, t))(K.headings(cfg.evader_headings, E.dtype))
-        Xs = jnp.concatenate([E[None], moved])
+        Xs = E[None] if one_option else jnp.concatenate([E[None], moved])
         pruned, exact = K.field_guard_slacks(cfg, prm, t, ctx, Xs)
         return pruned, exact, K.field_guard_slacks(cfg, prm, t, ctx, Xs, pruned=False)[0]
 
@@ -232,10 +233,12 @@ def test_the_pruned_guard_is_the_minimum_where_it_says_so_and_below_it_elsewhere
     occur; with the step's GUARD_REGIONS on a generated floor every minimum is certified."""
     if regions is not None:
         monkeypatch.setattr(K, "GUARD_REGIONS", regions)
-    pruned, exact, full = _pruned_and_full(name, 100)
+    for one_option in (True, False):  # E alone, and E with its moves
+        one = tuple(_pruned_and_full(name, 100, one_option))
+        np.testing.assert_array_equal(one[0][one[1]], one[2][one[1]])
+        assert (one[0] <= one[2]).all()
+    pruned, exact, full = one
     assert K.GUARD_REGIONS < guard_tensors(name)[1].mvg.shape[0]  # the pruning is exercised
-    np.testing.assert_array_equal(pruned[exact], full[exact])
-    assert (pruned <= full).all()
     print(f"{name}: {exact.mean():.2%} of {exact.size} guard minima certified with {K.GUARD_REGIONS} regions")
     if regions is not None:
         assert 0.2 < exact.mean() < 1.0
