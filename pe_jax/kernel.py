@@ -612,16 +612,20 @@ def judge_many(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
     return judge_parts(cfg, prm, t, ctx, Xs)[:2]
 
 
-def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True):
+def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True, near=None):
     """:func:`judge_many` with the eq. 5.1 part apart: region_ok (O, C), score (O, C) (= eq. 5.1's min
     slack without the guard; min(it, guard slack) with it), eq. 5.1's min slack (O, C) and the
-    evader_view of each point of Xs (fields (O, T))."""
+    evader_view of each point of Xs (fields (O, T)). ``near``: a point within a local move of every
+    point of Xs (the adversary's E), whose local edges then serve all their field corners."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, prm.tol))(Xs)  # (O, Cr)
     # some region of the candidate MVG-adjacent to some region of X: the candidates' words ANDed with
     # X's regions' own bits (comparisons; testing C·Cr bits of the words by gathers cost more)
     mine = G.membership_words(ids, ok, ctx.mvg_words.shape[-1])  # (O, W)
     region_ok = ((ctx.mvg_words[None] & mine[:, None]) != 0).any(axis=-1)
-    corners = jax.vmap(lambda X: F.corners(X, t, prm.tol))(Xs) if cfg.geodesic == "field" else None
+    corners = None
+    if cfg.geodesic == "field":
+        local = G.local_edges(near, t) if near is not None and cfg.local_moves else None
+        corners = jax.vmap(lambda X: F.corners(X, t, prm.tol, local))(Xs)
     view = jax.vmap(lambda X, cn: evader_view(cfg, t, X, ctx.slots, prm.tol, cn))(Xs, corners)
     slack = min_slacks(prm, view, ctx.d_omega, ctx.slots)
     if cfg.guard != "eq31":
@@ -755,7 +759,7 @@ def adversary_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState, 
     if cfg.guard == "eq31":
         region_opts, region_ok_opts, region_escape, region_feasible = region_dashes(cfg, prm, t, s.E, ctx, direct, hop)
         options = jnp.concatenate([options, region_opts])
-    judged = judge_parts(cfg, prm, t, ctx, options)  # (O, C) each, and the options' views (O, T)
+    judged = judge_parts(cfg, prm, t, ctx, options, near=s.E)  # (O, C) each, and the options' views (O, T)
     region_ok, slack, _, views = judged
     view_E = jax.tree_util.tree_map(lambda a: a[0], views)
     urgent, t_e, t_pe = most_urgent(cfg, prm, t, s.E, s.P, slots, view_E, pursuer_ray_distances(cfg, prm, t, ctx))

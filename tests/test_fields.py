@@ -308,8 +308,10 @@ def test_the_guard_window_is_the_block_around_the_point_near_every_border(m):
 def test_candidates_see_the_corners_they_see_with_the_pursuers_local_edges(name, dtype):
     """The pursuer's candidates lie within one step of P, so with local moves their cells lie in the
     3 × 3 cells around P's, which P's local edges cover (the cell's margin is one cell):
-    kernel.context_for tests their corners against P's edges, not each candidate's own. The
-    corners and weights are the same, at random points and at points within a step of a wall."""
+    kernel.context_for tests their corners against P's edges, not each candidate's own, and
+    judge_parts the adversary's options' against E's. The corners and weights are the same for the
+    candidates and for random points of W within a step, around random points and points within a
+    step of a wall."""
     g, t, tol = field_tensors(name)
     t = PT.to_device(t, dtype=dtype)
     vp = spec_for(name, 1).vp
@@ -324,14 +326,20 @@ def test_candidates_see_the_corners_they_see_with_the_pursuers_local_edges(name,
     pts = np.concatenate([pts[:300], pts[near][:300]]).astype(dtype)
     assert near.sum() >= 50
 
+    L = float(max(prm.vp, prm.ve) * prm.dt)
+    phi, r = rng.uniform(0, 2 * np.pi, (len(pts), 16)), L * np.sqrt(rng.uniform(0, 1, (len(pts), 16)))
+    around = pts[:, None] + r[..., None] * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+    in_w = shapely.contains_xy(g.spec.polygon, around[..., 0], around[..., 1])
+    around = np.where(in_w[..., None], around, pts[:, None]).astype(dtype)  # outside W: P itself
+
     @jax.jit
-    def both(P):
-        cands = K.candidates(cfg, prm, t, P)
-        own = jax.vmap(lambda c: F.corners(c, t, prm.tol))(cands)
-        shared = jax.vmap(lambda c: F.corners(c, t, prm.tol, G.local_edges(P, t)))(cands)
+    def both(P, X):
+        pts_ = jnp.concatenate([K.candidates(cfg, prm, t, P), X])
+        own = jax.vmap(lambda c: F.corners(c, t, prm.tol))(pts_)
+        shared = jax.vmap(lambda c: F.corners(c, t, prm.tol, G.local_edges(P, t)))(pts_)
         return own, shared
 
-    own, shared = jax.vmap(both)(jnp.asarray(pts))
+    own, shared = jax.vmap(both)(jnp.asarray(pts), jnp.asarray(around))
     for a, b in zip(jax.tree_util.tree_leaves(own), jax.tree_util.tree_leaves(shared)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     if name != "l_shape":  # its walls lie on grid lines: no cell is cut by a wall, no corner hidden
