@@ -22,7 +22,8 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 XLA_DEFAULTS = {"0.10": "--xla_cpu_experimental_ynn_fusion_type="}
 #: One CPU device per usable core: a batch sharded over them ran faster than on one device (office58
 #: on 2 cores, 4096 × 50 steps, `pe-jax bench` paired: random walk 1.5-1.6x, adversary 1.06-1.08x,
-#: guarded random walk 1.04x; README, "Measured"). It changes nothing on other platforms.
+#: guarded random walk 1.04x; README, "Measured"). After the kernel's fewer gathers of 2026-12-23 the
+#: random walk gains only 1.06x from it (README, "Scale"). It changes nothing on other platforms.
 HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
 
 
