@@ -371,8 +371,8 @@ def most_urgent(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, slots: Slot
 
 
 @partial(jax.tree_util.register_dataclass,
-         data_fields=["cands", "slots", "d_omega", "mvg_words", "escapable", "d_prev", "cand_corners", "cand_direct",
-                      "prev_upper"],
+         data_fields=["cands", "slots", "d_omega", "cand_regions", "mvg_words", "escapable", "d_prev", "cand_corners",
+                      "cand_direct", "prev_upper"],
          meta_fields=[])
 @dataclass(frozen=True)
 class Reply:
@@ -381,8 +381,10 @@ class Reply:
     cands: jax.Array  # (C, 2)
     slots: Slots
     d_omega: jax.Array  # (C, T)
-    mvg_words: jax.Array  # (C, W) int32: the regions MVG-adjacent to some region of each candidate, packed
-    #                         (G.mvg_words_of; G.word_bits tests regions, G.seen_rows unpacks)
+    cand_regions: tuple  # (C, Cr) int32 ids and (C, Cr) bool: the regions of each candidate (G.regions_of)
+    mvg_words: jax.Array | None  # (C, W) int32: the regions MVG-adjacent to some region of each candidate,
+    #                                packed (G.mvg_words_of; G.word_bits tests regions, G.seen_rows unpacks),
+    #                                where many points are judged or the guard needs them (uses_candidate_words)
     escapable: jax.Array | None  # (C, N) bool with the guard in the exact mode (the regions no region of c
     #                               sees; the field mode reads them from mvg_words where needed), else None
     d_prev: jax.Array | None  # (C, N) d(c, Prev(R)) with the guard in the exact mode, else None
@@ -390,6 +392,12 @@ class Reply:
     cand_direct: jax.Array | None  # (C, R): G.reflex_direct of each candidate in the exact mode, else None
     prev_upper: jax.Array | None  # (N,) with the guard in the field mode: ≥ d(c, Prev(R)) for every
     #                                candidate c that has R escapable (−inf where none has; +inf if unknown)
+
+
+def uses_candidate_words(cfg: SimConfig) -> bool:
+    """Whether a context holds its candidates' packed MVG rows (Reply.mvg_words): with the guard,
+    which reads them, and for the adversary, which judges many positions against one context."""
+    return cfg.guard == "eq31" or cfg.evader == "adversary"
 
 
 def reply_context(cfg: SimConfig, prm: SimParams, t: MapTensors, P) -> Reply:
@@ -411,8 +419,11 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts, near_P: b
         direct = jax.vmap(lambda c: G.reflex_direct(c, t, prm.tol))(pts)
     d_omega = jax.vmap(lambda c, cn, dr: omega_distances(cfg, t, c, slots, prm.tol, cn, dr))(pts, corners, direct)
     ids, ok = jax.vmap(lambda c: G.regions_of(c, t, prm.tol))(pts)
-    # one row per candidate, so each evader position costs C·Cr lookups instead of C·Cr²
-    words = G.mvg_words_of(ids, ok, t)  # (C, W)
+    # one row per candidate, so each evader position costs C·W operations instead of C·Cr² lookups;
+    # but C·Cr·W lookups once per step, where one evader position is judged: office128's random walk
+    # spent half its step building them (Cr = 39, W = 54), so there the judge works from the
+    # evader's side (judge_parts)
+    words = G.mvg_words_of(ids, ok, t) if uses_candidate_words(cfg) else None  # (C, W)
     escapable = d_prev = prev_upper = None
     if cfg.guard == "eq31" and cfg.geodesic == "field":  # d(c, Prev(R)) at the regions each judge selects
         prev_upper = prevention_upper_bound(cfg, t, P, pts, corners, words)
@@ -420,7 +431,8 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts, near_P: b
         seen = G.seen_rows(words, t.mvg.shape[0])
         escapable = ~seen
         d_prev = jax.vmap(lambda c, sn, dr: prevention_distances(t, c, sn, prm.tol, dr))(pts, seen, direct)
-    return Reply(cands=pts, slots=slots, d_omega=d_omega, mvg_words=words, escapable=escapable, d_prev=d_prev,
+    return Reply(cands=pts, slots=slots, d_omega=d_omega, cand_regions=(ids, ok), mvg_words=words,
+                 escapable=escapable, d_prev=d_prev,
                  cand_corners=corners, cand_direct=direct, prev_upper=prev_upper)
 
 
@@ -619,9 +631,15 @@ def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, p
     point of Xs (the adversary's E), whose local edges then serve all their field corners."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, prm.tol))(Xs)  # (O, Cr)
     # some region of the candidate MVG-adjacent to some region of X: the candidates' words ANDed with
-    # X's regions' own bits (comparisons; testing C·Cr bits of the words by gathers cost more)
-    mine = G.membership_words(ids, ok, ctx.mvg_words.shape[-1])  # (O, W)
-    region_ok = ((ctx.mvg_words[None] & mine[:, None]) != 0).any(axis=-1)
+    # X's regions' own bits (comparisons; testing C·Cr bits of the words by gathers cost more), or,
+    # where the context has no words (one position judged a step), X's words at the candidates' regions
+    if ctx.mvg_words is not None:
+        mine = G.membership_words(ids, ok, ctx.mvg_words.shape[-1])  # (O, W)
+        region_ok = ((ctx.mvg_words[None] & mine[:, None]) != 0).any(axis=-1)
+    else:
+        cand_ids, cand_ok = ctx.cand_regions
+        seen_words = G.mvg_words_of(ids, ok, t)  # (O, W)
+        region_ok = jax.vmap(lambda w: (G.word_bits(w, jnp.maximum(cand_ids, 0)) & cand_ok).any(axis=-1))(seen_words)
     corners = None
     if cfg.geodesic == "field":
         local = G.local_edges(near, t) if near is not None and cfg.local_moves else None

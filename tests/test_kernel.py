@@ -285,3 +285,27 @@ def test_first_true_and_first_argmin_are_argmax_and_argmin():
     mask[::9] = False
     np.testing.assert_array_equal(np.asarray(jax.vmap(G.first_argmin)(jnp.asarray(x))), x.argmin(axis=1))
     np.testing.assert_array_equal(np.asarray(jax.vmap(G.first_true)(jnp.asarray(mask))), mask.argmax(axis=1))
+
+
+@pytest.mark.parametrize("name", ["zigzag4", "office58"])
+def test_the_region_test_from_the_evaders_side_is_the_candidates_words(name):
+    """judge_parts' region test without the candidates' packed MVG rows (one evader position a step:
+    the point's rows at the candidates' regions) is the test with them (the adversary's, the guard's),
+    at random points and at region vertices, where points have several regions."""
+    g, _, t = setup(name)
+    spec = spec_for(name, steps=1)
+    cfg, prm = kernel_for(g, t, spec)
+    with_words = dataclasses.replace(cfg, evader="adversary")
+    assert not K.uses_candidate_words(cfg) and K.uses_candidate_words(with_words)
+    corners = np.asarray(t.region_edges)[:, :, 0][np.asarray(t.region_valid)]
+    rng = np.random.default_rng(4)
+    P = random_points(g, 64, rng)
+    X = np.concatenate([random_points(g, 32, rng), corners[rng.choice(len(corners), 32)]])
+
+    def region_ok(c, p):
+        return K.judge_parts(c, prm, t, K.reply_context(c, prm, t, p), jnp.asarray(X))[0]
+
+    got = jax.jit(jax.vmap(lambda p: region_ok(cfg, p)))(jnp.asarray(P))
+    want = jax.jit(jax.vmap(lambda p: region_ok(with_words, p)))(jnp.asarray(P))
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    assert np.asarray(got).any() and not np.asarray(got).all()
