@@ -630,12 +630,16 @@ def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, p
     evader_view of each point of Xs (fields (O, T)). ``near``: a point within a local move of every
     point of Xs (the adversary's E), whose local edges then serve all their field corners."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, prm.tol))(Xs)  # (O, Cr)
-    # some region of the candidate MVG-adjacent to some region of X: the candidates' words ANDed with
-    # X's regions' own bits (comparisons; testing C·Cr bits of the words by gathers cost more), or,
-    # where the context has no words (one position judged a step), X's words at the candidates' regions
-    if ctx.mvg_words is not None:
+    # some region of the candidate MVG-adjacent to some region of X. With the candidates' words: where
+    # they are few (W ≤ C), ANDed with X's regions' own bits (O·(Cr + C)·W comparisons: office58's
+    # adversary 0.74 of the step against the O·Cr·C lookups of testing the words' bits), else by
+    # those lookups (office128's adversary, W = 54: 0.72 of the comparisons'). Without words (one
+    # position judged a step), X's own words at the candidates' regions.
+    if ctx.mvg_words is not None and ctx.mvg_words.shape[-1] <= ctx.mvg_words.shape[0]:
         mine = G.membership_words(ids, ok, ctx.mvg_words.shape[-1])  # (O, W)
         region_ok = ((ctx.mvg_words[None] & mine[:, None]) != 0).any(axis=-1)
+    elif ctx.mvg_words is not None:
+        region_ok = (G.word_bits(ctx.mvg_words, jnp.maximum(ids, 0)) & ok[None]).any(axis=-1).T
     else:
         cand_ids, cand_ok = ctx.cand_regions
         seen_words = G.mvg_words_of(ids, ok, t)  # (O, W)

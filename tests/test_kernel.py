@@ -291,7 +291,9 @@ def test_first_true_and_first_argmin_are_argmax_and_argmin():
 def test_the_region_test_from_the_evaders_side_is_the_candidates_words(name):
     """judge_parts' region test without the candidates' packed MVG rows (one evader position a step:
     the point's rows at the candidates' regions) is the test with them (the adversary's, the guard's),
-    at random points and at region vertices, where points have several regions."""
+    at random points and at region vertices, where points have several regions. With the rows, both
+    ways are checked: the point's own bits ANDed with them (W ≤ C: 33 candidates) and their bits
+    looked up (W > C: 3 candidates; office128's 54 words take this way)."""
     g, _, t = setup(name)
     spec = spec_for(name, steps=1)
     cfg, prm = kernel_for(g, t, spec)
@@ -302,10 +304,15 @@ def test_the_region_test_from_the_evaders_side_is_the_candidates_words(name):
     P = random_points(g, 64, rng)
     X = np.concatenate([random_points(g, 32, rng), corners[rng.choice(len(corners), 32)]])
 
-    def region_ok(c, p):
-        return K.judge_parts(c, prm, t, K.reply_context(c, prm, t, p), jnp.asarray(X))[0]
+    def region_ok(c, p, few=False):
+        pts = K.candidates(c, prm, t, p)[:3] if few else K.candidates(c, prm, t, p)
+        return K.judge_parts(c, prm, t, K.context_for(c, prm, t, p, pts), jnp.asarray(X))[0]
 
-    got = jax.jit(jax.vmap(lambda p: region_ok(cfg, p)))(jnp.asarray(P))
-    want = jax.jit(jax.vmap(lambda p: region_ok(with_words, p)))(jnp.asarray(P))
-    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
-    assert np.asarray(got).any() and not np.asarray(got).all()
+    W = -(-int(t.mvg.shape[0]) // 32)
+    assert W <= 1 + cfg.n_headings
+    assert W > 3 or name != "office58", "office58 takes both ways of the test with the rows"
+    for few in (False, True) if W > 3 else (False,):
+        got = jax.jit(jax.vmap(lambda p: region_ok(cfg, p, few)))(jnp.asarray(P))
+        want = jax.jit(jax.vmap(lambda p: region_ok(with_words, p, few)))(jnp.asarray(P))
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+        assert np.asarray(got).any() and not np.asarray(got).all()
