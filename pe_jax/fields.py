@@ -480,7 +480,7 @@ def interpolate(c: Corners, cols, t: MapTensors, guard: bool = False):
 def admissible(c: Corners, v_idx, t: MapTensors):
     """Admissible rounding directions at reflex vertices v_idx (T,) from the heaviest visible
     corner. → (T, 2) bool [ccw, cw]; both when no corner is visible."""
-    k = jnp.argmax(c.w)
+    k = G.first_true(c.w == c.w.max())  # the first heaviest, as jnp.argmax
     bits = t.field_admissible[c.i[k], c.j[k], v_idx]
     none = c.w[k] <= 0
     return jnp.stack([((bits & ADM_CCW) > 0) | none, ((bits & ADM_CW) > 0) | none], axis=-1)

@@ -310,7 +310,7 @@ def closest_points_of_regions(p, t: MapTensors, tol):
     s = jnp.clip(((p - a) * ab).sum(-1) / jnp.maximum((ab * ab).sum(-1), _tiny(ab)), 0.0, 1.0)
     foot = a + s[..., None] * ab
     d2 = jnp.where(t.region_valid, ((foot - p) ** 2).sum(-1), jnp.inf)
-    k = jnp.argmin(d2, axis=1)
+    k = first_argmin(d2)
     x0 = jnp.take_along_axis(foot, k[:, None, None], axis=1)[:, 0]
     return jnp.where(inside[:, None], p[None, :], x0), inside
 
@@ -347,17 +347,18 @@ MIN_PLUS_BLOCK = 16
 
 
 def first_true(mask):
-    """The lowest index where ``mask`` (K,) holds, 0 if nowhere (jnp.argmax's choice), by a min over
-    indices: XLA's CPU backend runs argmax and argmin as variadic (value, index) reductions, which
-    were measured slower on the kernel's short axes (README, "Scale"). → () int32"""
+    """The lowest index along the last axis where ``mask`` (…, K) holds, 0 if nowhere (jnp.argmax's
+    choice), by a min over indices: XLA's CPU backend runs argmax and argmin as variadic (value,
+    index) reductions, measured slower on the kernel's short axes (README, "Scale"); the kernel
+    takes every argmax and argmin this way. → (…) int32"""
     K = mask.shape[-1]
     first = jnp.min(jnp.where(mask, jnp.arange(K, dtype=jnp.int32), K), axis=-1)
     return jnp.where(first == K, 0, first)
 
 
 def first_argmin(x):
-    """jnp.argmin(x) for x (K,) without NaN (the lowest index of the least value), by
-    :func:`first_true`. → () int32"""
+    """jnp.argmin(x, axis=-1) for x (…, K) without NaN (the lowest index of the least value), by
+    :func:`first_true`. → (…) int32"""
     return first_true(x == x.min(axis=-1, keepdims=True))
 
 

@@ -381,7 +381,7 @@ class Reply:
     cands: jax.Array  # (C, 2)
     slots: Slots
     d_omega: jax.Array  # (C, T)
-    cand_regions: tuple  # (C, Cr) int32 ids and (C, Cr) bool: the regions of each candidate (G.regions_of)
+    cand_regions: tuple[jax.Array, jax.Array]  # (C, Cr) int32 ids, (C, Cr) bool: each candidate's regions (G.regions_of)
     mvg_words: jax.Array | None  # (C, W) int32: the regions MVG-adjacent to some region of each candidate,
     #                                packed (G.mvg_words_of; G.word_bits tests regions, G.seen_rows unpacks),
     #                                where many points are judged or the guard needs them (uses_candidate_words)
@@ -394,6 +394,14 @@ class Reply:
     #                                candidate c that has R escapable (−inf where none has; +inf if unknown)
 
 
+def shared_local_edges(cfg: SimConfig, t: MapTensors, near):
+    """The local edges of ``near``, a point within one local move of every point whose field corners
+    are taken (the pursuer's P for its candidates, the adversary's E for its options): their cells
+    lie in the 3 × 3 around near's, which its list covers, so one gather serves them all (F.corners'
+    ``local``). None (each point its own) without local moves or without ``near``."""
+    return G.local_edges(near, t) if near is not None and cfg.local_moves else None
+
+
 def uses_candidate_words(cfg: SimConfig) -> bool:
     """Whether a context holds its candidates' packed MVG rows (Reply.mvg_words): with the guard,
     which reads them, and for the adversary, which judges many positions against one context."""
@@ -402,18 +410,19 @@ def uses_candidate_words(cfg: SimConfig) -> bool:
 
 def reply_context(cfg: SimConfig, prm: SimParams, t: MapTensors, P) -> Reply:
     """The context of the pursuer at P_t: its C candidates (:func:`candidates`) judged later."""
-    return context_for(cfg, prm, t, P, candidates(cfg, prm, t, P), near_P=cfg.local_moves)
+    return context_for(cfg, prm, t, P, candidates(cfg, prm, t, P), near=P)
 
 
-def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts, near_P: bool = False) -> Reply:
+def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts, near=None) -> Reply:
     """What judging the points ``pts`` (C, 2) as pursuer positions needs from the pursuer at P (its
-    threat slots) without the evader's next position."""
+    threat slots) without the evader's next position. ``near``: as in :func:`shared_local_edges`
+    (P for its own candidates)."""
     slots = threat_slots(cfg, t, P, prm.tol)
     # each candidate's corners (field mode) or visible reflex vertices (exact mode) serve its Ω
     # distances, its guard distances and, for P_t, the prevention rays' (pursuer_ray_distances)
     corners = direct = None
     if cfg.geodesic == "field":
-        local = G.local_edges(P, t) if near_P else None
+        local = shared_local_edges(cfg, t, near)
         corners = jax.vmap(lambda c: F.corners(c, t, prm.tol, local))(pts)
     else:
         direct = jax.vmap(lambda c: G.reflex_direct(c, t, prm.tol))(pts)
@@ -422,7 +431,7 @@ def context_for(cfg: SimConfig, prm: SimParams, t: MapTensors, P, pts, near_P: b
     # one row per candidate, so each evader position costs C·W operations instead of C·Cr² lookups;
     # but C·Cr·W lookups once per step, where one evader position is judged: office128's random walk
     # spent half its step building them (Cr = 39, W = 54), so there the judge works from the
-    # evader's side (judge_parts)
+    # evader's side (region_tests)
     words = G.mvg_words_of(ids, ok, t) if uses_candidate_words(cfg) else None  # (C, W)
     escapable = d_prev = prev_upper = None
     if cfg.guard == "eq31" and cfg.geodesic == "field":  # d(c, Prev(R)) at the regions each judge selects
@@ -624,29 +633,36 @@ def judge_many(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs):
     return judge_parts(cfg, prm, t, ctx, Xs)[:2]
 
 
+def region_tests(t: MapTensors, ctx: Reply, ids, ok):
+    """Whether some region of each candidate is MVG-adjacent to some region of each point, from the
+    points' regions ``ids``, ``ok`` (O, Cr). → (O, C) bool
+
+    With the candidates' words (ctx.mvg_words): where they are few (W ≤ C), ANDed with the points'
+    own region bits, O·(Cr + C)·W comparisons (office58's adversary: 0.74 of the step against the
+    lookups); else the words' bits looked up at the points' regions, O·Cr·C lookups (office128's
+    adversary, W = 54: 0.72 of the comparisons'). Without them (one position judged a step), each
+    point's own words at the candidates' regions (ctx.cand_regions)."""
+    words = ctx.mvg_words
+    if words is not None and words.shape[-1] <= words.shape[0]:
+        mine = G.membership_words(ids, ok, words.shape[-1])  # (O, W)
+        return ((words[None] & mine[:, None]) != 0).any(axis=-1)
+    if words is not None:
+        return (G.word_bits(words, jnp.maximum(ids, 0)) & ok[None]).any(axis=-1).T
+    cand_ids, cand_ok = ctx.cand_regions
+    seen_words = G.mvg_words_of(ids, ok, t)  # (O, W)
+    return jax.vmap(lambda w: (G.word_bits(w, jnp.maximum(cand_ids, 0)) & cand_ok).any(axis=-1))(seen_words)
+
+
 def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, pruned: bool = True, near=None):
     """:func:`judge_many` with the eq. 5.1 part apart: region_ok (O, C), score (O, C) (= eq. 5.1's min
     slack without the guard; min(it, guard slack) with it), eq. 5.1's min slack (O, C) and the
-    evader_view of each point of Xs (fields (O, T)). ``near``: a point within a local move of every
-    point of Xs (the adversary's E), whose local edges then serve all their field corners."""
+    evader_view of each point of Xs (fields (O, T)). ``near``: as in :func:`shared_local_edges`
+    (the adversary's E for its options)."""
     ids, ok = jax.vmap(lambda X: G.regions_of(X, t, prm.tol))(Xs)  # (O, Cr)
-    # some region of the candidate MVG-adjacent to some region of X. With the candidates' words: where
-    # they are few (W ≤ C), ANDed with X's regions' own bits (O·(Cr + C)·W comparisons: office58's
-    # adversary 0.74 of the step against the O·Cr·C lookups of testing the words' bits), else by
-    # those lookups (office128's adversary, W = 54: 0.72 of the comparisons'). Without words (one
-    # position judged a step), X's own words at the candidates' regions.
-    if ctx.mvg_words is not None and ctx.mvg_words.shape[-1] <= ctx.mvg_words.shape[0]:
-        mine = G.membership_words(ids, ok, ctx.mvg_words.shape[-1])  # (O, W)
-        region_ok = ((ctx.mvg_words[None] & mine[:, None]) != 0).any(axis=-1)
-    elif ctx.mvg_words is not None:
-        region_ok = (G.word_bits(ctx.mvg_words, jnp.maximum(ids, 0)) & ok[None]).any(axis=-1).T
-    else:
-        cand_ids, cand_ok = ctx.cand_regions
-        seen_words = G.mvg_words_of(ids, ok, t)  # (O, W)
-        region_ok = jax.vmap(lambda w: (G.word_bits(w, jnp.maximum(cand_ids, 0)) & cand_ok).any(axis=-1))(seen_words)
+    region_ok = region_tests(t, ctx, ids, ok)
     corners = None
     if cfg.geodesic == "field":
-        local = G.local_edges(near, t) if near is not None and cfg.local_moves else None
+        local = shared_local_edges(cfg, t, near)
         corners = jax.vmap(lambda X: F.corners(X, t, prm.tol, local))(Xs)
     view = jax.vmap(lambda X, cn: evader_view(cfg, t, X, ctx.slots, prm.tol, cn))(Xs, corners)
     slack = min_slacks(prm, view, ctx.d_omega, ctx.slots)
@@ -747,7 +763,7 @@ def waypoint_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState):
     direct, hop = _reflex_direct_from(s.E, t, prm.tol)
     # d(u, X) for every reflex u: through the last reflex vertex that sees X
     d_from = jnp.min(t.reflex_dist + G.reflex_direct(X, t, prm.tol)[None, :], axis=1)
-    u = jnp.argmin(hop + d_from)
+    u = G.first_argmin(hop + d_from)
     seen = G.segment_clear(s.E, X, t, prm.tol) | (jnp.sqrt(((s.E - X) ** 2).sum()) <= prm.tol)
     f = jnp.where(seen, X, t.reflex_xy[u])
     return straight_towards(s.E, f, prm.ve * prm.dt), i
@@ -756,12 +772,12 @@ def waypoint_step(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState):
 def rvg_step(prm: SimParams, t: MapTensors, s: TrajState, w):
     direct, hop = _reflex_direct_from(s.E, t, prm.tol)
     dist, _ = G.geodesic_to_reflex(s.E, direct, t, prm.tol)
-    target = jnp.where(s.goal < 0, jnp.argmin(dist).astype(jnp.int32), s.goal)
+    target = jnp.where(s.goal < 0, G.first_argmin(dist), s.goal)
     nbrs = t.rvg_adjacent[target]
     deg = nbrs.sum()
     at = jnp.sqrt(((s.E - t.reflex_xy[target]) ** 2).sum()) <= prm.tol
     k = jnp.minimum(jnp.floor(w * deg).astype(jnp.int32), deg - 1)
-    chosen = jnp.argmax(jnp.cumsum(nbrs) > k).astype(jnp.int32)  # the k-th neighbour in index order
+    chosen = G.first_true(jnp.cumsum(nbrs) > k)  # the k-th neighbour in index order
     target = jnp.where(at & (deg > 0), chosen, target)
     return towards_vertex(s.E, target, direct, hop, t, prm.ve * prm.dt, prm.tol), target
 
@@ -886,7 +902,7 @@ def follow_target(t: MapTensors, P, E_new, tol):
     """First point of the geodesic P → E: E if visible, else the best visible reflex vertex."""
     _, directP = _reflex_direct_from(P, t, tol)
     dE, _ = G.geodesic_to_reflex(E_new, G.reflex_direct(E_new, t, tol), t, tol)
-    u = jnp.argmin(directP + dE)
+    u = G.first_argmin(directP + dE)
     return jnp.where(G.segment_clear(P, E_new, t, tol), E_new, t.reflex_xy[u])
 
 

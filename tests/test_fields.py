@@ -20,7 +20,6 @@ import jax
 import jax.numpy as jnp
 
 import pe_jax.fields as F
-import pe_jax.geometry as G
 import pe_jax.kernel as K
 import pe_jax.tensors as PT
 from precompute import tensors as T
@@ -319,7 +318,7 @@ def test_candidates_see_the_corners_they_see_with_the_pursuers_local_edges(name,
     spec = spec_for(name, 1, dt, geodesic="field")
     prm = spec.kernel_params(g.spec.tol.scale, dtype)
     cfg = spec.kernel_config(t, prm)
-    assert cfg.local_moves
+    assert cfg.local_moves and K.shared_local_edges(cfg, t, jnp.zeros(2, dtype)) is not None
     rng = np.random.default_rng(5)
     pts = random_points(g, 4000, rng)
     near = shapely.distance(g.spec.polygon.boundary, shapely.points(pts)) < float(prm.vp * prm.dt)
@@ -336,7 +335,7 @@ def test_candidates_see_the_corners_they_see_with_the_pursuers_local_edges(name,
     def both(P, X):
         pts_ = jnp.concatenate([K.candidates(cfg, prm, t, P), X])
         own = jax.vmap(lambda c: F.corners(c, t, prm.tol))(pts_)
-        shared = jax.vmap(lambda c: F.corners(c, t, prm.tol, G.local_edges(P, t)))(pts_)
+        shared = jax.vmap(lambda c: F.corners(c, t, prm.tol, K.shared_local_edges(cfg, t, P)))(pts_)
         return own, shared
 
     own, shared = jax.vmap(both)(jnp.asarray(pts), jnp.asarray(around))

@@ -285,6 +285,8 @@ def test_first_true_and_first_argmin_are_argmax_and_argmin():
     mask[::9] = False
     np.testing.assert_array_equal(np.asarray(jax.vmap(G.first_argmin)(jnp.asarray(x))), x.argmin(axis=1))
     np.testing.assert_array_equal(np.asarray(jax.vmap(G.first_true)(jnp.asarray(mask))), mask.argmax(axis=1))
+    # along the last axis of a batch, as geometry.closest_points_of_regions takes it
+    np.testing.assert_array_equal(np.asarray(G.first_argmin(jnp.asarray(x))), x.argmin(axis=1))
 
 
 @pytest.mark.parametrize("name", ["zigzag4", "office58"])
