@@ -310,8 +310,10 @@ def time_batch(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, E0, P0, ke
                one_if_first_over: float | None = None):
     """Time the kernel on one batch: the first call (compilation included), then the median of
     ``repeats`` more (only one where the first took over ``one_if_first_over`` s). E0, P0 (B, 2),
-    keys (B,). → (median run s, first call s, device tensors, float dtype); for benchmarks. With
-    several devices a batch of a multiple of their count is sharded over them, as :func:`run` shards."""
+    keys (B,). → (median run s, first call s, device tensors, float dtype, median s of the run's
+    start accounting alone: K.start_batch, which with the guard holds the exact eq. 3.1 guard at
+    t = 0); for benchmarks. With several devices a batch of a multiple of their count is sharded
+    over them, as :func:`run` shards."""
     import time
 
     t, cfg, prm, dtype = kernel_setup(geom, tensors, spec)
@@ -320,17 +322,19 @@ def time_batch(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, E0, P0, ke
     if shard is not None and len(E0) % len(shard[0].mesh.devices.flat) == 0:
         t, prm = jax.device_put((t, prm), shard[1])
         s0, keys = jax.device_put((s0, keys), shard[0])
-    t0 = time.perf_counter()
-    jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
-    first = time.perf_counter() - t0
+
+    def timed():  # K.simulate_batch, its two programs timed apart: → (start s, whole s)
+        t0 = time.perf_counter()
+        started = jax.block_until_ready(K.start_batch(cfg, prm, t, s0))
+        t1 = time.perf_counter()
+        jax.block_until_ready(K.rollout_batch(cfg, prm, t, started, keys))
+        return t1 - t0, time.perf_counter() - t0
+
+    first = timed()[1]
     if one_if_first_over is not None and first > one_if_first_over:
         repeats = 1
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(K.simulate_batch(cfg, prm, t, s0, keys))
-        runs.append(time.perf_counter() - t0)
-    return float(np.median(runs)), first, t, dtype
+    starts, runs = zip(*(timed() for _ in range(repeats)))
+    return float(np.median(runs)), first, t, dtype, float(np.median(starts))
 
 
 TRACE_COLUMNS = ("E_x", "E_y", "P_x", "P_y", "threat", "t_e", "t_pe", "s_empty", "slack")

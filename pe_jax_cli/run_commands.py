@@ -165,16 +165,18 @@ def cmd_bench(args) -> int:
     keys = jax.random.split(jax.random.key(args.seed), args.n)
 
     def measure(spec_):
-        """(median run seconds, first call's seconds, kernel tensors, dtype) of the batch under ``spec_``."""
+        """(median run seconds, first call's seconds, kernel tensors, dtype, median start seconds) of
+        the batch under ``spec_``."""
         return time_batch(geom, tensors, spec_, E0, P0, keys, args.repeats)
 
-    run_s, first, t, dtype = measure(run_spec)
+    run_s, first, t, dtype, start_s = measure(run_spec)
     updates = args.n * args.steps / run_s
     guard = {}
     if run_spec.guard == "eq31":
         # the guard's cost, measured in the same process against the thesis' S set on the same starts
-        base_s, _, _, _ = measure(run_spec.replace(guard="none"))
+        base_s, _, _, _, base_start_s = measure(run_spec.replace(guard="none"))
         guard = {"unguarded_updates_per_s": args.n * args.steps / base_s, "guard_cost": run_s / base_s,
+                 "guard_step_cost": (run_s - start_s) / max(base_s - base_start_s, 1e-9),
                  "guard_tensor_mb": (np.asarray(t.guard_values).nbytes + np.asarray(t.region_edges).nbytes
                                      + np.asarray(t.reflex_region_dist).nbytes) / 2**20}
     # the reference on a few trajectories, same starts and speeds
@@ -191,6 +193,10 @@ def cmd_bench(args) -> int:
         "dtype": str(dtype), "device": jax.devices()[0].device_kind,
         "devices": len(t.edges.sharding.device_set),  # the batch was sharded over these (pe_jax.simulate)
         "updates_per_s": updates, "run_s": run_s, "compile_s": max(first - run_s, 0.0),
+        # the start's accounting apart (with the guard, the exact eq. 3.1 guard at t = 0: on
+        # office58 about 30 % of a 4096 × 50 guarded run) and the rate of the steps alone
+        "start_s": start_s, "start_ms_per_trajectory": 1e3 * start_s / args.n,
+        "step_updates_per_s": args.n * args.steps / max(run_s - start_s, 1e-9),
         "reference_updates_per_s": ref_updates, "ratio": updates / ref_updates,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "xla_flags": os.environ.get("XLA_FLAGS", ""), "guard": run_spec.guard, **guard,
@@ -201,11 +207,12 @@ def cmd_bench(args) -> int:
     else:
         print(f"{spec.name}: {updates:,.0f} S-set updates/s ({args.evader} vs {args.pursuer}, {args.geodesic} geodesics, "
               f"N={args.n}, T={args.steps}, {out['dtype']}, "
-              f"{out['device']}), reference {ref_updates:,.1f}/s, ratio {out['ratio']:,.0f}; compile "
+              f"{out['device']}), reference {ref_updates:,.1f}/s, ratio {out['ratio']:,.0f}; the steps alone "
+              f"{out['step_updates_per_s']:,.0f}/s, the start {out['start_ms_per_trajectory']:.3f} ms a trajectory; compile "
               f"{out['compile_s']:.1f} s; peak RSS {out['peak_rss_mb']:.0f} MB; XLA_FLAGS={out['xla_flags']!r}")
         if guard:
-            print(f"  guard eq31: {guard['guard_cost']:.2f}× the step of the thesis' S set "
-                  f"({guard['unguarded_updates_per_s']:,.0f} updates/s unguarded, same starts); "
+            print(f"  guard eq31: {guard['guard_cost']:.2f}× the run of the thesis' S set, {guard['guard_step_cost']:.2f}× "
+                  f"its steps ({guard['unguarded_updates_per_s']:,.0f} updates/s unguarded, same starts); "
                   f"guard tensors {guard['guard_tensor_mb']:.0f} MB")
     return 0
 

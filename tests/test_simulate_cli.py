@@ -60,9 +60,12 @@ def test_simulate_scenario_csv_and_bad_input(tmp_path, capsys):
 def test_bench_json(capsys):
     assert main(["bench", "spike", "--n", "64", "--steps", "5", "--repeats", "1", "--ref-steps", "3", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("updates_per_s", "reference_updates_per_s", "ratio", "compile_s", "peak_rss_mb", "n", "steps", "xla_flags"):
+    for key in ("updates_per_s", "reference_updates_per_s", "ratio", "compile_s", "peak_rss_mb", "n", "steps", "xla_flags",
+                "start_s", "start_ms_per_trajectory", "step_updates_per_s"):
         assert key in out
     assert out["updates_per_s"] > 0 and np.isfinite(out["ratio"])
+    # the run is its start's accounting and then the steps: without the start, the rate is higher
+    assert 0 < out["start_s"] < out["run_s"] and out["step_updates_per_s"] > out["updates_per_s"]
 
 
 @pytest.mark.slow  # simulate, sweep and bench run float32 in the test process now (x64 only by marker)
