@@ -23,7 +23,8 @@ XLA_DEFAULTS = {"0.10": "--xla_cpu_experimental_ynn_fusion_type="}
 #: One CPU device per usable core: a batch sharded over them ran faster than on one device (office58
 #: on 2 cores, 4096 × 50 steps, `pe-jax bench` paired: random walk 1.5-1.6x, adversary 1.06-1.08x,
 #: guarded random walk 1.04x; README, "Measured"). After the kernel's fewer gathers of 2026-12-23 the
-#: random walk gains only 1.06x from it (README, "Scale"). It changes nothing on other platforms.
+#: random walk gains 1.06-1.2x from it: one device already uses the second core, 1.4-1.8x over one
+#: pinned to a single core (README, "Scale"). It changes nothing on other platforms.
 HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
 
 
