@@ -690,18 +690,82 @@ def exact_guard_slack(prm: SimParams, t: MapTensors, E, P):
     return guard_slacks(prm, d_E[None], d_prev[None], ~seen_P[None])[0, 0]
 
 
-def start_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
+def pruned_exact_guard_slack(prm: SimParams, t: MapTensors, E, P):
+    """:func:`exact_guard_slack` with E's exact distances to GUARD_REGIONS regions instead of all N
+    (the N·E segment tests of E's half), and whether that is the exact minimum over all N. Every
+    guard code of a visible corner n of E's field cell bounds d(E, R) from below (d(n, R) ≤ |n E| +
+    d(E, R), and d(·, R) is rounded down), so with P's exact d(P, Prev(R)) each region's gap has a
+    lower bound; the exact gaps at the regions of least bound give the minimum wherever it is at or
+    below the least bound left out. The same distances at those regions, so the same bits where
+    certified. Needs the guard's field (``t.guard_values``). → slack (), certified () bool"""
+    N, tol = t.mvg.shape[0], prm.tol
+    seen_E, seen_P = _seen_rows(t, jnp.stack([E, P]), tol)
+    d_prev = prevention_distances(t, P, seen_P, tol)  # (N,), exact
+    escapable = ~seen_P
+    corners = F.corners(E, t, tol)
+    nodes = jnp.stack([t.field_frame[0] + t.field_frame[2] * corners.i,
+                       t.field_frame[1] + t.field_frame[2] * corners.j], axis=-1)  # (4, 2)
+    codes = F.decode_guard(t.guard_values[corners.i, corners.j, :N], t.guard_quantum)  # (4, N)
+    below = codes - jnp.sqrt(((nodes - E) ** 2).sum(-1))[:, None]
+    below = jnp.where(corners.w[:, None] > 0, below, -jnp.inf).max(axis=0)  # ≤ d(E, R), up to rounding
+    below = below - (tol + 1e-5 * jnp.abs(below))  # the float rounding of both sides
+    bound = jnp.where(escapable, below * (prm.vp / prm.ve) - d_prev, jnp.inf)
+    bound = jnp.where(jnp.isnan(bound), -jnp.inf, bound)
+    neg, chosen = jax.lax.top_k(-bound, GUARD_REGIONS)
+    next_bound = -neg.min()
+    # distances_to_regions' d(E, R), at the chosen columns only
+    x0, inside = G.closest_points_of_regions(E, t, tol)
+    x0, inside = x0[chosen], inside[chosen]
+    sees = seen_E[chosen] | inside | G.segments_clear_from(E, x0, t, tol)
+    straight = jnp.where(sees, jnp.sqrt(((x0 - E) ** 2).sum(-1)), jnp.inf)
+    if t.reflex_xy.shape[0]:
+        via = G.min_plus(G.reflex_direct(E, t, tol), t.reflex_region_dist[:, chosen])
+    else:
+        via = jnp.full(straight.shape, jnp.inf, straight.dtype)
+    d_E = jnp.where(inside, 0.0, jnp.minimum(straight, via))
+    slack = guard_slacks(prm, d_E[None], d_prev[chosen][None], escapable[chosen][None])[0, 0]
+    return slack, (next_bound == jnp.inf) | (slack <= next_bound)
+
+
+def prunes_start_guard(cfg: SimConfig, t: MapTensors) -> bool:
+    """Whether the start's exact guard is taken by :func:`pruned_exact_guard_slack` (the field mode
+    with the guard's field, more regions than it judges)."""
+    return (cfg.start_guard and cfg.geodesic == "field" and t.guard_values.shape[0] > 0
+            and t.mvg.shape[0] > GUARD_REGIONS)
+
+
+def start_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
+    """:func:`exact_guard_slack` of B starts E, P (B, 2), by :func:`pruned_exact_guard_slack` where
+    :func:`prunes_start_guard`; if any start is not certified, the whole batch's exact slacks are
+    computed (a lax.cond on the batch, so it costs only when taken) and stand in where it is not.
+    The same values either way. → (B,)"""
+    if not prunes_start_guard(cfg, t):
+        return jax.vmap(lambda e, p: exact_guard_slack(prm, t, e, p))(E, P)
+    slack, certified = jax.vmap(lambda e, p: pruned_exact_guard_slack(prm, t, e, p))(E, P)
+    every = lambda: jnp.where(certified, slack, jax.vmap(lambda e, p: exact_guard_slack(prm, t, e, p))(E, P))  # noqa: E731
+    return jax.lax.cond(certified.all(), lambda: slack, every)
+
+
+def start_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, guard=None):
     """The start's accounting (docs/step.md "Escape accounting"): start_in_s (P ∈ S(E, P), eq. 5.1),
     start_guarded (also the exact guard slack ≥ −tol) and P's slack (eq. 5.1's; with ``cfg.guard``
-    the lesser of it and the exact guard slack). → () bool, () bool, () float"""
+    the lesser of it and the exact guard slack). ``guard``: the exact guard slack, where the caller
+    has it (:func:`start_guard_slacks`). → () bool, () bool, () float"""
     plain = dataclasses.replace(cfg, guard="none")
     region_ok, slack = s_set_evaluation(plain, prm, t, E, P, P[None])
     in_s = region_ok[0] & (slack[0] >= -prm.tol)
     if not cfg.start_guard:  # the exact guard costs N·E segment tests: more than 50 steps on office58
         return in_s, jnp.zeros((), bool), slack[0]
-    guard = exact_guard_slack(prm, t, E, P)
+    guard = exact_guard_slack(prm, t, E, P) if guard is None else guard
     score = jnp.minimum(slack[0], guard) if cfg.guard == "eq31" else slack[0]
     return in_s, in_s & (guard >= -prm.tol), score
+
+
+def start_evaluations(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
+    """:func:`start_evaluation` of B starts E, P (B, 2), the exact guard by :func:`start_guard_slacks`.
+    → (B,) bool, (B,) bool, (B,) float"""
+    guard = start_guard_slacks(cfg, prm, t, E, P) if cfg.start_guard else jnp.zeros(E.shape[:1], E.dtype)
+    return jax.vmap(lambda e, p, g: start_evaluation(cfg, prm, t, e, p, g))(E, P, guard)
 
 
 def s_set_choice(region_ok, min_slack, tol):
@@ -1032,7 +1096,8 @@ def step_noise(cfg: SimConfig, key, dtype):
 
 
 def started(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState) -> TrajState:
-    """The start state with its start accounting (start_in_s, start_guarded, slack = P_0's score)."""
+    """The start state with its start accounting (start_in_s, start_guarded, slack = P_0's score).
+    :func:`start_batch` takes B at once, by :func:`start_evaluations`: the same values."""
     in_s, guarded, score = start_evaluation(cfg, prm, t, s0.E, s0.P)
     return dataclasses.replace(s0, start_in_s=in_s, start_guarded=guarded, slack=score)
 
@@ -1055,7 +1120,8 @@ def start_batch(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState) ->
 
 @partial(jax.jit, static_argnums=0)
 def _start_program(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState) -> TrajState:
-    return jax.vmap(lambda s: started(cfg, prm, t, s))(s0)
+    in_s, guarded, score = start_evaluations(cfg, prm, t, s0.E, s0.P)
+    return dataclasses.replace(s0, start_in_s=in_s, start_guarded=guarded, slack=score)
 
 
 def trace_row(cfg: SimConfig, prm: SimParams, t: MapTensors, s: TrajState) -> Trace:

@@ -268,7 +268,7 @@ def start_states(geom: MapGeometry, spec: RunSpec, tensors: MapTensors | None = 
 def _starts_in_s_batch(cfg, prm, t, E, P):
     """K.start_evaluation over (n, 2) arrays E, P: (start_in_s, start_guarded), jitted once per
     configuration, for every run and chunk."""
-    return jax.vmap(lambda e, p: K.start_evaluation(cfg, prm, t, e, p)[:2])(E, P)
+    return K.start_evaluations(cfg, prm, t, E, P)[:2]
 
 
 def _s_set_filter(kernel, guarded: bool = False):

@@ -245,6 +245,34 @@ def test_the_pruned_guard_is_the_minimum_where_it_says_so_and_below_it_elsewhere
         assert exact.all()
 
 
+@pytest.mark.parametrize("name, regions", [("zigzag4", 3),
+                                           pytest.param(GENERATED, None, id="gen_office16", marks=pytest.mark.slow)])
+def test_the_start_guard_from_fewer_regions_is_the_exact_one(name, regions, monkeypatch):
+    """kernel.pruned_exact_guard_slack (E's exact distances at the regions of least bound only)
+    equals exact_guard_slack where it certifies itself, and elsewhere is a minimum over fewer regions
+    (at or above it); kernel.start_guard_slacks, which computes the whole batch exactly where any
+    start is not certified, equals it bit for bit. With 3 regions (zigzag4) both cases occur."""
+    if regions is not None:
+        monkeypatch.setattr(K, "GUARD_REGIONS", regions)
+    g, t, tol = guard_tensors(name)
+    spec = spec_for(name, 1, DT, evader="random_walk", guard="eq31", geodesic="field")
+    prm = spec.kernel_params(g.spec.tol.scale, np.float64)
+    cfg = spec.kernel_config(t, prm)
+    assert K.prunes_start_guard(cfg, t)
+    E, P = (jnp.asarray(x) for x in surveilled_starts(g, 200, seed=5))
+    exact = np.asarray(jax.jit(jax.vmap(lambda e, p: K.exact_guard_slack(prm, t, e, p)))(E, P))
+    pruned, certified = (np.asarray(x) for x in jax.jit(jax.vmap(lambda e, p: K.pruned_exact_guard_slack(prm, t, e, p)))(E, P))
+    np.testing.assert_array_equal(pruned[certified], exact[certified])
+    assert (pruned >= exact).all()
+    batch = np.asarray(jax.jit(lambda e, p: K.start_guard_slacks(cfg, prm, t, e, p))(E, P))
+    np.testing.assert_array_equal(batch, exact)
+    print(f"{name}: {certified.mean():.2%} of {certified.size} start guards certified with {K.GUARD_REGIONS} regions")
+    if regions is not None:
+        assert 0 < certified.mean() < 1
+    else:
+        assert certified.all()
+
+
 def test_the_pruned_guard_compiles_to_top_k_not_a_sort():
     """XLA's CPU backend turns a top_k whose outputs are sliced into a full stable sort (measured:
     110 µs against 10 µs a trajectory at 697 regions); the pruned guard must keep the TopK call. In
