@@ -713,16 +713,10 @@ def pruned_exact_guard_slack(prm: SimParams, t: MapTensors, E, P):
     bound = jnp.where(jnp.isnan(bound), -jnp.inf, bound)
     neg, chosen = jax.lax.top_k(-bound, GUARD_REGIONS)
     next_bound = -neg.min()
-    # distances_to_regions' d(E, R), at the chosen columns only
-    x0, inside = G.closest_points_of_regions(E, t, tol)
-    x0, inside = x0[chosen], inside[chosen]
-    sees = seen_E[chosen] | inside | G.segments_clear_from(E, x0, t, tol)
-    straight = jnp.where(sees, jnp.sqrt(((x0 - E) ** 2).sum(-1)), jnp.inf)
-    if t.reflex_xy.shape[0]:
-        via = G.min_plus(G.reflex_direct(E, t, tol), t.reflex_region_dist[:, chosen])
-    else:
-        via = jnp.full(straight.shape, jnp.inf, straight.dtype)
-    d_E = jnp.where(inside, 0.0, jnp.minimum(straight, via))
+    # d(E, R) at the chosen regions: distances_to_regions on their rows of the tensors
+    at = t._replace(region_halfplanes=t.region_halfplanes[chosen], reflex_region_dist=t.reflex_region_dist[:, chosen])
+    x0 = G.closest_points_of_regions(E, t, tol)[0][chosen]
+    d_E = G.distances_to_regions(E, G.reflex_direct(E, t, tol), seen_E[chosen], at, tol, x0=x0)[0]
     slack = guard_slacks(prm, d_E[None], d_prev[chosen][None], escapable[chosen][None])[0, 0]
     return slack, (next_bound == jnp.inf) | (slack <= next_bound)
 

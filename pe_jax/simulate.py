@@ -266,7 +266,7 @@ def start_states(geom: MapGeometry, spec: RunSpec, tensors: MapTensors | None = 
 
 @partial(jax.jit, static_argnums=0)
 def _starts_in_s_batch(cfg, prm, t, E, P):
-    """K.start_evaluation over (n, 2) arrays E, P: (start_in_s, start_guarded), jitted once per
+    """K.start_evaluations of (n, 2) arrays E, P: (start_in_s, start_guarded), jitted once per
     configuration, for every run and chunk."""
     return K.start_evaluations(cfg, prm, t, E, P)[:2]
 
