@@ -448,6 +448,12 @@ class Corners:
     w: jax.Array
 
 
+def node_xy(i, j, t: MapTensors):
+    """The positions of the field nodes (i, j) (any shape). → (..., 2)"""
+    x0, y0, h = t.field_frame[0], t.field_frame[1], t.field_frame[2]
+    return jnp.stack([x0 + h * i, y0 + h * j], axis=-1)
+
+
 def corners(x, t: MapTensors, tol, local=None) -> Corners:
     """The visible corners of x's cell with their bilinear weights. ``local``: the G.local_edges of a
     point whose cell's margin holds x's cell (default: x's own)."""
@@ -458,7 +464,7 @@ def corners(x, t: MapTensors, tol, local=None) -> Corners:
     ci = i + jnp.array([0, 1, 0, 1])
     cj = j + jnp.array([0, 0, 1, 1])
     w = jnp.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay])
-    nodes = jnp.stack([x0 + h * ci, y0 + h * cj], axis=-1)
+    nodes = node_xy(ci, cj, t)
     edges, wedges, valid = G.local_edges(x, t) if local is None else local
     seen = jax.vmap(lambda c: G.segment_clear_among(x, c, edges, wedges, valid, tol))(nodes)
     seen = seen & t.field_node_inside[ci, cj]

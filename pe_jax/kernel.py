@@ -703,10 +703,8 @@ def pruned_exact_guard_slack(prm: SimParams, t: MapTensors, E, P):
     d_prev = prevention_distances(t, P, seen_P, tol)  # (N,), exact
     escapable = ~seen_P
     corners = F.corners(E, t, tol)
-    nodes = jnp.stack([t.field_frame[0] + t.field_frame[2] * corners.i,
-                       t.field_frame[1] + t.field_frame[2] * corners.j], axis=-1)  # (4, 2)
     codes = F.decode_guard(t.guard_values[corners.i, corners.j, :N], t.guard_quantum)  # (4, N)
-    below = codes - jnp.sqrt(((nodes - E) ** 2).sum(-1))[:, None]
+    below = codes - jnp.sqrt(((F.node_xy(corners.i, corners.j, t) - E) ** 2).sum(-1))[:, None]
     below = jnp.where(corners.w[:, None] > 0, below, -jnp.inf).max(axis=0)  # ≤ d(E, R), up to rounding
     below = below - (tol + 1e-5 * jnp.abs(below))  # the float rounding of both sides
     bound = jnp.where(escapable, below * (prm.vp / prm.ve) - d_prev, jnp.inf)

@@ -193,8 +193,8 @@ def cmd_bench(args) -> int:
         "dtype": str(dtype), "device": jax.devices()[0].device_kind,
         "devices": len(t.edges.sharding.device_set),  # the batch was sharded over these (pe_jax.simulate)
         "updates_per_s": updates, "run_s": run_s, "compile_s": max(first - run_s, 0.0),
-        # the start's accounting apart (with the guard, the exact eq. 3.1 guard at t = 0: on
-        # office58 about 30 % of a 4096 × 50 guarded run) and the rate of the steps alone
+        # the start's accounting apart (with the guard, the exact eq. 3.1 guard at t = 0: README,
+        # "The guarded figure times the start as well") and the rate of the steps alone
         "start_s": start_s, "start_ms_per_trajectory": 1e3 * start_s / args.n,
         "step_updates_per_s": args.n * args.steps / max(run_s - start_s, 1e-9),
         "reference_updates_per_s": ref_updates, "ratio": updates / ref_updates,
