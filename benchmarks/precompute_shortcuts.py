@@ -16,6 +16,7 @@
     .venv/bin/python benchmarks/precompute_shortcuts.py visible office58 office128 office256
     .venv/bin/python benchmarks/precompute_shortcuts.py field-breakdown office256
     .venv/bin/python benchmarks/precompute_shortcuts.py compiles office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py reflex-tiles office58 office256
 
 Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that commit's code.
 
@@ -61,6 +62,9 @@ Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that 
 - ``compiles``: the user's first guarded run (``pe-jax simulate NAME --vp 1.5 --ve 1 --guard eq31 --n 16
   --steps 1``, an empty cache, in a subprocess with ``JAX_LOG_COMPILES=1``): its wall time, and how
   many programs XLA compiled, for how long, by function.
+- ``reflex-tiles``: pe_jax.visibility.reflex_tiles built twice (the first compiles), its tables'
+  widths against the plain sweep's R·E tests, and geometry.reflex_direct at 4,096 random points from
+  the tiles and plain (alternating, medians; the same answers?).
 - ``visible``: on 2,000 random field nodes (500 for the regions), how many reflex vertices each sees
   and how many regions it has a straight leg to (and in how many of the MVG's row blocks).
 """
@@ -419,6 +423,45 @@ def visible(name: str) -> None:
           f"max {n.max()} of {N}; row blocks: median {np.median(blocks):.0f}, max {blocks.max()} of {-(-N // b)}")
 
 
+def reflex_tiles(name: str) -> None:
+    import jax
+    import jax.numpy as jnp
+
+    import pe_jax.geometry as G
+    import pe_jax.tensors as PT
+    from pe_jax import visibility as VIS
+    from precompute.maptensors import FIELD_TILE_SIDE
+    from precompute.starts import random_starts
+
+    g, t, tol = _tensors(name)
+    dev = PT.to_device(t)
+    tol = jnp.asarray(tol, dev.edges.dtype)
+    for label in ("compiling", "built again"):
+        t0 = time.perf_counter()
+        verts, walls = VIS.reflex_tiles(dev, tol, FIELD_TILE_SIDE)
+        print(f"{name}, reflex tiles of {FIELD_TILE_SIDE} × {FIELD_TILE_SIDE} cells, {label}: {time.perf_counter() - t0:.1f} s")
+    nv, nw = (verts >= 0).sum(-1), (walls >= 0).sum(-1)
+    used = nv > 0
+    R, E = t.num_reflex, t.edges.shape[0]
+    print(f"  {verts.shape[0]} × {verts.shape[1]} tiles: vertices L = {verts.shape[2]} (99th percentile {np.percentile(nv[used], 99):.0f}, "
+          f"median {np.median(nv[used]):.0f}), walls O = {walls.shape[2]} (99th percentile {np.percentile(nw[used], 99):.0f}, "
+          f"median {np.median(nw[used]):.0f}): L·O = {verts.shape[2] * walls.shape[2]} tests a sweep against R·E = {R * E}")
+    tiled = dev._replace(field_tile_reflex=jnp.asarray(verts), field_tile_walls=jnp.asarray(walls))
+    E0, _ = random_starts(g, 4096, np.random.default_rng(0))
+    xs = jnp.asarray(E0, dev.edges.dtype)
+    sweep = jax.jit(jax.vmap(lambda p, tt: G.reflex_direct(p, tt, tol), in_axes=(0, None)))
+    same = np.array_equal(np.asarray(sweep(xs, tiled)), np.asarray(sweep(xs, dev)))
+    times = {"plain": [], "tiled": []}
+    for _ in range(7):  # alternating, medians
+        for label, tt in (("plain", dev), ("tiled", tiled)):
+            t0 = time.perf_counter()
+            jax.block_until_ready(sweep(xs, tt))
+            times[label].append(time.perf_counter() - t0)
+    plain, tile = (1e6 * np.median(times[k]) / len(xs) for k in ("plain", "tiled"))
+    print(f"  the sweep of 4096 random points: plain {plain:.2f} µs a point, from the tiles {tile:.2f} ({tile / plain:.2f}); "
+          f"the same answers: {same}")
+
+
 def field_breakdown(name: str) -> None:
     import collections
 
@@ -485,7 +528,7 @@ def compiles(name: str) -> None:
 SUBCOMMANDS = {"blocks": blocks, "groups": groups, "omega-peak": omega_peak, "tensors-peak": tensors_peak, "cached-omega": cached_omega, "mvg": mvg,
                "threads": threads, "guard-build": guard_build, "guard-peak": guard_peak, "guard-sub-batches": guard_sub_batches,
                "frame-widths": frame_widths, "field-parts": field_parts, "visible": visible,
-               "field-breakdown": field_breakdown, "compiles": compiles}
+               "field-breakdown": field_breakdown, "compiles": compiles, "reflex-tiles": reflex_tiles}
 
 
 def main() -> None:

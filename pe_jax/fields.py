@@ -32,7 +32,7 @@ import numpy as np
 from pe_jax import geometry as G
 from pe_jax import tensors as PT
 from pe_jax import visibility as VIS
-from precompute.maptensors import GUARD_CODE_DTYPE, GUARD_CODE_INF, GUARD_CODE_MAX, MapTensors
+from precompute.maptensors import FIELD_TILE_SIDE, GUARD_CODE_DTYPE, GUARD_CODE_INF, GUARD_CODE_MAX, MapTensors
 
 #: A visible corner keeps at least this weight, so a point on a cell side still uses its corners.
 MIN_WEIGHT = 1e-3
@@ -253,7 +253,10 @@ def with_field(t: MapTensors, tol: float, chunk: int = 4096, on_progress=None, c
               if _culled(culled, len(sets[2]), t) else _by_chunks(_values_chunk, t, tol, chunk, on_progress))
     for rows, (v, b) in chunks:
         values[rows], bits[rows] = v, b
-    return t._replace(field_values=values.reshape(gx, gy, 5 * R), field_admissible=bits.reshape(gx, gy, R))
+    dev = PT.to_device(t)
+    tile_reflex, tile_walls = VIS.reflex_tiles(dev, jnp.asarray(tol, dev.edges.dtype), FIELD_TILE_SIDE)
+    return t._replace(field_values=values.reshape(gx, gy, 5 * R), field_admissible=bits.reshape(gx, gy, R),
+                      field_tile_reflex=tile_reflex, field_tile_walls=tile_walls)
 
 
 def _guard_queries(x, t: MapTensors, tol):

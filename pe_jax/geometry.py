@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from precompute.maptensors import MapTensors
+from precompute.maptensors import FIELD_TILE_SIDE, MapTensors
 
 
 def _tiny(x):
@@ -207,10 +207,37 @@ def segments_clear_from(p, Q, t: MapTensors, tol):
 
 def reflex_direct(p, t: MapTensors, tol, vis=None):
     """|p − u| for reflex vertices u visible from p, inf otherwise; ``vis`` (R,) is
-    segments_clear_from(p, reflex vertices) where the caller has it (pe_jax.visibility). → (R,)"""
+    segments_clear_from(p, reflex vertices) where the caller has it (pe_jax.visibility). Where ``t``
+    has the field's reflex tiles (MapTensors.has_reflex_tiles), only the vertices of p's tile are
+    tested, against its walls only (:func:`reflex_direct_in_tile`: the same answers). → (R,)"""
+    if vis is None and t.field_tile_reflex.shape[0] > 0:
+        return reflex_direct_in_tile(p, t, tol)
     vis = segments_clear_from(p, t.reflex_xy, t, tol) if vis is None else vis
     dist = jnp.sqrt(((t.reflex_xy - p) ** 2).sum(-1))
     return jnp.where(vis | (dist <= tol), dist, jnp.inf)
+
+
+def reflex_direct_in_tile(p, t: MapTensors, tol):
+    """:func:`reflex_direct` from p's tile of the field (MapTensors.field_tile_reflex, field_tile_walls;
+    pe_jax.visibility.reflex_tiles): the tile's L vertices against its O walls, an (L, O) plane of
+    :func:`_edge_blocks` on segments_clear_from's numbers, instead of all R vertices against all E
+    walls. A vertex not listed is hidden from the whole tile and a wall not listed blocks none of
+    the listed, so the answers are segments_clear_from's (tests/test_visibility.py). → (R,)"""
+    i, j = field_cell(p, t)
+    verts = t.field_tile_reflex[i // FIELD_TILE_SIDE, j // FIELD_TILE_SIDE]  # (L,)
+    walls = t.field_tile_walls[i // FIELD_TILE_SIDE, j // FIELD_TILE_SIDE]  # (O,)
+    Q = t.reflex_xy[jnp.maximum(verts, 0)]
+    k = jnp.maximum(walls, 0)
+    d = Q - p
+    ld = jnp.sqrt((d * d).sum(-1)) + _tiny(d)
+    u = d / ld[:, None]
+    blocks = _edge_blocks(p, Q[:, None], d[:, None], ld[:, None], u[:, None], t.edges[k, 0][None], t.edges[k, 1][None],
+                          t.edge_wedge[k][None], tol)  # (L, O)
+    seen = ~(blocks & (walls >= 0)[None]).any(-1)
+    dist = jnp.sqrt(((Q - p) ** 2).sum(-1))
+    listed = jnp.where(verts >= 0, verts, t.reflex_xy.shape[0])  # padding: dropped below
+    return jnp.full(t.reflex_xy.shape[0], jnp.inf, dist.dtype).at[listed].set(
+        jnp.where(seen | (dist <= tol), dist, jnp.inf), mode="drop")
 
 
 def geodesic_to_reflex(p, direct, t: MapTensors, tol):

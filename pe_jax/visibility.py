@@ -219,33 +219,26 @@ def _run_flat(fn, idx, *rest):
     return tuple(np.concatenate(parts) for parts in zip(*outs))
 
 
-def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, levels=None, known=None):
-    """Whether each node sees each of its query points: ``segments_clear_from(points[n], queries[n])``
-    for every node n, computed with the tiles of the module docstring.
-
-    node_ij (K, 2) int: the nodes' grid indices; points (K, 2) and queries (K, Q, 2) in the device
-    dtype (jax arrays); query_set (Q,) int: each query's target set, whose vertices set_verts (T, V, 2)
-    (NumPy; pad by repeating a vertex) hold every query of the set in their hull, for every node;
-    set_valid (T,) bool: the sets wanted (the queries of the others are reported unseen, untested);
-    ``t`` the device tensors; ``levels`` the tile sides (default :data:`TILE_LEVELS`); ``known`` (K, Q)
-    bool (NumPy): pairs the caller needs no answer for, reported seen, untested. → (K, Q) bool (NumPy)"""
-    levels = TILE_LEVELS if levels is None else levels
+def _uncertified_groups(keys, levels, overlap, set_verts, set_valid, t, tol):
+    """The tile hierarchy of the module docstring over the points or cells with grid indices ``keys``
+    (K, 2) int, coarse to fine by ``levels``: a tile of side k holds the keys k·i … k·i + k − 1, and
+    its box runs from node k·i to node k·i + k − 1 + ``overlap`` (0 for nodes; 1 for cells, whose box
+    reaches the next node). → the finest level's tiles (T, 2) keys, each key's tile (K,), and the (tile,
+    set) groups no wall certifies: g_tile (G,), g_set (G,), their candidate walls g_edge[g_start[g] :
+    g_start[g] + g_count[g]] (g_count (G,)); and the sets compacted (:func:`_compact_sets`: verts, width)."""
     dtype = t.edges.dtype
     x0, y0, h = (float(v) for v in np.asarray(t.field_frame)[:3])
     gx, gy = t.field_node_inside.shape
-    K, Q = queries.shape[:2]
-    T = len(set_verts)
-    node_ij = np.asarray(node_ij)
 
-    def squares(keys, k):
-        i0, j0 = keys[:, 0] * k, keys[:, 1] * k
+    def squares(tile_keys, k):
+        i0, j0 = tile_keys[:, 0] * k, tile_keys[:, 1] * k
         lo = np.stack([x0 + h * i0, y0 + h * j0], 1)
-        hi = np.stack([x0 + h * np.minimum(i0 + k - 1, gx - 1), y0 + h * np.minimum(j0 + k - 1, gy - 1)], 1)
+        hi = np.stack([x0 + h * np.minimum(i0 + k - 1 + overlap, gx - 1), y0 + h * np.minimum(j0 + k - 1 + overlap, gy - 1)], 1)
         return lo, hi
 
     # groups: (tile, set) pairs not certified, each with its candidate walls g_edge[g_start[g] : + g_count[g]]
     k0 = levels[0]
-    tiles, node_tile = np.unique(node_ij // k0, axis=0, return_inverse=True)
+    tiles, key_tile = np.unique(keys // k0, axis=0, return_inverse=True)
     sets = np.flatnonzero(set_valid)
     g_tile, g_set = np.repeat(np.arange(len(tiles)), len(sets)), np.tile(sets, len(tiles))
     lo, hi = squares(tiles, k0)
@@ -263,7 +256,7 @@ def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, l
     g_count = np.bincount(owner, minlength=len(g_tile))
 
     for k in levels[1:]:
-        children, node_tile = np.unique(node_ij // k, axis=0, return_inverse=True)
+        children, key_tile = np.unique(keys // k, axis=0, return_inverse=True)
         parent = np.unique(children * k // k0, axis=0, return_inverse=True)[1].ravel()
         c_order, c_start, c_count = _ragged(parent, len(tiles))
         # every child of a group's tile inherits the group's set and walls
@@ -279,7 +272,24 @@ def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, l
         g_tile, g_set = c_tile[keep], c_set[keep]
         g_edge, g_count = tri_edge[sel], np.bincount((np.cumsum(keep) - 1)[cg[sel]], minlength=len(g_tile))
         tiles, k0 = children, k
-    node_tile = node_tile.ravel()
+    return tiles, key_tile.ravel(), g_tile, g_set, g_edge, g_count, set_verts, width
+
+
+def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, levels=None, known=None):
+    """Whether each node sees each of its query points: ``segments_clear_from(points[n], queries[n])``
+    for every node n, computed with the tiles of the module docstring.
+
+    node_ij (K, 2) int: the nodes' grid indices; points (K, 2) and queries (K, Q, 2) in the device
+    dtype (jax arrays); query_set (Q,) int: each query's target set, whose vertices set_verts (T, V, 2)
+    (NumPy; pad by repeating a vertex) hold every query of the set in their hull, for every node;
+    set_valid (T,) bool: the sets wanted (the queries of the others are reported unseen, untested);
+    ``t`` the device tensors; ``levels`` the tile sides (default :data:`TILE_LEVELS`); ``known`` (K, Q)
+    bool (NumPy): pairs the caller needs no answer for, reported seen, untested. → (K, Q) bool (NumPy)"""
+    levels = TILE_LEVELS if levels is None else levels
+    K, Q = queries.shape[:2]
+    T = len(set_verts)
+    tiles, node_tile, g_tile, g_set, g_edge, g_count, _, _ = _uncertified_groups(
+        np.asarray(node_ij), levels, 0, set_verts, set_valid, t, tol)
 
     # the nodes of each group's tile × the queries of its set, node by node (so that a node's
     # queries are read in order): seen unless one of the group's walls blocks it
@@ -310,3 +320,41 @@ def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, l
     vis = np.zeros((K, Q), bool) if known is None else known & set_valid[query_set][None, :]
     vis[node, query] = np.bincount(tp[blocked], minlength=len(node)) == 0
     return vis
+
+
+def reflex_tiles(t, tol, side: int = 2, levels=None):
+    """For every square tile of ``side`` × ``side`` field cells: the reflex vertices that some point of
+    the tile's box may see, and every wall that may block a segment from the box to one of them (the
+    tile hierarchy of the module docstring, by cells: ``levels`` in cells, coarse to fine, ending at
+    ``side``; default :data:`TILE_LEVELS` then ``side``). A vertex left out is hidden from the whole box
+    by a certificate, and a wall left out cannot block such a segment, so
+    ``segments_clear_from`` of a point of the box against those walls, at those vertices, is the
+    plain test's answer (``tests/test_visibility.py``). ``t``: the device tensors.
+    → vertices (TX, TY, L) int32 and walls (TX, TY, O) int32, −1 padded, ascending, TX = ⌈(GX − 1)/side⌉
+    (both (0, 0, 1) for a map without reflex vertices)"""
+    levels = tuple(TILE_LEVELS if levels is None else levels) + (side,)
+    gx, gy = t.field_node_inside.shape
+    R = t.reflex_xy.shape[0]
+    inside = np.asarray(t.field_node_inside)
+    near_wall = (np.asarray(t.field_cell_edges) >= 0).any(-1)
+    # a cell holds points of W if a corner is in W or a wall comes near it
+    open_cell = inside[:-1, :-1] | inside[1:, :-1] | inside[:-1, 1:] | inside[1:, 1:] | near_wall
+    cells = np.argwhere(open_cell)
+    TX, TY = -(-(gx - 1) // side), -(-(gy - 1) // side)
+    if R == 0 or len(cells) == 0:  # nothing to sweep: no tiles (the kernel's plain test, of no vertices)
+        return np.full((0, 0, 1), -1, np.int32), np.full((0, 0, 1), -1, np.int32)
+    xy = np.asarray(t.reflex_xy, np.float64)
+    tiles, _, g_tile, g_set, g_edge, g_count, _, _ = _uncertified_groups(
+        cells, levels, 1, np.repeat(xy[:, None], 2, axis=1), np.ones(R, bool), t, tol)
+    g_owner = np.repeat(np.arange(len(g_tile)), g_count)
+    vert_pairs = np.unique(np.stack([g_tile, g_set], 1), axis=0)
+    wall_pairs = np.unique(np.stack([g_tile[g_owner], g_edge], 1), axis=0)
+
+    def table(pairs):
+        count = np.bincount(pairs[:, 0], minlength=len(tiles))
+        out = np.full((TX, TY, max(1, int(count.max(initial=0)))), -1, np.int32)
+        _, i = _expand(count)
+        out[tiles[pairs[:, 0], 0], tiles[pairs[:, 0], 1], i] = pairs[:, 1]
+        return out
+
+    return table(vert_pairs), table(wall_pairs)

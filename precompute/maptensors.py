@@ -25,10 +25,10 @@ import numpy as np
 
 from precompute.errors import PeJaxError
 
-FORMAT_VERSION = 13  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values; 9: mvg_words;
+FORMAT_VERSION = 14  # 7: region_reflex (escape kinds); 8: region_edges, reflex_region_dist, guard_values; 9: mvg_words;
 #                       10: mvg_block_* (the MVG's non-empty blocks); 11: guard_values as codes, guard_quantum;
 #                       12: region_grid_threats; 13: the same arrays, fields rebuilt after the segment test's
-#                       fix for points within tol of a wall (pe_jax.geometry._edge_blocks)
+#                       fix for points within tol of a wall (pe_jax.geometry._edge_blocks); 14: field_tile_*
 
 #: The guard's field holds each distance as a 16-bit code (``guard_values``): d = code · guard_quantum,
 #: with GUARD_CODE_INF for inf (nodes outside W). office256's guard field is 0.9 GB instead of 1.8 in
@@ -36,6 +36,11 @@ FORMAT_VERSION = 13  # 7: region_reflex (escape kinds); 8: region_edges, reflex_
 GUARD_CODE_DTYPE = np.uint16
 GUARD_CODE_INF = int(np.iinfo(GUARD_CODE_DTYPE).max)
 GUARD_CODE_MAX = GUARD_CODE_INF - 1  # the largest code of a finite distance
+
+#: The side, in field cells, of the tiles of ``field_tile_reflex`` and ``field_tile_walls``
+#: (pe_jax.visibility.reflex_tiles; 2 against 1 and 4 on office58 and office256: the fewest tests a
+#: sweep for the most tiles, README "Scale").
+FIELD_TILE_SIDE = 2
 
 
 class ArtifactError(PeJaxError):
@@ -91,6 +96,11 @@ class MapTensors(NamedTuple):
     field_values: np.ndarray  # (GX, GY, 5R) exact geodesic values at the nodes: d(·, v) [0, R),
     #   d(·, Ω(v, δ)) at R + 2v + δ, d(·, ρ(v, δ)) at 3R + 2v + δ; shape (0, 0, 5R) until pe_jax fills it
     field_admissible: np.ndarray  # (GX, GY, R) uint8 rounding directions at the nodes: bit 1 ccw, bit 2 cw
+    # per tile of FIELD_TILE_SIDE × FIELD_TILE_SIDE cells (pe_jax.visibility.reflex_tiles): the reflex
+    # vertices some point of the tile may see, and the walls that may block a segment to one of them;
+    # shape (0, 0, 1) until pe_jax fills them with the field
+    field_tile_reflex: np.ndarray  # (TX, TY, L) int32, −1 padded, TX = ⌈(GX − 1) / FIELD_TILE_SIDE⌉
+    field_tile_walls: np.ndarray  # (TX, TY, O) int32 edges, −1 padded
     guard_values: np.ndarray  # (GX, GY, 2N) uint16 codes of the eq. 3.1 guard's field: d(·, R) at [0, N),
     #   d(·, Prev(R)) at N + R (GUARD_CODE_*); shape (0, 0, 2N) unless a guarded run asked for it
     #   (pe_jax.fields.with_guard_field)
@@ -128,6 +138,7 @@ class MapTensors(NamedTuple):
             "guard_values": (None, None, 2 * N), "guard_quantum": (),
             "field_frame": (4,), "field_node_inside": (None, None), "field_cell_edges": (None, None, None),
             "field_values": (None, None, 5 * R), "field_admissible": (None, None, R),
+            "field_tile_reflex": (None, None, None), "field_tile_walls": (None, None, None),
         }
         for name, shape in expect.items():
             arr = getattr(self, name)
@@ -148,6 +159,10 @@ class MapTensors(NamedTuple):
         for name in ("field_values", "field_admissible", "guard_values"):
             if getattr(self, name).shape[:2] not in ((gx, gy), (0, 0)):
                 raise ArtifactError(f"MapTensors.{name} has shape {getattr(self, name).shape} for a {gx}×{gy} grid")
+        tiles = (-(-(gx - 1) // FIELD_TILE_SIDE), -(-(gy - 1) // FIELD_TILE_SIDE))
+        for name in ("field_tile_reflex", "field_tile_walls"):
+            if getattr(self, name).shape[:2] not in (tiles, (0, 0)):
+                raise ArtifactError(f"MapTensors.{name} has shape {getattr(self, name).shape} for a {gx}×{gy} grid")
         if self.has_guard_field and self.guard_values.dtype != GUARD_CODE_DTYPE:
             raise ArtifactError(f"MapTensors.guard_values holds {self.guard_values.dtype}, expected {np.dtype(GUARD_CODE_DTYPE)} codes")
 
@@ -167,6 +182,11 @@ class MapTensors(NamedTuple):
     def has_field(self) -> bool:
         """Whether the field values are filled in (pe_jax.fields.with_field)."""
         return self.field_values.shape[0] > 0
+
+    @property
+    def has_reflex_tiles(self) -> bool:
+        """Whether the tiles' reflex vertices and walls are filled in (pe_jax.fields.with_field)."""
+        return self.field_tile_reflex.shape[0] > 0
 
     @property
     def has_guard_field(self) -> bool:

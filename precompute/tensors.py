@@ -111,6 +111,8 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
         field_cell_edges=cell_edges,
         field_values=np.zeros((0, 0, 5 * R)),
         field_admissible=np.zeros((0, 0, R), dtype=np.uint8),
+        field_tile_reflex=np.zeros((0, 0, 1), np.int32),
+        field_tile_walls=np.zeros((0, 0, 1), np.int32),
         guard_values=np.zeros((0, 0, 2 * N), GUARD_CODE_DTYPE),
         guard_quantum=np.array(guard_quantum(geom)),
     )

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
 from helpers import geometry
 from kernel_helpers import RATIO, random_points
 from xla_flags import NO_FUSION_EMITTERS, compiled_with
@@ -25,7 +26,7 @@ import pe_jax.tensors as PT
 import pe_jax.visibility as VIS
 from precompute import omega as O
 from precompute import tensors as T
-from precompute.maptensors import GUARD_CODE_INF
+from precompute.maptensors import FIELD_TILE_SIDE, GUARD_CODE_INF
 from precompute.tolerances import kernel_tolerance
 
 GENERATED = str(Path(__file__).parent / "data" / "gen_office16.geojson")
@@ -150,3 +151,37 @@ def test_blocks_cover_every_item_in_few_padded_lengths():
         assert sum(m for _, m, _ in spans) == n
         assert all(m <= size and size in (block // 16, block // 4, block) for _, m, size in spans)
     assert [VIS._bucket(n, 4096, 8) for n in (0, 4096, 4097, 32768, 32769)] == [4096, 4096, 32768, 32768, 262144]
+
+
+@pytest.mark.parametrize("name,h,x64", ALIGNED)
+def test_reflex_tiles_give_the_plain_sweep(name, h, x64):
+    """geometry.reflex_direct from the field's reflex tiles (each tile's listed vertices against its
+    listed walls, visibility.reflex_tiles) equals the plain sweep of every vertex against every wall,
+    bit for bit, at points anywhere in the tiles' boxes: random points of W, points on the walls and
+    a tolerance off them, the reflex vertices and points around them, and the grid's nodes (laid on
+    the walls and corners here)."""
+    xmin, ymin, xmax, ymax = geometry(name).spec.polygon.bounds
+    g, t = _tensors(name, field_nodes=int(round((xmax - xmin) * (ymax - ymin) / h**2)))
+    dev = PT.to_device(t)
+    tol = jnp.asarray(kernel_tolerance(g.spec.tol.scale, x64=x64), dev.edges.dtype)
+    tile_reflex, tile_walls = VIS.reflex_tiles(dev, tol, FIELD_TILE_SIDE)
+    tiled = dev._replace(field_tile_reflex=jnp.asarray(tile_reflex), field_tile_walls=jnp.asarray(tile_walls))
+    rng = np.random.default_rng(5)
+    edges, reflex = np.asarray(t.edges, np.float64), np.asarray(t.reflex_xy, np.float64)
+    s = rng.uniform(size=(400, 1))
+    k = rng.integers(len(edges), size=400)
+    on_wall = edges[k, 0] * (1 - s) + edges[k, 1] * s
+    e = edges[k, 1] - edges[k, 0]
+    normal = np.stack([-e[:, 1], e[:, 0]], 1) / np.linalg.norm(e, axis=1, keepdims=True)  # into W (left)
+    tol_ = float(tol)
+    around = np.repeat(reflex, 8, axis=0) + rng.normal(scale=4 * tol_, size=(8 * len(reflex), 2))
+    pts = np.concatenate([random_points(g, 400, rng), on_wall, on_wall + 0.5 * tol_ * normal, on_wall + 2 * tol_ * normal,
+                          reflex, around, F.field_nodes(t)[0]])
+    inside = shapely.contains_xy(g.spec.polygon.buffer(tol_), pts[:, 0], pts[:, 1])
+    xs = jnp.asarray(pts[inside], dev.edges.dtype)
+    sweep = jax.jit(jax.vmap(lambda p, tt: G.reflex_direct(p, tt, tol), in_axes=(0, None)))
+    got, want = np.asarray(sweep(xs, tiled)), np.asarray(sweep(xs, dev))
+    diff = np.argwhere(got != want)
+    assert len(diff) == 0, f"{len(diff)} of {got.size} differ, first (point, vertex): {diff[:5].tolist()}"
+    # not vacuous: vertices seen and (but in the L-shape, whose one vertex every point sees) hidden
+    assert np.isfinite(want).any() and (np.isinf(want).any() or len(reflex) == 1)
