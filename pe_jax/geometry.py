@@ -210,7 +210,7 @@ def reflex_direct(p, t: MapTensors, tol, vis=None):
     segments_clear_from(p, reflex vertices) where the caller has it (pe_jax.visibility). Where ``t``
     has the field's reflex tiles (MapTensors.has_reflex_tiles), only the vertices of p's tile are
     tested, against its walls only (:func:`reflex_direct_in_tile`: the same answers). → (R,)"""
-    if vis is None and t.field_tile_reflex.shape[0] > 0:
+    if vis is None and t.has_reflex_tiles:
         return reflex_direct_in_tile(p, t, tol)
     vis = segments_clear_from(p, t.reflex_xy, t, tol) if vis is None else vis
     dist = jnp.sqrt(((t.reflex_xy - p) ** 2).sum(-1))
@@ -229,12 +229,12 @@ def reflex_direct_in_tile(p, t: MapTensors, tol):
     Q = t.reflex_xy[jnp.maximum(verts, 0)]
     k = jnp.maximum(walls, 0)
     d = Q - p
-    ld = jnp.sqrt((d * d).sum(-1)) + _tiny(d)
+    dist = jnp.sqrt((d * d).sum(-1))
+    ld = dist + _tiny(d)
     u = d / ld[:, None]
     blocks = _edge_blocks(p, Q[:, None], d[:, None], ld[:, None], u[:, None], t.edges[k, 0][None], t.edges[k, 1][None],
                           t.edge_wedge[k][None], tol)  # (L, O)
     seen = ~(blocks & (walls >= 0)[None]).any(-1)
-    dist = jnp.sqrt(((Q - p) ** 2).sum(-1))
     listed = jnp.where(verts >= 0, verts, t.reflex_xy.shape[0])  # padding: dropped below
     return jnp.full(t.reflex_xy.shape[0], jnp.inf, dist.dtype).at[listed].set(
         jnp.where(seen | (dist <= tol), dist, jnp.inf), mode="drop")

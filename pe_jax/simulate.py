@@ -297,9 +297,8 @@ def kernel_setup(geom: MapGeometry, tensors: MapTensors, spec: RunSpec, on_field
         tensors = with_field(geom, tensors, on_field_progress)
         if spec.guard == "eq31":
             tensors = with_guard_field(geom, tensors, on_field_progress)
-    elif tensors.has_reflex_tiles:  # the ground truth sweeps every vertex against every wall
-        tensors = tensors._replace(field_tile_reflex=np.zeros((0, 0, 1), np.int32),
-                                   field_tile_walls=np.zeros((0, 0, 1), np.int32))
+    else:  # the exact mode's ground truth sweeps every vertex against every wall
+        tensors = tensors.without_reflex_tiles()
     t = PT.to_device(tensors)
     dtype = np.asarray(t.reflex_xy).dtype if t.reflex_xy.size else np.float32
     for w in spec.waypoints:

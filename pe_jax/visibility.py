@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pe_jax import geometry as G
+from precompute.maptensors import no_tiles
 
 #: Tile sides in nodes, coarse to fine; each divides the one before. On office256's fields (ms a
 #: node, distance / guard, chunks of 4096 nodes, before the guard's blocked Prev): (16, 4) 0.44 /
@@ -342,7 +343,7 @@ def reflex_tiles(t, tol, side: int = 2, levels=None):
     cells = np.argwhere(open_cell)
     TX, TY = -(-(gx - 1) // side), -(-(gy - 1) // side)
     if R == 0 or len(cells) == 0:  # nothing to sweep: no tiles (the kernel's plain test, of no vertices)
-        return np.full((0, 0, 1), -1, np.int32), np.full((0, 0, 1), -1, np.int32)
+        return no_tiles(), no_tiles()
     xy = np.asarray(t.reflex_xy, np.float64)
     tiles, _, g_tile, g_set, g_edge, g_count, _, _ = _uncertified_groups(
         cells, levels, 1, np.repeat(xy[:, None], 2, axis=1), np.ones(R, bool), t, tol)

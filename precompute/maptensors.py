@@ -43,6 +43,11 @@ GUARD_CODE_MAX = GUARD_CODE_INF - 1  # the largest code of a finite distance
 FIELD_TILE_SIDE = 2
 
 
+def no_tiles() -> np.ndarray:
+    """field_tile_reflex and field_tile_walls until they are filled in (or for a map without reflex vertices)."""
+    return np.full((0, 0, 1), -1, np.int32)
+
+
 class ArtifactError(PeJaxError):
     """A saved MapTensors file is corrupt, stale or for another map."""
 
@@ -187,6 +192,10 @@ class MapTensors(NamedTuple):
     def has_reflex_tiles(self) -> bool:
         """Whether the tiles' reflex vertices and walls are filled in (pe_jax.fields.with_field)."""
         return self.field_tile_reflex.shape[0] > 0
+
+    def without_reflex_tiles(self) -> MapTensors:
+        """These tensors with no reflex tiles: every sweep tests every vertex against every wall."""
+        return self._replace(field_tile_reflex=no_tiles(), field_tile_walls=no_tiles())
 
     @property
     def has_guard_field(self) -> bool:

@@ -9,7 +9,7 @@ import numpy as np
 import shapely
 
 from precompute.build import MapGeometry
-from precompute.maptensors import GUARD_CODE_DTYPE, GUARD_CODE_MAX, MapTensors
+from precompute.maptensors import GUARD_CODE_DTYPE, GUARD_CODE_MAX, MapTensors, no_tiles
 from precompute.omega import OmegaResult, state_ray_index
 from precompute.starts import distances_to_regions
 
@@ -111,8 +111,8 @@ def build_tensors(geom: MapGeometry, omega: OmegaResult, field_nodes: int = 6553
         field_cell_edges=cell_edges,
         field_values=np.zeros((0, 0, 5 * R)),
         field_admissible=np.zeros((0, 0, R), dtype=np.uint8),
-        field_tile_reflex=np.zeros((0, 0, 1), np.int32),
-        field_tile_walls=np.zeros((0, 0, 1), np.int32),
+        field_tile_reflex=no_tiles(),
+        field_tile_walls=no_tiles(),
         guard_values=np.zeros((0, 0, 2 * N), GUARD_CODE_DTYPE),
         guard_quantum=np.array(guard_quantum(geom)),
     )
