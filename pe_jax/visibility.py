@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pe_jax import geometry as G
-from precompute.maptensors import no_tiles
+from precompute.maptensors import FIELD_TILE_SIDE, no_tiles
 
 #: Tile sides in nodes, coarse to fine; each divides the one before. On office256's fields (ms a
 #: node, distance / guard, chunks of 4096 nodes, before the guard's blocked Prev): (16, 4) 0.44 /
@@ -323,7 +323,7 @@ def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, l
     return vis
 
 
-def reflex_tiles(t, tol, side: int = 2, levels=None):
+def reflex_tiles(t, tol, side: int = FIELD_TILE_SIDE, levels=None):
     """For every square tile of ``side`` × ``side`` field cells: the reflex vertices that some point of
     the tile's box may see, and every wall that may block a segment from the box to one of them (the
     tile hierarchy of the module docstring, by cells: ``levels`` in cells, coarse to fine, ending at
