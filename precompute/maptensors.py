@@ -38,8 +38,8 @@ GUARD_CODE_INF = int(np.iinfo(GUARD_CODE_DTYPE).max)
 GUARD_CODE_MAX = GUARD_CODE_INF - 1  # the largest code of a finite distance
 
 #: The side, in field cells, of the tiles of ``field_tile_reflex`` and ``field_tile_walls``
-#: (pe_jax.visibility.reflex_tiles; 2 against 1 and 4 on office58 and office256: the fewest tests a
-#: sweep for the most tiles, README "Scale").
+#: (pe_jax.visibility.reflex_tiles). 2: nearly as few tests a sweep as 1 (office58: 3,182 against 3,010;
+#: 4 gave 3,219), and its first build took 2.9–3.4 s against 9–12 s for 1 (scratch; README "Scale").
 FIELD_TILE_SIDE = 2
 
 
