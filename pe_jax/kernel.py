@@ -676,12 +676,6 @@ def judge_parts(cfg: SimConfig, prm: SimParams, t: MapTensors, ctx: Reply, Xs, p
     return region_ok, jnp.minimum(slack, guard_slacks(prm, d_E, ctx.d_prev, ctx.escapable)), slack, view
 
 
-def start_in_s(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
-    """P ∈ S(E, P): the pursuer at P is a member of the S set of the state (E, P) (eq. 5.1's,
-    whatever the guard). → () bool"""
-    return start_evaluation(cfg, prm, t, E, P)[0]
-
-
 def exact_guard_slack(prm: SimParams, t: MapTensors, E, P):
     """The guard slack of the point P against the evader at E with exact distances (any mode). → ()"""
     seen_E, seen_P = _seen_rows(t, jnp.stack([E, P]), prm.tol)
@@ -722,8 +716,7 @@ def pruned_exact_guard_slack(prm: SimParams, t: MapTensors, E, P):
 def prunes_start_guard(cfg: SimConfig, t: MapTensors) -> bool:
     """Whether the start's exact guard is taken by :func:`pruned_exact_guard_slack` (the field mode
     with the guard's field, more regions than it judges)."""
-    return (cfg.start_guard and cfg.geodesic == "field" and t.guard_values.shape[0] > 0
-            and t.mvg.shape[0] > GUARD_REGIONS)
+    return cfg.start_guard and cfg.geodesic == "field" and t.has_guard_field and t.mvg.shape[0] > GUARD_REGIONS
 
 
 def start_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
@@ -731,24 +724,25 @@ def start_guard_slacks(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P):
     :func:`prunes_start_guard`; if any start is not certified, the whole batch's exact slacks are
     computed (a lax.cond on the batch, so it costs only when taken) and stand in where it is not.
     The same values either way. → (B,)"""
-    if not prunes_start_guard(cfg, t):
+    def every():
         return jax.vmap(lambda e, p: exact_guard_slack(prm, t, e, p))(E, P)
+
+    if not prunes_start_guard(cfg, t):
+        return every()
     slack, certified = jax.vmap(lambda e, p: pruned_exact_guard_slack(prm, t, e, p))(E, P)
-    every = lambda: jnp.where(certified, slack, jax.vmap(lambda e, p: exact_guard_slack(prm, t, e, p))(E, P))  # noqa: E731
-    return jax.lax.cond(certified.all(), lambda: slack, every)
+    return jax.lax.cond(certified.all(), lambda: slack, lambda: jnp.where(certified, slack, every()))
 
 
-def start_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, guard=None):
+def start_evaluation(cfg: SimConfig, prm: SimParams, t: MapTensors, E, P, guard):
     """The start's accounting (docs/step.md "Escape accounting"): start_in_s (P ∈ S(E, P), eq. 5.1),
-    start_guarded (also the exact guard slack ≥ −tol) and P's slack (eq. 5.1's; with ``cfg.guard``
-    the lesser of it and the exact guard slack). ``guard``: the exact guard slack, where the caller
-    has it (:func:`start_guard_slacks`). → () bool, () bool, () float"""
+    start_guarded (also the exact guard slack ``guard`` ≥ −tol, from :func:`start_guard_slacks`) and
+    P's slack (eq. 5.1's; with ``cfg.guard`` the lesser of it and the exact guard slack). Without
+    ``cfg.start_guard`` the guard is not read. → () bool, () bool, () float"""
     plain = dataclasses.replace(cfg, guard="none")
     region_ok, slack = s_set_evaluation(plain, prm, t, E, P, P[None])
     in_s = region_ok[0] & (slack[0] >= -prm.tol)
     if not cfg.start_guard:  # the exact guard costs N·E segment tests: more than 50 steps on office58
         return in_s, jnp.zeros((), bool), slack[0]
-    guard = exact_guard_slack(prm, t, E, P) if guard is None else guard
     score = jnp.minimum(slack[0], guard) if cfg.guard == "eq31" else slack[0]
     return in_s, in_s & (guard >= -prm.tol), score
 
@@ -1088,9 +1082,9 @@ def step_noise(cfg: SimConfig, key, dtype):
 
 
 def started(cfg: SimConfig, prm: SimParams, t: MapTensors, s0: TrajState) -> TrajState:
-    """The start state with its start accounting (start_in_s, start_guarded, slack = P_0's score).
-    :func:`start_batch` takes B at once, by :func:`start_evaluations`: the same values."""
-    in_s, guarded, score = start_evaluation(cfg, prm, t, s0.E, s0.P)
+    """The start state with its start accounting (start_in_s, start_guarded, slack = P_0's score):
+    :func:`start_evaluations` of a batch of one, as :func:`start_batch` takes B at once."""
+    in_s, guarded, score = (a[0] for a in start_evaluations(cfg, prm, t, s0.E[None], s0.P[None]))
     return dataclasses.replace(s0, start_in_s=in_s, start_guarded=guarded, slack=score)
 
 

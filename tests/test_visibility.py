@@ -183,5 +183,8 @@ def test_reflex_tiles_give_the_plain_sweep(name, h, x64):
     got, want = np.asarray(sweep(xs, tiled)), np.asarray(sweep(xs, dev))
     diff = np.argwhere(got != want)
     assert len(diff) == 0, f"{len(diff)} of {got.size} differ, first (point, vertex): {diff[:5].tolist()}"
-    # not vacuous: vertices seen and (but in the L-shape, whose one vertex every point sees) hidden
+    # not vacuous: the tiles are what `got` swept, and they test fewer pairs than the plain sweep;
+    # vertices seen and (but in the L-shape, whose one vertex every point sees) hidden
+    assert tiled.has_reflex_tiles and not dev.has_reflex_tiles
+    assert tile_reflex.shape[-1] * tile_walls.shape[-1] < len(reflex) * len(edges) or len(reflex) == 1
     assert np.isfinite(want).any() and (np.isinf(want).any() or len(reflex) == 1)
