@@ -5,11 +5,15 @@ XLA flags measured to speed the kernel up: one CPU flag per jaxlib it was measur
 :data:`XLA_DEFAULTS`), and one CPU device per usable core (:data:`HOST_DEVICES_FLAG`), over which
 ``simulate``, sweeps and ``bench`` shard their batches where the map tensors are small enough to copy
 (:data:`pe_jax.simulate.SHARD_REPLICA_BUDGET`). A flag the user set in ``XLA_FLAGS`` is left as it
-is; ``PE_JAX_NO_XLA_DEFAULTS=1`` keeps XLA's own defaults.
+is; ``PE_JAX_NO_XLA_DEFAULTS=1`` keeps XLA's own defaults. It also sets glibc's malloc to reuse
+freed memory (:func:`precompute.machine.keep_freed_memory`: XLA's buffers were page-faulted in afresh
+on every call; ``PE_JAX_NO_MALLOC_DEFAULTS=1`` keeps glibc's defaults).
 """
 
 import os
 from importlib.metadata import PackageNotFoundError, version
+
+from precompute.machine import keep_freed_memory as _keep_freed_memory
 
 try:
     __version__ = version("pe-jax")
@@ -53,3 +57,4 @@ def _set_xla_defaults() -> None:
 
 
 _set_xla_defaults()
+_keep_freed_memory()
