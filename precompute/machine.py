@@ -27,8 +27,9 @@ def keep_freed_memory() -> bool:
     when that empties; every call of a field chunk then faulted its temporaries in again, 4 kB at a
     time. office256's guard field took 10.7 million minor faults and 30 s of system time of its 64 s
     (README, "Scale"). Here one arena serves every thread (XLA's allocate from its pool threads),
-    large blocks come from that heap, and up to 2 GiB of its free top is kept. The peak RSS does not
-    grow with it, since freed memory is reused. No-op where the C library has no mallopt (not glibc
+    large blocks come from that heap, and up to 2 GiB of its free top is kept. The cost is a higher
+    peak RSS, since that heap fragments: office256 as a user runs it 2.99 → 3.13 GiB, and 5.1 →
+    6.1 GB in benchmarks/scaling.py, whose four kernel runs follow the fields. No-op where the C library has no mallopt (not glibc
     on Linux); ``PE_JAX_NO_MALLOC_DEFAULTS=1`` keeps glibc's defaults. Call it before the process
     starts threads (pe_jax's import does): an arena limit set later binds only new threads.
     → whether every option was set."""
@@ -39,4 +40,4 @@ def keep_freed_memory() -> bool:
     except (OSError, AttributeError):
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
-    return all([mallopt(param, value) == 1 for param, value in MALLOC_OPTIONS.values()])
+    return all([mallopt(param, value) == 1 for param, value in MALLOC_OPTIONS.values()])  # a list: tries each
