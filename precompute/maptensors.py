@@ -203,12 +203,20 @@ class MapTensors(NamedTuple):
         return self.guard_values.shape[0] > 0
 
 
+#: zlib level of the tensor files. office256's: level 1 writes them in 3.6 s and 116 MB, NumPy's
+#: savez_compressed (level 6) in 6.4 s and 101 MB; loading takes 1.4–2.1 s either way (README, "Scale").
+TENSOR_ZIP_LEVEL = 1
+
+
 def save_tensors(path: str | Path, tensors: MapTensors, metadata: dict) -> None:
-    """Write ``tensors`` and ``metadata`` (JSON-serialisable) to ``path`` (.npz)."""
+    """Write ``tensors`` and ``metadata`` (JSON-serialisable) to ``path``: an .npz archive, as
+    np.savez_compressed writes it but at :data:`TENSOR_ZIP_LEVEL`, which NumPy takes no argument for."""
     meta = {"format_version": FORMAT_VERSION, **metadata}
-    arrays = tensors._asdict()
-    with open(path, "wb") as fh:
-        np.savez_compressed(fh, __metadata__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
+    arrays = {"__metadata__": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **tensors._asdict()}
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=TENSOR_ZIP_LEVEL) as archive:
+        for name, array in arrays.items():
+            with archive.open(f"{name}.npy", "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(array), allow_pickle=False)
 
 
 def load_tensors(path: str | Path, expect: dict | None = None) -> tuple[MapTensors, dict]:
