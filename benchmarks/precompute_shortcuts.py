@@ -17,6 +17,8 @@
     .venv/bin/python benchmarks/precompute_shortcuts.py field-breakdown office256
     .venv/bin/python benchmarks/precompute_shortcuts.py compiles office256
     .venv/bin/python benchmarks/precompute_shortcuts.py reflex-tiles office58 office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py malloc-stages office58 office256
+    .venv/bin/python benchmarks/precompute_shortcuts.py save-tensors office256
 
 Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that commit's code.
 
@@ -65,6 +67,13 @@ Run from a worktree of another commit with ``PYTHONPATH=WORKTREE`` to time that 
 - ``reflex-tiles``: pe_jax.visibility.reflex_tiles built twice (the first compiles), its tables'
   widths against the plain sweep's R·E tests, and geometry.reflex_direct at 4,096 random points from
   the tiles and plain (alternating, medians; the same answers?).
+- ``malloc-stages``: each stage of a fresh build (geometry, Ω and tensors at Vp/Ve = 1.5, the
+  distance field, the guard field), its wall, user and system time and minor page faults
+  (getrusage), in a fresh process with pe_jax's malloc options (precompute.machine.keep_freed_memory)
+  and in one with ``PE_JAX_NO_MALLOC_DEFAULTS=1``, alternating, twice.
+- ``save-tensors``: the map's tensors with the distance field (from the cached geometry) written
+  with np.savez_compressed and with precompute.maptensors.save_tensors, twice each, alternating: the
+  time, the file's size, the time to load it back, and whether the arrays are equal.
 - ``visible``: on 2,000 random field nodes (500 for the regions), how many reflex vertices each sees
   and how many regions it has a straight leg to (and in how many of the MVG's row blocks).
 """
@@ -525,10 +534,76 @@ def compiles(name: str) -> None:
           f"tracing and lowering {lowering:.1f} s; " + ", ".join(f"{fn} {count[fn]} × {secs[fn]:.1f} s" for fn in top))
 
 
+_STAGES = """
+import resource, sys, tempfile, time, os
+os.environ["PE_JAX_CACHE"] = tempfile.mkdtemp()
+import pe_jax
+import jax
+from pe_jax.simulate import map_tensors, with_field, with_guard_field
+from precompute.build import build_geometry
+from sims.maps import resolve_map
+
+def usage():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return time.perf_counter(), r.ru_utime, r.ru_stime, r.ru_minflt
+last = usage()
+def mark(stage):
+    global last
+    now = usage()
+    wall, user, system, faults = (a - b for a, b in zip(now, last))
+    print(f"  {stage:18s} wall {wall:6.1f} s, user {user:6.1f} s, system {system:5.1f} s, {faults / 1e6:5.2f} M faults", flush=True)
+    last = usage()
+geom = build_geometry(resolve_map(sys.argv[1])); mark("geometry")
+t, _ = map_tensors(geom, 1.5, 1.0); mark("Ω and tensors")
+t = with_field(geom, t); mark("distance field")
+t = with_guard_field(geom, t); mark("guard field")
+"""
+
+
+def malloc_stages(name: str) -> None:
+    for _ in range(2):
+        for label, env in (("pe_jax's malloc options", {}), ("glibc's defaults", {"PE_JAX_NO_MALLOC_DEFAULTS": "1"})):
+            base = {k: v for k, v in os.environ.items() if k != "PE_JAX_NO_MALLOC_DEFAULTS"}
+            print(f"{name}, {label}:", flush=True)
+            subprocess.run([sys.executable, "-c", _STAGES, name], env={**base, **env}, check=True)
+
+
+def tensor_files(name: str) -> None:
+    import json
+    import tempfile
+
+    from pe_jax.simulate import with_field
+    from precompute import maptensors as M
+
+    g, t, _ = _tensors(name)
+    t = with_field(g, t)
+    meta = {"map": name}
+
+    def numpy_savez(path):
+        with open(path, "wb") as fh:
+            np.savez_compressed(fh, __metadata__=np.frombuffer(json.dumps({"format_version": M.FORMAT_VERSION, **meta}).encode(),
+                                                               dtype=np.uint8), **t._asdict())
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(2):
+            for label, save in (("np.savez_compressed", numpy_savez), (f"save_tensors (zlib level {M.TENSOR_ZIP_LEVEL})",
+                                                                          lambda p: M.save_tensors(p, t, meta))):
+                path = os.path.join(tmp, "t.npz")
+                t0 = time.perf_counter()
+                save(path)
+                t1 = time.perf_counter()
+                back, _ = M.load_tensors(path)
+                t2 = time.perf_counter()
+                same = all(np.array_equal(a, b) for a, b in zip(t, back))
+                print(f"{name}, {label}: write {t1 - t0:.2f} s, {os.path.getsize(path) / 1e6:.1f} MB, "
+                      f"load {t2 - t1:.2f} s, the same arrays: {same}", flush=True)
+
+
 SUBCOMMANDS = {"blocks": blocks, "groups": groups, "omega-peak": omega_peak, "tensors-peak": tensors_peak, "cached-omega": cached_omega, "mvg": mvg,
                "threads": threads, "guard-build": guard_build, "guard-peak": guard_peak, "guard-sub-batches": guard_sub_batches,
                "frame-widths": frame_widths, "field-parts": field_parts, "visible": visible,
-               "field-breakdown": field_breakdown, "compiles": compiles, "reflex-tiles": reflex_tiles}
+               "field-breakdown": field_breakdown, "compiles": compiles, "reflex-tiles": reflex_tiles,
+               "malloc-stages": malloc_stages, "save-tensors": tensor_files}
 
 
 def main() -> None:

@@ -224,8 +224,8 @@ def reflex_direct_in_tile(p, t: MapTensors, tol):
     walls. A vertex not listed is hidden from the whole tile and a wall not listed blocks none of
     the listed, so the answers are segments_clear_from's (tests/test_visibility.py). → (R,)"""
     i, j = field_cell(p, t)
-    verts = t.field_tile_reflex[i // FIELD_TILE_SIDE, j // FIELD_TILE_SIDE]  # (L,)
-    walls = t.field_tile_walls[i // FIELD_TILE_SIDE, j // FIELD_TILE_SIDE]  # (O,)
+    tile = (i // FIELD_TILE_SIDE, j // FIELD_TILE_SIDE)
+    verts, walls = t.field_tile_reflex[tile], t.field_tile_walls[tile]  # (L,), (O,)
     Q = t.reflex_xy[jnp.maximum(verts, 0)]
     k = jnp.maximum(walls, 0)
     d = Q - p

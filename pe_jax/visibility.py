@@ -226,7 +226,7 @@ def _uncertified_groups(keys, levels, overlap, set_verts, set_valid, t, tol):
     its box runs from node k·i to node k·i + k − 1 + ``overlap`` (0 for nodes; 1 for cells, whose box
     reaches the next node). → the finest level's tiles (T, 2) keys, each key's tile (K,), and the (tile,
     set) groups no wall certifies: g_tile (G,), g_set (G,), their candidate walls g_edge[g_start[g] :
-    g_start[g] + g_count[g]] (g_count (G,)); and the sets compacted (:func:`_compact_sets`: verts, width)."""
+    g_start[g] + g_count[g]] (g_count (G,))."""
     dtype = t.edges.dtype
     x0, y0, h = (float(v) for v in np.asarray(t.field_frame)[:3])
     gx, gy = t.field_node_inside.shape
@@ -273,7 +273,7 @@ def _uncertified_groups(keys, levels, overlap, set_verts, set_valid, t, tol):
         g_tile, g_set = c_tile[keep], c_set[keep]
         g_edge, g_count = tri_edge[sel], np.bincount((np.cumsum(keep) - 1)[cg[sel]], minlength=len(g_tile))
         tiles, k0 = children, k
-    return tiles, key_tile.ravel(), g_tile, g_set, g_edge, g_count, set_verts, width
+    return tiles, key_tile.ravel(), g_tile, g_set, g_edge, g_count
 
 
 def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, levels=None, known=None):
@@ -289,7 +289,7 @@ def visible(node_ij, points, queries, query_set, set_verts, set_valid, t, tol, l
     levels = TILE_LEVELS if levels is None else levels
     K, Q = queries.shape[:2]
     T = len(set_verts)
-    tiles, node_tile, g_tile, g_set, g_edge, g_count, _, _ = _uncertified_groups(
+    tiles, node_tile, g_tile, g_set, g_edge, g_count = _uncertified_groups(
         np.asarray(node_ij), levels, 0, set_verts, set_valid, t, tol)
 
     # the nodes of each group's tile × the queries of its set, node by node (so that a node's
@@ -345,7 +345,7 @@ def reflex_tiles(t, tol, side: int = FIELD_TILE_SIDE, levels=None):
     if R == 0 or len(cells) == 0:  # nothing to sweep: no tiles (the kernel's plain test, of no vertices)
         return no_tiles(), no_tiles()
     xy = np.asarray(t.reflex_xy, np.float64)
-    tiles, _, g_tile, g_set, g_edge, g_count, _, _ = _uncertified_groups(
+    tiles, _, g_tile, g_set, g_edge, g_count = _uncertified_groups(
         cells, levels, 1, np.repeat(xy[:, None], 2, axis=1), np.ones(R, bool), t, tol)
     g_owner = np.repeat(np.arange(len(g_tile)), g_count)
     vert_pairs = np.unique(np.stack([g_tile, g_set], 1), axis=0)

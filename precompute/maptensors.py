@@ -203,8 +203,9 @@ class MapTensors(NamedTuple):
         return self.guard_values.shape[0] > 0
 
 
-#: zlib level of the tensor files. office256's: level 1 writes them in 3.6 s and 116 MB, NumPy's
-#: savez_compressed (level 6) in 6.4 s and 101 MB; loading takes 1.4–2.1 s either way (README, "Scale").
+#: zlib level of the tensor files. office256's: level 1 writes them in 3.2–3.5 s and 116 MB, NumPy's
+#: savez_compressed (level 6) in 5.5–6.0 s and 101 MB; loading takes 0.9 s either way
+#: (benchmarks/precompute_shortcuts.py save-tensors office256).
 TENSOR_ZIP_LEVEL = 1
 
 
